@@ -1,0 +1,1 @@
+//! LMI certification (in progress).

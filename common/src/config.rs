@@ -1,0 +1,846 @@
+//! Scenarios: everything a run needs, as TOML, with the paper's three Section IV
+//! set-ups built in.
+//!
+//! Every field is checked by [`Scenario::validate`]; an error names the field, the
+//! value and what is allowed.
+
+use crate::control::MasterLaw;
+use crate::delay::DelayModel;
+use crate::force::{ForceProfile, Wall};
+use crate::model::PlanarArm;
+use crate::network::secs_to_ns;
+use nalgebra::{DMatrix, DVector};
+use serde::{Deserialize, Serialize};
+use std::fmt;
+use std::path::{Path, PathBuf};
+use std::str::FromStr;
+
+/// The scheduling protocol of a run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ProtocolKind {
+    /// Round-Robin, `eq:ikstar_RR`–`eq:ik_RR`.
+    Rr,
+    /// Try-Once-Discard, `eq:Def_TOD`.
+    Tod,
+}
+
+impl ProtocolKind {
+    /// The name used in flags and files.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ProtocolKind::Rr => "rr",
+            ProtocolKind::Tod => "tod",
+        }
+    }
+}
+
+impl fmt::Display for ProtocolKind {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl FromStr for ProtocolKind {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "rr" => Ok(ProtocolKind::Rr),
+            "tod" => Ok(ProtocolKind::Tod),
+            other => Err(format!("unknown protocol `{other}` (allowed: rr, tod)")),
+        }
+    }
+}
+
+/// A gain or weighting matrix: a scalar k meaning k·I, or a full n×n matrix.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum Gain {
+    /// k·I.
+    Scalar(f64),
+    /// Row-major n×n matrix.
+    Matrix(Vec<Vec<f64>>),
+}
+
+impl Gain {
+    /// The n×n matrix, or why it is not one.
+    pub fn matrix(&self, n: usize) -> Result<DMatrix<f64>, String> {
+        match self {
+            Gain::Scalar(k) => Ok(DMatrix::identity(n, n) * *k),
+            Gain::Matrix(rows) => {
+                if rows.len() != n || rows.iter().any(|r| r.len() != n) {
+                    return Err(format!(
+                        "must be a {n}×{n} matrix (a list of {n} rows of {n})"
+                    ));
+                }
+                Ok(DMatrix::from_fn(n, n, |i, j| rows[i][j]))
+            }
+        }
+    }
+}
+
+/// The robot model of one manipulator.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "model", rename_all = "kebab-case")]
+pub enum ArmModel {
+    /// The paper's 2-link planar arm.
+    #[serde(rename = "planar-2link")]
+    Planar2Link(PlanarArm),
+}
+
+impl ArmModel {
+    /// Joints of the model.
+    pub fn dof(&self) -> usize {
+        match self {
+            ArmModel::Planar2Link(_) => 2,
+        }
+    }
+
+    /// The model as a [`crate::model::Manipulator`].
+    pub fn build(&self) -> Box<dyn crate::model::Manipulator> {
+        match self {
+            ArmModel::Planar2Link(a) => Box::new(*a),
+        }
+    }
+}
+
+impl Default for ArmModel {
+    fn default() -> Self {
+        ArmModel::Planar2Link(PlanarArm::default())
+    }
+}
+
+/// The master manipulator.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MasterConfig {
+    /// Robot model.
+    #[serde(default)]
+    pub arm: ArmModel,
+    /// Initial joint positions q_m(0) (rad).
+    pub q0: Vec<f64>,
+    /// Initial joint velocities q̇_m(0) (rad/s).
+    pub dq0: Vec<f64>,
+    /// The operator's force F(t) on the end-effector, f_m = J_mᵀ [0, 1]ᵀ F(t).
+    #[serde(default)]
+    pub force: ForceProfile,
+}
+
+/// Slave i and its pair's control parameters.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SlaveConfig {
+    /// Robot model.
+    #[serde(default)]
+    pub arm: ArmModel,
+    /// Proportional gain K_i^p, used by both `eq:taum` and `eq:taus`.
+    pub kp: Gain,
+    /// Damping gain K_i^d.
+    pub kd: Gain,
+    /// Formation offset γ_i (rad).
+    pub gamma: Vec<f64>,
+    /// Initial joint positions q_si(0) (rad).
+    pub q0: Vec<f64>,
+    /// Initial joint velocities q̇_si(0) (rad/s).
+    pub dq0: Vec<f64>,
+    /// TOD weight Q_i of `eq:Def_TOD` (identity when absent).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tod_weight: Option<Gain>,
+}
+
+/// A complete run description.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scenario {
+    /// Name shown in outputs.
+    pub name: String,
+    /// One line on what the scenario is.
+    #[serde(default)]
+    pub description: String,
+    /// Joints per robot, n.
+    pub dof: usize,
+    /// Integration step and robot loop period dt (s); 1 ms is a 1 kHz loop.
+    pub dt: f64,
+    /// Sampling interval h = s_{k+1} − s_k (s), at most MATI.
+    pub sampling: f64,
+    /// Maximum allowable delay MAD (s).
+    pub mad: f64,
+    /// Simulated time (s).
+    pub duration: f64,
+    /// Scheduling protocol.
+    pub protocol: ProtocolKind,
+    /// Round-Robin's cyclic order of slaves (1-based), 1, 2, …, N when absent.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rr_order: Option<Vec<usize>>,
+    /// Form of the master's law `eq:taum` (see [`MasterLaw`]).
+    #[serde(default)]
+    pub master_law: MasterLaw,
+    /// Delay model of T_k.
+    pub delay: DelayModel,
+    /// A wall every slave may hit (Scenario 3), none when absent.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub wall: Option<Wall>,
+    /// The master.
+    pub master: MasterConfig,
+    /// The slaves, N ≥ 2 of them.
+    pub slaves: Vec<SlaveConfig>,
+    /// Folder relative paths in the scenario are resolved against (the TOML file's).
+    #[serde(skip)]
+    pub base_dir: PathBuf,
+}
+
+/// Why a scenario cannot be used. Each variant's message names the field or source,
+/// the value and what is allowed.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ConfigError {
+    /// A field has a value outside what is allowed.
+    Invalid {
+        /// Dotted path of the field, e.g. `slaves[2].kp`.
+        field: String,
+        /// The offending value as written.
+        value: String,
+        /// What is allowed.
+        allowed: String,
+    },
+    /// `--scenario` named neither a built-in scenario nor a readable file.
+    Unknown {
+        /// What was given.
+        given: String,
+        /// Why the file could not be read, if it looked like a path.
+        reason: String,
+    },
+    /// The TOML text does not parse into a scenario (syntax, types, unknown fields).
+    Parse {
+        /// Source file or `<built-in>`.
+        source: String,
+        /// The TOML library's message, with the line and column.
+        message: String,
+    },
+}
+
+impl fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            ConfigError::Invalid {
+                field,
+                value,
+                allowed,
+            } => write!(f, "invalid scenario: `{field}` = {value}: {allowed}"),
+            ConfigError::Unknown { given, reason } => write!(
+                f,
+                "--scenario `{given}` is neither a built-in scenario ({}) nor a readable file: {reason}",
+                BUILTIN_NAMES.join(", ")
+            ),
+            ConfigError::Parse { source, message } => {
+                write!(f, "cannot read scenario {source}: {}", message.trim_end())
+            }
+        }
+    }
+}
+
+impl std::error::Error for ConfigError {}
+
+fn invalid(
+    field: impl Into<String>,
+    value: impl fmt::Debug,
+    allowed: impl Into<String>,
+) -> ConfigError {
+    ConfigError::Invalid {
+        field: field.into(),
+        value: format!("{value:?}"),
+        allowed: allowed.into(),
+    }
+}
+
+/// Names of the built-in scenarios.
+pub const BUILTIN_NAMES: [&str; 3] = ["free-motion", "bounded-force", "wall-contact"];
+
+/// Command-line overrides shared by `teleop sim` and the process binaries.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Overrides {
+    /// `--protocol`.
+    pub protocol: Option<ProtocolKind>,
+    /// `--sampling` h (s).
+    pub sampling: Option<f64>,
+    /// `--duration` (s).
+    pub duration: Option<f64>,
+    /// `--slaves N`: N slaves with γ spread on a circle.
+    pub slaves: Option<usize>,
+}
+
+/// Radius (rad) of the circle `--slaves N` spreads formation offsets on: the size of
+/// the paper's own γ_i.
+pub const FORMATION_RADIUS: f64 = 0.3;
+
+impl Scenario {
+    /// A built-in scenario by name.
+    pub fn builtin(name: &str) -> Option<Scenario> {
+        use std::f64::consts::PI;
+        let paper_gammas = [[0.1, -0.3], [-0.3, 0.15], [0.2, 0.15]];
+        let slave = |gamma: [f64; 2], q0: [f64; 2]| SlaveConfig {
+            arm: ArmModel::default(),
+            kp: Gain::Scalar(20.0),
+            kd: Gain::Scalar(20.0),
+            gamma: gamma.to_vec(),
+            q0: q0.to_vec(),
+            dq0: vec![0.0, 0.0],
+            tod_weight: None,
+        };
+        let base = |name: &str, description: &str, qm0: [f64; 2], qs0: [[f64; 2]; 3]| Scenario {
+            name: name.into(),
+            description: description.into(),
+            dof: 2,
+            dt: 0.001,
+            // The paper's printed 1.14 s exceeds its own Table I bound (0.5 s for RR,
+            // 0.24 s for TOD at N = 3); 0.1 s is certified for both with MAD = 0.1 s.
+            sampling: 0.1,
+            mad: 0.1,
+            duration: 20.0,
+            protocol: ProtocolKind::Rr,
+            rr_order: None,
+            master_law: MasterLaw::default(),
+            delay: DelayModel::Paper {
+                offset: 0.04,
+                amplitude: 0.06,
+            },
+            wall: None,
+            master: MasterConfig {
+                arm: ArmModel::default(),
+                q0: qm0.to_vec(),
+                dq0: vec![0.0, 0.0],
+                force: ForceProfile::None,
+            },
+            slaves: (0..3).map(|i| slave(paper_gammas[i], qs0[i])).collect(),
+            base_dir: PathBuf::new(),
+        };
+        let zero = [[0.0, 0.0]; 3];
+        match name {
+            "free-motion" => Some(base(
+                "free-motion",
+                "Scenario 1: no external forces, the paper's initial positions",
+                [PI / 4.0, PI / 6.0],
+                [
+                    [PI / 8.0, -PI / 4.0],
+                    [-PI / 4.0, PI / 8.0],
+                    [PI / 8.0, PI / 8.0],
+                ],
+            )),
+            "bounded-force" => {
+                let mut s = base(
+                    "bounded-force",
+                    "Scenario 2: F(t) = 25 + 10 sin t on the master's end-effector, slaves free",
+                    [0.0, 0.0],
+                    zero,
+                );
+                s.master.force = ForceProfile::Sinusoid {
+                    offset: 25.0,
+                    amplitude: 10.0,
+                    omega: 1.0,
+                };
+                Some(s)
+            }
+            "wall-contact" => {
+                let mut s = base(
+                    "wall-contact",
+                    "Scenario 3: a 25 N pulse on [0, 8) s on the master, a stiff wall at y = 0.3 m on the slaves",
+                    [0.0, 0.0],
+                    zero,
+                );
+                s.master.force = ForceProfile::Pulse {
+                    amplitude: 25.0,
+                    start: 0.0,
+                    end: 8.0,
+                };
+                s.wall = Some(Wall {
+                    y: 0.3,
+                    stiffness: 10_000.0,
+                });
+                Some(s)
+            }
+            _ => None,
+        }
+    }
+
+    /// A built-in name or a TOML file, validated.
+    pub fn load(spec: &str) -> Result<Scenario, ConfigError> {
+        let scenario = match Scenario::builtin(spec) {
+            Some(s) => s,
+            None => {
+                let path = Path::new(spec);
+                let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Unknown {
+                    given: spec.into(),
+                    reason: e.to_string(),
+                })?;
+                let mut s = Scenario::from_toml(&text, &path.display().to_string())?;
+                s.base_dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
+                s
+            }
+        };
+        scenario.validate()?;
+        Ok(scenario)
+    }
+
+    /// Parses TOML (not yet validated). `source` names it in errors.
+    pub fn from_toml(text: &str, source: &str) -> Result<Scenario, ConfigError> {
+        toml::from_str(text).map_err(|e| ConfigError::Parse {
+            source: source.into(),
+            message: e.to_string(),
+        })
+    }
+
+    /// The scenario as TOML that [`Scenario::from_toml`] reads back unchanged.
+    pub fn to_toml(&self) -> String {
+        // Serialising plain data to TOML cannot fail: no maps with non-string keys.
+        toml::to_string(self).unwrap_or_else(|e| format!("# cannot serialise: {e}\n"))
+    }
+
+    /// Applies command-line overrides, then validates.
+    pub fn apply(&mut self, o: &Overrides) -> Result<(), ConfigError> {
+        if let Some(p) = o.protocol {
+            self.protocol = p;
+        }
+        if let Some(h) = o.sampling {
+            self.sampling = h;
+        }
+        if let Some(d) = o.duration {
+            self.duration = d;
+        }
+        if let Some(n) = o.slaves {
+            self.set_slave_count(n)?;
+        }
+        self.validate()
+    }
+
+    /// N slaves, formation offsets γ_i spread evenly on a circle of radius
+    /// [`FORMATION_RADIUS`] in the first two joints (evenly on a segment for n = 1),
+    /// so that they are distinct and sum to zero. Slave i inherits arm, gains and
+    /// initial state from the scenario's slave ((i − 1) mod N₀) + 1.
+    pub fn set_slave_count(&mut self, n: usize) -> Result<(), ConfigError> {
+        if n < 2 {
+            return Err(invalid(
+                "--slaves",
+                n,
+                "at least 2 slaves (the paper's N ≥ 2)",
+            ));
+        }
+        if self.slaves.is_empty() {
+            return Err(invalid(
+                "slaves",
+                "[]",
+                "at least 2 slaves (the paper's N ≥ 2)",
+            ));
+        }
+        let template = self.slaves.clone();
+        self.slaves = (0..n)
+            .map(|i| {
+                let mut s = template[i % template.len()].clone();
+                s.gamma = formation_offset(i, n, self.dof);
+                s
+            })
+            .collect();
+        self.rr_order = None;
+        Ok(())
+    }
+
+    /// Number of slaves N.
+    pub fn n_slaves(&self) -> usize {
+        self.slaves.len()
+    }
+
+    /// h in integer nanoseconds.
+    pub fn sampling_ns(&self) -> i64 {
+        secs_to_ns(self.sampling)
+    }
+
+    /// dt in integer nanoseconds.
+    pub fn dt_ns(&self) -> i64 {
+        secs_to_ns(self.dt)
+    }
+
+    /// Integration steps per sampling interval, h / dt.
+    pub fn steps_per_sample(&self) -> i64 {
+        self.sampling_ns() / self.dt_ns().max(1)
+    }
+
+    /// Integration steps in the run, duration / dt rounded to nearest.
+    pub fn total_steps(&self) -> i64 {
+        (self.duration / self.dt).round() as i64
+    }
+
+    /// Round-Robin order, 0-based.
+    pub fn rr_order0(&self) -> Vec<usize> {
+        match &self.rr_order {
+            Some(o) => o.iter().map(|i| i - 1).collect(),
+            None => (0..self.n_slaves()).collect(),
+        }
+    }
+
+    /// K_i^p of slave i (0-based). Call after [`Scenario::validate`].
+    pub fn kp(&self, i: usize) -> DMatrix<f64> {
+        self.slaves[i]
+            .kp
+            .matrix(self.dof)
+            .unwrap_or_else(|_| DMatrix::zeros(self.dof, self.dof))
+    }
+
+    /// K_i^d of slave i (0-based). Call after [`Scenario::validate`].
+    pub fn kd(&self, i: usize) -> DMatrix<f64> {
+        self.slaves[i]
+            .kd
+            .matrix(self.dof)
+            .unwrap_or_else(|_| DMatrix::zeros(self.dof, self.dof))
+    }
+
+    /// TOD weight Q_i of slave i (0-based), identity when absent.
+    pub fn tod_weight(&self, i: usize) -> DMatrix<f64> {
+        self.slaves[i]
+            .tod_weight
+            .as_ref()
+            .and_then(|g| g.matrix(self.dof).ok())
+            .unwrap_or_else(|| DMatrix::identity(self.dof, self.dof))
+    }
+
+    /// A stable 64-bit fingerprint of everything that shapes a run (FNV-1a of the
+    /// canonical TOML), for processes to check they were started alike.
+    pub fn fingerprint(&self) -> u64 {
+        let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+        for b in self.to_toml().bytes() {
+            h ^= u64::from(b);
+            h = h.wrapping_mul(0x0000_0100_0000_01b3);
+        }
+        h
+    }
+
+    /// Checks every field; the first problem found is returned.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let n = self.dof;
+        if n == 0 {
+            return Err(invalid("dof", n, "at least 1 joint"));
+        }
+        positive("dt", self.dt)?;
+        positive("sampling", self.sampling)?;
+        positive("duration", self.duration)?;
+        if !(self.mad.is_finite() && self.mad >= 0.0) {
+            return Err(invalid("mad", self.mad, "a finite delay bound ≥ 0 s"));
+        }
+        let dt_ns = self.dt_ns();
+        if dt_ns < 1_000 {
+            return Err(invalid("dt", self.dt, "at least 1 µs (1e-6 s)"));
+        }
+        if (self.sampling * 1e9 - self.sampling_ns() as f64).abs() > 0.5
+            || self.sampling_ns() % dt_ns != 0
+        {
+            return Err(invalid(
+                "sampling",
+                self.sampling,
+                format!("a whole multiple of dt = {} s", self.dt),
+            ));
+        }
+        let ns = self.n_slaves();
+        if ns < 2 {
+            return Err(invalid(
+                "slaves",
+                ns,
+                "at least 2 slaves (the paper's N ≥ 2)",
+            ));
+        }
+        self.validate_robot(
+            "master",
+            &self.master.arm,
+            &self.master.q0,
+            &self.master.dq0,
+        )?;
+        validate_force("master.force", &self.master.force)?;
+        for (i, s) in self.slaves.iter().enumerate() {
+            let f = format!("slaves[{}]", i + 1);
+            self.validate_robot(&f, &s.arm, &s.q0, &s.dq0)?;
+            spd(&format!("{f}.kp"), &s.kp, n)?;
+            spd(&format!("{f}.kd"), &s.kd, n)?;
+            if let Some(q) = &s.tod_weight {
+                spd(&format!("{f}.tod_weight"), q, n)?;
+            }
+            vector(&format!("{f}.gamma"), &s.gamma, n)?;
+        }
+        for i in 0..ns {
+            for j in 0..i {
+                let same = self.slaves[i]
+                    .gamma
+                    .iter()
+                    .zip(&self.slaves[j].gamma)
+                    .all(|(a, b)| (a - b).abs() <= 1e-12);
+                if same {
+                    return Err(invalid(
+                        format!("slaves[{}].gamma", i + 1),
+                        &self.slaves[i].gamma,
+                        format!("distinct from slaves[{}].gamma (γ_i ≠ γ_j)", j + 1),
+                    ));
+                }
+            }
+        }
+        let sum: Vec<f64> = (0..n)
+            .map(|j| self.slaves.iter().map(|s| s.gamma[j]).sum())
+            .collect();
+        if sum.iter().any(|x| x.abs() > 1e-9) {
+            return Err(invalid(
+                "slaves[*].gamma",
+                &sum,
+                "offsets summing to zero (Σ_i γ_i = 0, so the formation centre tracks q_m)",
+            ));
+        }
+        if let Some(order) = &self.rr_order {
+            let mut sorted = order.clone();
+            sorted.sort_unstable();
+            if sorted != (1..=ns).collect::<Vec<_>>() {
+                return Err(invalid(
+                    "rr_order",
+                    order,
+                    format!("a permutation of the slaves 1..={ns}"),
+                ));
+            }
+        }
+        if let Some(w) = &self.wall
+            && !(w.y.is_finite() && w.stiffness.is_finite() && w.stiffness >= 0.0)
+        {
+            return Err(invalid("wall", w, "a finite height and a stiffness ≥ 0"));
+        }
+        self.delay
+            .build(self.mad, &self.base_dir)
+            .map_err(|e| invalid("delay", &self.delay, e.to_string()))?;
+        Ok(())
+    }
+
+    fn validate_robot(
+        &self,
+        field: &str,
+        arm: &ArmModel,
+        q0: &[f64],
+        dq0: &[f64],
+    ) -> Result<(), ConfigError> {
+        if arm.dof() != self.dof {
+            return Err(invalid(
+                format!("{field}.arm"),
+                arm,
+                format!("a model with dof = {} joints", self.dof),
+            ));
+        }
+        let ArmModel::Planar2Link(a) = arm;
+        for (name, v) in [("m1", a.m1), ("m2", a.m2), ("l1", a.l1), ("l2", a.l2)] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(invalid(
+                    format!("{field}.arm.{name}"),
+                    v,
+                    "a finite value > 0",
+                ));
+            }
+        }
+        if !a.g.is_finite() {
+            return Err(invalid(format!("{field}.arm.g"), a.g, "a finite number"));
+        }
+        vector(&format!("{field}.q0"), q0, self.dof)?;
+        vector(&format!("{field}.dq0"), dq0, self.dof)
+    }
+}
+
+/// γ_i for slave i of n on the formation circle (see [`Scenario::set_slave_count`]).
+pub fn formation_offset(i: usize, n: usize, dof: usize) -> Vec<f64> {
+    let mut g = vec![0.0; dof];
+    if dof == 1 {
+        g[0] = FORMATION_RADIUS * (2.0 * i as f64 - (n as f64 - 1.0)) / (n as f64 - 1.0).max(1.0);
+    } else {
+        let theta = 2.0 * std::f64::consts::PI * i as f64 / n as f64;
+        g[0] = FORMATION_RADIUS * theta.cos();
+        g[1] = FORMATION_RADIUS * theta.sin();
+    }
+    g
+}
+
+fn positive(field: &str, v: f64) -> Result<(), ConfigError> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(invalid(field, v, "a finite number of seconds > 0"))
+    }
+}
+
+fn vector(field: &str, v: &[f64], n: usize) -> Result<(), ConfigError> {
+    if v.len() != n {
+        return Err(invalid(
+            field,
+            v,
+            format!("a list of {n} numbers (one per joint)"),
+        ));
+    }
+    if v.iter().any(|x| !x.is_finite()) {
+        return Err(invalid(field, v, "finite numbers"));
+    }
+    Ok(())
+}
+
+fn validate_force(field: &str, f: &ForceProfile) -> Result<(), ConfigError> {
+    let ok = match *f {
+        ForceProfile::None => true,
+        ForceProfile::Sinusoid {
+            offset,
+            amplitude,
+            omega,
+        } => [offset, amplitude, omega].iter().all(|x| x.is_finite()),
+        ForceProfile::Pulse {
+            amplitude,
+            start,
+            end,
+        } => [amplitude, start, end].iter().all(|x| x.is_finite()) && start <= end,
+    };
+    if ok {
+        Ok(())
+    } else {
+        Err(invalid(
+            field,
+            f,
+            "finite parameters (and start ≤ end for a pulse)",
+        ))
+    }
+}
+
+/// Checks a gain is a symmetric positive definite n×n matrix.
+fn spd(field: &str, g: &Gain, n: usize) -> Result<(), ConfigError> {
+    let m = g.matrix(n).map_err(|e| invalid(field, g, e))?;
+    if m.iter().any(|x| !x.is_finite()) {
+        return Err(invalid(field, g, "finite entries"));
+    }
+    if (&m - m.transpose()).amax() > 1e-12 * m.amax().max(1.0) {
+        return Err(invalid(field, g, format!("a symmetric {n}×{n} matrix")));
+    }
+    let min_eig = m.symmetric_eigen().eigenvalues.min();
+    if min_eig <= 0.0 {
+        return Err(invalid(
+            field,
+            g,
+            format!("a positive definite matrix (its smallest eigenvalue is {min_eig})"),
+        ));
+    }
+    Ok(())
+}
+
+/// Converts a validated scenario vector into a [`DVector`].
+pub fn dvec(v: &[f64]) -> DVector<f64> {
+    DVector::from_column_slice(v)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn builtins_are_valid_and_round_trip() {
+        for name in BUILTIN_NAMES {
+            let s = Scenario::builtin(name).expect("built-in");
+            s.validate().unwrap_or_else(|e| panic!("{name}: {e}"));
+            let text = s.to_toml();
+            let back = Scenario::from_toml(&text, name).unwrap_or_else(|e| panic!("{e}\n{text}"));
+            assert_eq!(back, s, "{text}");
+            assert_eq!(back.to_toml(), text);
+        }
+    }
+
+    #[test]
+    fn slave_override_spreads_gamma() {
+        let mut s = Scenario::builtin("free-motion").expect("built-in");
+        for n in [2, 5, 8, 32] {
+            s.apply(&Overrides {
+                slaves: Some(n),
+                ..Overrides::default()
+            })
+            .unwrap_or_else(|e| panic!("N = {n}: {e}"));
+            assert_eq!(s.n_slaves(), n);
+            let r: f64 = s.slaves[1].gamma.iter().map(|x| x * x).sum::<f64>().sqrt();
+            assert!((r - FORMATION_RADIUS).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn fingerprint_changes_with_content() {
+        let a = Scenario::builtin("free-motion").expect("built-in");
+        let mut b = a.clone();
+        assert_eq!(a.fingerprint(), b.fingerprint());
+        b.sampling = 0.2;
+        assert_ne!(a.fingerprint(), b.fingerprint());
+    }
+
+    /// Each validation rule, with the exact field it names.
+    #[test]
+    fn validation_errors_name_the_field() {
+        type Edit = fn(&mut Scenario);
+        let cases: Vec<(Edit, &str)> = vec![
+            (|s| s.slaves.truncate(1), "`slaves` = 1"),
+            (|s| s.sampling = 0.0, "`sampling` = 0.0"),
+            (|s| s.sampling = -0.1, "`sampling` = -0.1"),
+            (
+                |s| s.sampling = 0.1005,
+                "`sampling` = 0.1005: a whole multiple of dt",
+            ),
+            (|s| s.dt = 0.0, "`dt` = 0.0"),
+            (|s| s.duration = f64::NAN, "`duration` = NaN"),
+            (|s| s.mad = -1.0, "`mad` = -1.0"),
+            (|s| s.mad = 0.05, "`delay` ="),
+            (
+                |s| s.slaves[1].kp = Gain::Scalar(-20.0),
+                "`slaves[2].kp` = Scalar(-20.0): a positive definite",
+            ),
+            (
+                |s| s.slaves[0].kd = Gain::Matrix(vec![vec![1.0, 2.0], vec![0.0, 1.0]]),
+                "`slaves[1].kd`",
+            ),
+            (
+                |s| s.slaves[0].kd = Gain::Matrix(vec![vec![1.0]]),
+                "must be a 2×2 matrix",
+            ),
+            (
+                |s| s.slaves[2].gamma = vec![0.2],
+                "`slaves[3].gamma` = [0.2]",
+            ),
+            (
+                |s| s.slaves[2].gamma = s.slaves[1].gamma.clone(),
+                "`slaves[3].gamma`",
+            ),
+            (|s| s.slaves[2].gamma = vec![0.3, 0.3], "`slaves[*].gamma`"),
+            (|s| s.master.q0 = vec![0.0; 3], "`master.q0`"),
+            (
+                |s| s.slaves[0].dq0 = vec![f64::INFINITY, 0.0],
+                "`slaves[1].dq0`",
+            ),
+            (
+                |s| s.rr_order = Some(vec![1, 1, 2]),
+                "`rr_order` = [1, 1, 2]",
+            ),
+            (|s| s.dof = 3, "`master.arm`"),
+            (
+                |s| {
+                    s.delay = DelayModel::Uniform {
+                        lo: 0.05,
+                        hi: 0.01,
+                        seed: 1,
+                    }
+                },
+                "lo ≤ hi",
+            ),
+        ];
+        for (edit, expect) in cases {
+            let mut s = Scenario::builtin("free-motion").expect("built-in");
+            edit(&mut s);
+            let msg = s.validate().expect_err(expect).to_string();
+            assert!(msg.contains(expect), "expected `{expect}` in: {msg}");
+        }
+    }
+
+    #[test]
+    fn parse_errors_name_the_source() {
+        let err = Scenario::from_toml("dof = \"two\"", "bad.toml").expect_err("bad type");
+        assert!(err.to_string().contains("bad.toml"), "{err}");
+        let err = Scenario::load("no-such-scenario").expect_err("unknown");
+        assert!(
+            err.to_string()
+                .contains("free-motion, bounded-force, wall-contact"),
+            "{err}"
+        );
+    }
+}

@@ -1,0 +1,279 @@
+//! Network delays T_k, one per sampling instant (Assumption 1: 0 ≤ T_k ≤ MAD).
+//!
+//! The paper's delays are symmetric: the master's sample to the slaves and the granted
+//! slave's sample to the master both take T_k.
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// How T_k is drawn, as written in a scenario's `[delay]` table.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "model", rename_all = "kebab-case", deny_unknown_fields)]
+pub enum DelayModel {
+    /// T_k = value.
+    Constant {
+        /// The delay (s).
+        value: f64,
+    },
+    /// The paper's T_k = offset + amplitude · |sin s_k| (0.04 + 0.06 |sin s_k|).
+    Paper {
+        /// Constant part (s).
+        offset: f64,
+        /// Amplitude of |sin s_k| (s).
+        amplitude: f64,
+    },
+    /// T_k uniform in [lo, hi], from a ChaCha8 stream seeded with `seed` (the same
+    /// seed gives the same delays on every machine).
+    Uniform {
+        /// Lower bound (s).
+        lo: f64,
+        /// Upper bound (s).
+        hi: f64,
+        /// Seed of the generator.
+        seed: u64,
+    },
+    /// T_k read from a CSV file with one delay in seconds per line (a header line is
+    /// allowed); when the list runs out it repeats from the start. A relative path is
+    /// relative to the scenario file's folder.
+    Csv {
+        /// Path of the file.
+        path: PathBuf,
+    },
+}
+
+/// Why a delay model cannot be used.
+#[derive(Debug, Clone, PartialEq)]
+pub enum DelayError {
+    /// The model can produce a delay outside [0, MAD].
+    OutOfBounds {
+        /// The smallest delay the model produces (s).
+        min: f64,
+        /// The largest delay the model produces (s).
+        max: f64,
+        /// The bound MAD (s).
+        mad: f64,
+    },
+    /// A parameter is not a finite number, or lo > hi.
+    BadParameter(String),
+    /// The CSV file could not be read or parsed.
+    Csv {
+        /// The file.
+        path: PathBuf,
+        /// What went wrong.
+        reason: String,
+    },
+}
+
+impl std::fmt::Display for DelayError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            DelayError::OutOfBounds { min, max, mad } => write!(
+                f,
+                "the delay model produces delays in [{min}, {max}] s, outside [0, MAD = {mad}] s"
+            ),
+            DelayError::BadParameter(m) => f.write_str(m),
+            DelayError::Csv { path, reason } => {
+                write!(f, "delay list {}: {reason}", path.display())
+            }
+        }
+    }
+}
+
+impl std::error::Error for DelayError {}
+
+/// A source of T_k, built from a [`DelayModel`] and checked against MAD.
+#[derive(Debug, Clone)]
+pub struct DelaySource {
+    kind: Source,
+}
+
+#[derive(Debug, Clone)]
+enum Source {
+    Constant(f64),
+    Paper { offset: f64, amplitude: f64 },
+    Uniform {
+        lo: f64,
+        hi: f64,
+        rng: Box<ChaCha8Rng>,
+    },
+    List(Vec<f64>),
+}
+
+impl DelayModel {
+    /// The model's delays' range [min, max] (s); for `Csv`, of the file's values.
+    fn range(&self, base: &Path) -> Result<(f64, f64, Option<Vec<f64>>), DelayError> {
+        let finite = |name: &str, v: f64| {
+            if v.is_finite() {
+                Ok(v)
+            } else {
+                Err(DelayError::BadParameter(format!(
+                    "delay.{name} = {v} is not a finite number of seconds"
+                )))
+            }
+        };
+        Ok(match self {
+            DelayModel::Constant { value } => {
+                let v = finite("value", *value)?;
+                (v, v, None)
+            }
+            DelayModel::Paper { offset, amplitude } => {
+                let (o, a) = (finite("offset", *offset)?, finite("amplitude", *amplitude)?);
+                // |sin s_k| spans [0, 1].
+                (o + a.min(0.0), o + a.max(0.0), None)
+            }
+            DelayModel::Uniform { lo, hi, .. } => {
+                let (lo, hi) = (finite("lo", *lo)?, finite("hi", *hi)?);
+                if lo > hi {
+                    return Err(DelayError::BadParameter(format!(
+                        "delay.lo = {lo} is greater than delay.hi = {hi} (allowed: lo ≤ hi)"
+                    )));
+                }
+                (lo, hi, None)
+            }
+            DelayModel::Csv { path } => {
+                let full = base.join(path);
+                let values = read_delay_list(&full)?;
+                let min = values.iter().copied().fold(f64::INFINITY, f64::min);
+                let max = values.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+                (min, max, Some(values))
+            }
+        })
+    }
+
+    /// Builds the source, checking every delay it can produce lies in [0, MAD].
+    /// `base` is the folder relative `Csv` paths are resolved against.
+    pub fn build(&self, mad: f64, base: &Path) -> Result<DelaySource, DelayError> {
+        let (min, max, list) = self.range(base)?;
+        if min < 0.0 || max > mad {
+            return Err(DelayError::OutOfBounds { min, max, mad });
+        }
+        let kind = match (self, list) {
+            (DelayModel::Constant { value }, _) => Source::Constant(*value),
+            (DelayModel::Paper { offset, amplitude }, _) => Source::Paper {
+                offset: *offset,
+                amplitude: *amplitude,
+            },
+            (DelayModel::Uniform { lo, hi, seed }, _) => Source::Uniform {
+                lo: *lo,
+                hi: *hi,
+                rng: Box::new(ChaCha8Rng::seed_from_u64(*seed)),
+            },
+            (DelayModel::Csv { .. }, Some(v)) => Source::List(v),
+            (DelayModel::Csv { path }, None) => {
+                return Err(DelayError::Csv {
+                    path: path.clone(),
+                    reason: "no values".into(),
+                });
+            }
+        };
+        Ok(DelaySource { kind })
+    }
+}
+
+fn read_delay_list(path: &Path) -> Result<Vec<f64>, DelayError> {
+    let err = |reason: String| DelayError::Csv {
+        path: path.to_path_buf(),
+        reason,
+    };
+    let mut reader = csv::ReaderBuilder::new()
+        .has_headers(false)
+        .flexible(true)
+        .from_path(path)
+        .map_err(|e| err(e.to_string()))?;
+    let mut values = Vec::new();
+    for (line, record) in reader.records().enumerate() {
+        let record = record.map_err(|e| err(e.to_string()))?;
+        let Some(field) = record.get(0) else { continue };
+        match field.trim().parse::<f64>() {
+            Ok(v) if v.is_finite() => values.push(v),
+            // A header line is allowed only as the first line.
+            Err(_) if line == 0 => {}
+            _ => {
+                return Err(err(format!(
+                    "line {}: `{field}` is not a delay in seconds",
+                    line + 1
+                )));
+            }
+        }
+    }
+    if values.is_empty() {
+        return Err(err("the file holds no delays".into()));
+    }
+    Ok(values)
+}
+
+impl DelaySource {
+    /// T_k (s) for sampling instant k at time s_k (s). Called once per k, in order.
+    pub fn next(&mut self, k: u64, s_k: f64) -> f64 {
+        match &mut self.kind {
+            Source::Constant(v) => *v,
+            Source::Paper { offset, amplitude } => *offset + *amplitude * s_k.sin().abs(),
+            Source::Uniform { lo, hi, rng } => {
+                if lo == hi {
+                    *lo
+                } else {
+                    rng.random_range(*lo..=*hi)
+                }
+            }
+            Source::List(v) => v[(k % v.len() as u64) as usize],
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn paper_model_and_bounds() {
+        let m = DelayModel::Paper {
+            offset: 0.04,
+            amplitude: 0.06,
+        };
+        let mut s = m.build(0.1, Path::new(".")).expect("within MAD");
+        assert!((s.next(0, 0.0) - 0.04).abs() < 1e-15);
+        assert!((s.next(1, std::f64::consts::FRAC_PI_2) - 0.1).abs() < 1e-15);
+        assert!(matches!(
+            m.build(0.09, Path::new(".")),
+            Err(DelayError::OutOfBounds { .. })
+        ));
+    }
+
+    #[test]
+    fn uniform_is_seeded_and_bounded() {
+        let m = DelayModel::Uniform {
+            lo: 0.01,
+            hi: 0.05,
+            seed: 9,
+        };
+        let mut a = m.build(0.05, Path::new(".")).expect("ok");
+        let mut b = m.build(0.05, Path::new(".")).expect("ok");
+        for k in 0..1000 {
+            let x = a.next(k, 0.0);
+            assert_eq!(x, b.next(k, 0.0));
+            assert!((0.01..=0.05).contains(&x));
+        }
+    }
+
+    #[test]
+    fn csv_list_cycles_and_is_checked() {
+        let dir = std::env::temp_dir().join(format!("delay-csv-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("tmp");
+        std::fs::write(dir.join("d.csv"), "delay\n0.01\n0.02\n0.03\n").expect("write");
+        let m = DelayModel::Csv {
+            path: "d.csv".into(),
+        };
+        let mut s = m.build(0.05, &dir).expect("ok");
+        let got: Vec<f64> = (0..5).map(|k| s.next(k, 0.0)).collect();
+        assert_eq!(got, vec![0.01, 0.02, 0.03, 0.01, 0.02]);
+        assert!(matches!(
+            m.build(0.025, &dir),
+            Err(DelayError::OutOfBounds { max, .. }) if max == 0.03
+        ));
+        std::fs::write(dir.join("d.csv"), "0.01\nabc\n").expect("write");
+        assert!(matches!(m.build(0.05, &dir), Err(DelayError::Csv { .. })));
+        std::fs::remove_dir_all(&dir).ok();
+    }
+}

@@ -1,0 +1,431 @@
+//! The reference simulator: the whole closed loop in one process, deterministic.
+//!
+//! It is built from the same pieces as the process testbed: a [`MasterNode`], N
+//! [`SlaveNode`]s and a [`Network`]. Per integration step j (t = j·dt):
+//! 1. if t is a sampling instant s_k, every robot's q(s_k) is sampled and the network
+//!    grants one slave and puts the samples in flight;
+//! 2. every packet whose arrival t_k ≤ t lands: the master's hold q̂_si of the granted
+//!    slave and every slave's hold q̂_m are updated (a sample takes effect at the
+//!    first step at or after its arrival);
+//! 3. each robot computes its torque from its state and holds, the row is recorded,
+//!    and each plant is integrated over [t, t + dt] with that torque held.
+//!
+//! Identical inputs give bit-identical outputs: every decision is taken on integer
+//! nanoseconds and every floating-point operation happens in a fixed order.
+
+use crate::config::{ProtocolKind, Scenario, dvec};
+use crate::control::{MasterController, PairGains, SlaveController};
+use crate::force::RobotEnvironment;
+use crate::hold::SampleHold;
+use crate::model::Plant;
+use crate::network::{Grant, Network};
+use crate::protocol::{Protocol, RoundRobin, TryOnceDiscard};
+use crate::trace::{Summary, SummaryBuilder, TraceLayout};
+use nalgebra::DVector;
+
+/// Time (s) of integration step `step`.
+pub fn step_time(step: i64, dt_ns: i64) -> f64 {
+    (step * dt_ns) as f64 * 1e-9
+}
+
+/// First step at or after `t_ns`: where a sample arriving at t_ns takes effect.
+pub fn step_at_or_after(t_ns: i64, dt_ns: i64) -> i64 {
+    t_ns.div_euclid(dt_ns) + i64::from(t_ns.rem_euclid(dt_ns) != 0)
+}
+
+fn pair_gains(s: &Scenario, i: usize) -> PairGains {
+    PairGains {
+        kp: s.kp(i),
+        kd: s.kd(i),
+        gamma: dvec(&s.slaves[i].gamma),
+    }
+}
+
+/// The master robot: plant, controller `eq:taum` and holds q̂_si.
+#[derive(Debug)]
+pub struct MasterNode {
+    /// The simulated arm.
+    pub plant: Plant,
+    controller: MasterController,
+    holds: Vec<SampleHold>,
+    /// τ_m computed at the last [`MasterNode::control`].
+    pub tau: DVector<f64>,
+    /// f_m at the last [`MasterNode::control`].
+    pub force: DVector<f64>,
+    /// End-effector position at the last [`MasterNode::control`].
+    pub position: DVector<f64>,
+}
+
+impl MasterNode {
+    /// The master of a validated scenario.
+    pub fn new(s: &Scenario) -> Self {
+        let m = &s.master;
+        let env = RobotEnvironment {
+            push: m.force.clone(),
+            wall: None,
+        };
+        let plant = Plant::new(m.arm.build(), Box::new(env), dvec(&m.q0), dvec(&m.dq0));
+        let task = plant.arm().task_dim();
+        let pairs = (0..s.n_slaves()).map(|i| pair_gains(s, i)).collect();
+        MasterNode {
+            plant,
+            controller: MasterController::new(pairs, s.master_law),
+            holds: vec![SampleHold::zero(s.dof); s.n_slaves()],
+            tau: DVector::zeros(s.dof),
+            force: DVector::zeros(s.dof),
+            position: DVector::zeros(task),
+        }
+    }
+
+    /// A slave sample q_si(s_k) lands (`eq:update_qsi`); false if it was not newer.
+    pub fn receive(&mut self, slave: usize, k: u64, q: &[f64]) -> bool {
+        self.holds.get_mut(slave).is_some_and(|h| h.update(k, q))
+    }
+
+    /// The holds q̂_si.
+    pub fn holds(&self) -> &[SampleHold] {
+        &self.holds
+    }
+
+    /// Computes τ_m, f_m and the end-effector position at time t.
+    pub fn control(&mut self, t: f64) {
+        let st = &self.plant.state;
+        self.controller.torque(
+            self.plant.arm(),
+            &st.q,
+            &st.dq,
+            self.holds.iter().map(SampleHold::value),
+            &mut self.tau,
+        );
+        self.plant.external_torque(t, &mut self.force);
+        self.plant.end_effector(&mut self.position);
+    }
+
+    /// Integrates over [t, t + dt] with the τ_m of the last [`MasterNode::control`].
+    pub fn integrate(&mut self, t: f64, dt: f64) {
+        self.plant.integrate(t, dt, &self.tau);
+    }
+
+    /// Writes this robot's columns of a trace row.
+    pub fn record(&self, layout: &TraceLayout, row: &mut [f64]) {
+        record_robot(
+            layout,
+            layout.master(),
+            &self.plant,
+            &self.tau,
+            &self.force,
+            &self.position,
+            row,
+        );
+    }
+}
+
+/// Slave i: plant (with the wall, if any), controller `eq:taus`, hold q̂_m.
+#[derive(Debug)]
+pub struct SlaveNode {
+    /// The simulated arm.
+    pub plant: Plant,
+    controller: SlaveController,
+    hold: SampleHold,
+    /// τ_si computed at the last [`SlaveNode::control`].
+    pub tau: DVector<f64>,
+    /// f_si at the last [`SlaveNode::control`].
+    pub force: DVector<f64>,
+    /// End-effector position at the last [`SlaveNode::control`].
+    pub position: DVector<f64>,
+    /// 0-based index i − 1.
+    pub index: usize,
+}
+
+impl SlaveNode {
+    /// Slave `index` (0-based) of a validated scenario.
+    pub fn new(s: &Scenario, index: usize) -> Self {
+        let c = &s.slaves[index];
+        let env = RobotEnvironment {
+            push: Default::default(),
+            wall: s.wall,
+        };
+        let plant = Plant::new(c.arm.build(), Box::new(env), dvec(&c.q0), dvec(&c.dq0));
+        let task = plant.arm().task_dim();
+        SlaveNode {
+            plant,
+            controller: SlaveController::new(pair_gains(s, index)),
+            hold: SampleHold::zero(s.dof),
+            tau: DVector::zeros(s.dof),
+            force: DVector::zeros(s.dof),
+            position: DVector::zeros(task),
+            index,
+        }
+    }
+
+    /// The master's sample q_m(s_k) lands; false if it was not newer.
+    pub fn receive(&mut self, k: u64, q: &[f64]) -> bool {
+        self.hold.update(k, q)
+    }
+
+    /// The hold q̂_m.
+    pub fn hold(&self) -> &SampleHold {
+        &self.hold
+    }
+
+    /// Computes τ_si, f_si and the end-effector position at time t.
+    pub fn control(&mut self, t: f64) {
+        let st = &self.plant.state;
+        self.controller.torque(
+            self.plant.arm(),
+            &st.q,
+            &st.dq,
+            self.hold.value(),
+            &mut self.tau,
+        );
+        self.plant.external_torque(t, &mut self.force);
+        self.plant.end_effector(&mut self.position);
+    }
+
+    /// Integrates over [t, t + dt] with the τ_si of the last [`SlaveNode::control`].
+    pub fn integrate(&mut self, t: f64, dt: f64) {
+        self.plant.integrate(t, dt, &self.tau);
+    }
+
+    /// Writes this robot's columns of a trace row, e_i = q_m − (q_si − γ_i) included
+    /// (`q_master` is q_m at the same step).
+    pub fn record(&self, layout: &TraceLayout, q_master: &[f64], row: &mut [f64]) {
+        let off = layout.slave(self.index);
+        record_robot(
+            layout,
+            off,
+            &self.plant,
+            &self.tau,
+            &self.force,
+            &self.position,
+            row,
+        );
+        write_error(
+            layout,
+            self.index,
+            q_master,
+            self.controller.gains().gamma.as_slice(),
+            row,
+        );
+    }
+}
+
+/// e_i = q_m − (q_si − γ_i) into row, from the row's own q_si. One function so that
+/// the simulator and the trace merger compute it with the same operations.
+pub fn write_error(
+    layout: &TraceLayout,
+    slave: usize,
+    q_master: &[f64],
+    gamma: &[f64],
+    row: &mut [f64],
+) {
+    let off = layout.slave(slave);
+    for j in 0..layout.dof {
+        row[off + layout.error() + j] = q_master[j] - (row[off + j] - gamma[j]);
+    }
+}
+
+fn record_robot(
+    layout: &TraceLayout,
+    off: usize,
+    plant: &Plant,
+    tau: &DVector<f64>,
+    force: &DVector<f64>,
+    position: &DVector<f64>,
+    row: &mut [f64],
+) {
+    let n = layout.dof;
+    row[off..off + n].copy_from_slice(plant.state.q.as_slice());
+    row[off + layout.dq()..][..n].copy_from_slice(plant.state.dq.as_slice());
+    row[off + layout.tau()..][..n].copy_from_slice(tau.as_slice());
+    row[off + layout.force()..][..n].copy_from_slice(force.as_slice());
+    row[off + layout.position()..][..layout.task].copy_from_slice(position.as_slice());
+}
+
+/// The protocol a scenario names, with its parameters.
+pub fn build_protocol(s: &Scenario) -> Box<dyn Protocol> {
+    match s.protocol {
+        ProtocolKind::Rr => Box::new(RoundRobin::new(s.rr_order0())),
+        ProtocolKind::Tod => Box::new(TryOnceDiscard::new(
+            (0..s.n_slaves()).map(|i| s.tod_weight(i)).collect(),
+        )),
+    }
+}
+
+/// The network a validated scenario describes.
+pub fn build_network(s: &Scenario) -> Result<Network, crate::delay::DelayError> {
+    let delay = s.delay.build(s.mad, &s.base_dir)?;
+    // FIFO keeps at most ⌈MAD/h⌉ + 1 packets in flight.
+    let room = (s.mad / s.sampling).ceil() as usize + 2;
+    Ok(Network::new(
+        build_protocol(s),
+        delay,
+        s.n_slaves(),
+        s.dof,
+        s.sampling_ns(),
+        room,
+    ))
+}
+
+/// Receives what a simulation produces, as it produces it.
+pub trait Observer {
+    /// A sampling instant's grant.
+    fn grant(&mut self, _grant: &Grant) {}
+    /// A packet took effect at step `step`.
+    fn delivered(&mut self, _grant: &Grant, _step: i64) {}
+    /// A trace row (every step).
+    fn row(&mut self, _step: i64, _row: &[f64]) {}
+}
+
+/// An observer that ignores everything.
+impl Observer for () {}
+
+/// The closed loop of a scenario.
+#[derive(Debug)]
+pub struct Simulation {
+    /// The master robot.
+    pub master: MasterNode,
+    /// The slave robots.
+    pub slaves: Vec<SlaveNode>,
+    /// The network.
+    pub network: Network,
+    layout: TraceLayout,
+    dt_ns: i64,
+    steps_per_sample: i64,
+    total_steps: i64,
+    slave_q: Vec<DVector<f64>>,
+    row: Vec<f64>,
+    summary: SummaryBuilder,
+    next_step: i64,
+    finished: bool,
+}
+
+/// Why a simulation cannot be set up.
+#[derive(Debug, Clone, PartialEq)]
+pub enum SimError {
+    /// The scenario's delay model failed to build (see [`crate::delay::DelayError`]).
+    Delay(crate::delay::DelayError),
+}
+
+impl std::fmt::Display for SimError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            SimError::Delay(e) => write!(f, "delay model: {e}"),
+        }
+    }
+}
+
+impl std::error::Error for SimError {}
+
+impl Simulation {
+    /// The closed loop of a validated scenario.
+    pub fn new(s: &Scenario) -> Result<Self, SimError> {
+        let master = MasterNode::new(s);
+        let slaves: Vec<_> = (0..s.n_slaves()).map(|i| SlaveNode::new(s, i)).collect();
+        let layout = TraceLayout {
+            dof: s.dof,
+            slaves: s.n_slaves(),
+            task: master.plant.arm().task_dim(),
+        };
+        Ok(Simulation {
+            network: build_network(s).map_err(SimError::Delay)?,
+            slave_q: vec![DVector::zeros(s.dof); s.n_slaves()],
+            row: vec![0.0; layout.width()],
+            summary: SummaryBuilder::new(layout, s.duration, s.dt),
+            master,
+            slaves,
+            layout,
+            dt_ns: s.dt_ns(),
+            steps_per_sample: s.steps_per_sample(),
+            total_steps: s.total_steps(),
+            next_step: 0,
+            finished: false,
+        })
+    }
+
+    /// The trace layout.
+    pub fn layout(&self) -> TraceLayout {
+        self.layout
+    }
+
+    /// Runs to the end (or to divergence) and returns the summary.
+    pub fn run(&mut self, obs: &mut dyn Observer) -> Summary {
+        while self.step(obs) {}
+        self.summary.finish()
+    }
+
+    /// The step about to run.
+    pub fn current_step(&self) -> i64 {
+        self.next_step
+    }
+
+    /// The summary of the steps run so far.
+    pub fn summary(&self) -> Summary {
+        self.summary.finish()
+    }
+
+    /// Runs one integration step (sampling, arrivals, control, record, integrate);
+    /// false once the run is over (its end, or divergence).
+    pub fn step(&mut self, obs: &mut dyn Observer) -> bool {
+        let step = self.next_step;
+        if self.finished {
+            return false;
+        }
+        let t = step_time(step, self.dt_ns);
+        if step % self.steps_per_sample == 0 {
+            for (buf, s) in self.slave_q.iter_mut().zip(&self.slaves) {
+                buf.copy_from(&s.plant.state.q);
+            }
+            let g = self
+                .network
+                .sample(&self.master.plant.state.q, &self.slave_q);
+            obs.grant(&g);
+        }
+        while let Some(p) = self.network.pop_arrived(step * self.dt_ns) {
+            let g = p.grant;
+            if let Some(i) = g.slave {
+                self.master.receive(i, g.k, p.q_slave.as_slice());
+            }
+            for s in &mut self.slaves {
+                s.receive(g.k, p.q_master.as_slice());
+            }
+            obs.delivered(&g, step);
+            self.network.recycle(p);
+        }
+        self.master.control(t);
+        for s in &mut self.slaves {
+            s.control(t);
+        }
+        self.row[0] = t;
+        self.master.record(&self.layout, &mut self.row);
+        let qm = self.master.plant.state.q.as_slice();
+        for s in &self.slaves {
+            s.record(&self.layout, qm, &mut self.row);
+        }
+        obs.row(step, &self.row);
+        if self.summary.push(&self.row) || step >= self.total_steps {
+            self.finished = true;
+            return false;
+        }
+        let dt = self.dt_ns as f64 * 1e-9;
+        self.master.integrate(t, dt);
+        for s in &mut self.slaves {
+            s.integrate(t, dt);
+        }
+        self.next_step += 1;
+        true
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn step_rounding() {
+        assert_eq!(step_at_or_after(0, 1_000_000), 0);
+        assert_eq!(step_at_or_after(1, 1_000_000), 1);
+        assert_eq!(step_at_or_after(1_000_000, 1_000_000), 1);
+        assert_eq!(step_at_or_after(1_000_001, 1_000_000), 2);
+    }
+}

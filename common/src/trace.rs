@@ -1,0 +1,338 @@
+//! The trace of a run: one row per integration step (or every K-th), its column
+//! layout, its CSV writer, and the summary computed from the rows.
+//!
+//! The simulator and the process testbed fill the same flat row, so a merged
+//! multi-process trace and `teleop sim`'s trace can be compared value for value.
+
+use serde::Serialize;
+use std::fmt::Write as _;
+use std::io::Write;
+
+/// Column layout of a trace row for n joints, N slaves and a d-dimensional task space.
+///
+/// | columns | meaning |
+/// |---|---|
+/// | `t` | time (s) |
+/// | `qm_j`, `dqm_j` | master joint position q_m (rad), velocity q̇_m (rad/s) |
+/// | `taum_j`, `fm_j` | master control torque τ_m and external torque f_m (N·m) |
+/// | `pm_1`, `pm_2` | master end-effector x, y (m) |
+/// | `qs<i>_j`, `dqs<i>_j` | slave i's q_si, q̇_si |
+/// | `taus<i>_j`, `fs<i>_j` | slave i's τ_si and f_si |
+/// | `ps<i>_1`, `ps<i>_2` | slave i's end-effector x, y (m) |
+/// | `e<i>_j` | position error e_i = q_m − (q_si − γ_i) (rad) |
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TraceLayout {
+    /// Joints n.
+    pub dof: usize,
+    /// Slaves N.
+    pub slaves: usize,
+    /// Task-space dimension d.
+    pub task: usize,
+}
+
+/// Quantities recorded per robot, in column order.
+const ROBOT_BLOCKS: usize = 4;
+
+impl TraceLayout {
+    /// Columns of one robot: q, dq, tau, f (n each), p (d).
+    fn robot_width(&self) -> usize {
+        ROBOT_BLOCKS * self.dof + self.task
+    }
+
+    /// Columns of one slave: its robot columns and e_i.
+    fn slave_width(&self) -> usize {
+        self.robot_width() + self.dof
+    }
+
+    /// Total columns, `t` included.
+    pub fn width(&self) -> usize {
+        1 + self.robot_width() + self.slaves * self.slave_width()
+    }
+
+    /// Offset of the master's block (q_m first).
+    pub fn master(&self) -> usize {
+        1
+    }
+
+    /// Offset of slave i's block (0-based i; q_si first).
+    pub fn slave(&self, i: usize) -> usize {
+        1 + self.robot_width() + i * self.slave_width()
+    }
+
+    /// Offset of q̇ within a robot block.
+    pub fn dq(&self) -> usize {
+        self.dof
+    }
+
+    /// Offset of τ within a robot block.
+    pub fn tau(&self) -> usize {
+        2 * self.dof
+    }
+
+    /// Offset of f within a robot block.
+    pub fn force(&self) -> usize {
+        3 * self.dof
+    }
+
+    /// Offset of the end-effector position within a robot block.
+    pub fn position(&self) -> usize {
+        4 * self.dof
+    }
+
+    /// Offset of e_i within a slave block.
+    pub fn error(&self) -> usize {
+        self.robot_width()
+    }
+
+    /// The CSV header.
+    pub fn header(&self) -> Vec<String> {
+        let mut h = vec!["t".to_string()];
+        let robot = |h: &mut Vec<String>, tag: &str, idx: &str| {
+            for q in ["q", "dq", "tau", "f"] {
+                for j in 1..=self.dof {
+                    h.push(format!("{q}{tag}{idx}_{j}"));
+                }
+            }
+            for j in 1..=self.task {
+                h.push(format!("p{tag}{idx}_{j}"));
+            }
+        };
+        robot(&mut h, "m", "");
+        for i in 1..=self.slaves {
+            robot(&mut h, "s", &i.to_string());
+            for j in 1..=self.dof {
+                h.push(format!("e{i}_{j}"));
+            }
+        }
+        h
+    }
+}
+
+/// Writes trace rows as CSV with Rust's shortest round-trip float format, so that
+/// equal files mean bit-equal values.
+pub struct TraceWriter<W: Write> {
+    out: W,
+    line: String,
+}
+
+impl<W: Write> TraceWriter<W> {
+    /// Writes the header of `layout` to `out`.
+    pub fn new(mut out: W, layout: &TraceLayout) -> std::io::Result<Self> {
+        writeln!(out, "{}", layout.header().join(","))?;
+        Ok(TraceWriter {
+            out,
+            line: String::with_capacity(32 * layout.width()),
+        })
+    }
+
+    /// Writes one row.
+    pub fn row(&mut self, row: &[f64]) -> std::io::Result<()> {
+        self.line.clear();
+        for (i, v) in row.iter().enumerate() {
+            if i > 0 {
+                self.line.push(',');
+            }
+            // Writing to a String cannot fail.
+            let _ = write!(self.line, "{v}");
+        }
+        self.line.push('\n');
+        self.out.write_all(self.line.as_bytes())
+    }
+
+    /// Flushes and returns the sink.
+    pub fn finish(mut self) -> std::io::Result<W> {
+        self.out.flush()?;
+        Ok(self.out)
+    }
+}
+
+/// The error threshold below which max_i |e_i|∞ counts as settled (rad).
+pub const SETTLING_THRESHOLD: f64 = 0.01;
+
+/// A run is declared diverged when a state is not finite, some |e_i|∞ exceeds this
+/// many radians (many turns: no stable P+d loop gets there), or …
+pub const DIVERGED_ERROR: f64 = 100.0;
+/// … some joint velocity exceeds this many rad/s.
+pub const DIVERGED_VELOCITY: f64 = 1000.0;
+
+/// What `summary.json` reports of a run.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Summary {
+    /// Per slave, max over the last second of |e_i|∞ (rad).
+    pub max_error_last_second: Vec<f64>,
+    /// Time from which max_i |e_i|∞ stays below [`SETTLING_THRESHOLD`] to the end,
+    /// `None` if it is above at the end.
+    pub settling_time: Option<f64>,
+    /// The settling threshold (rad).
+    pub settling_threshold: f64,
+    /// ∫ Σ_i |e_i|² dt over the run (rad²·s), the cost to compare protocols by.
+    pub cost: f64,
+    /// q̇_m at the end (rad/s).
+    pub final_velocity_master: Vec<f64>,
+    /// q̇_si at the end, per slave (rad/s).
+    pub final_velocity_slaves: Vec<Vec<f64>>,
+    /// |f_m + (1/N) Σ_i f_si| at the end (N·m): force tracking, Theorem 1 claim 4.
+    pub force_residual: f64,
+    /// Whether the run diverged (see [`Summary::divergence_criterion`]).
+    pub diverged: bool,
+    /// Time of divergence (s).
+    pub diverged_at: Option<f64>,
+    /// The criterion, stated.
+    pub divergence_criterion: String,
+    /// Time of the last row (s).
+    pub end_time: f64,
+}
+
+/// Streams rows into a [`Summary`] without keeping them.
+#[derive(Debug, Clone)]
+pub struct SummaryBuilder {
+    layout: TraceLayout,
+    duration: f64,
+    dt: f64,
+    max_last: Vec<f64>,
+    last_above: Option<f64>,
+    first_t: Option<f64>,
+    cost: f64,
+    last_row: Vec<f64>,
+    diverged_at: Option<f64>,
+}
+
+impl SummaryBuilder {
+    /// A builder for a run of `duration` s at step `dt`, rows every `dt·every` s.
+    pub fn new(layout: TraceLayout, duration: f64, dt: f64) -> Self {
+        SummaryBuilder {
+            layout,
+            duration,
+            dt,
+            max_last: vec![0.0; layout.slaves],
+            last_above: None,
+            first_t: None,
+            cost: 0.0,
+            last_row: vec![0.0; layout.width()],
+            diverged_at: None,
+        }
+    }
+
+    /// Feeds one row at every integration step; returns whether it shows divergence
+    /// (then the run should stop: nothing after it is meaningful).
+    pub fn push(&mut self, row: &[f64]) -> bool {
+        let l = self.layout;
+        let t = row[0];
+        self.first_t.get_or_insert(t);
+        let mut worst: f64 = 0.0;
+        let mut sq = 0.0;
+        let mut bad = row.iter().any(|v| !v.is_finite());
+        for i in 0..l.slaves {
+            let e = &row[l.slave(i) + l.error()..][..l.dof];
+            let e_inf = e.iter().fold(0.0_f64, |m, x| m.max(x.abs()));
+            sq += e.iter().map(|x| x * x).sum::<f64>();
+            worst = worst.max(e_inf);
+            if t >= self.duration - 1.0 - 1e-9 {
+                self.max_last[i] = self.max_last[i].max(e_inf);
+            }
+            let dq = &row[l.slave(i) + l.dq()..][..l.dof];
+            bad |= dq.iter().any(|v| v.abs() > DIVERGED_VELOCITY);
+        }
+        let dqm = &row[l.master() + l.dq()..][..l.dof];
+        bad |= dqm.iter().any(|v| v.abs() > DIVERGED_VELOCITY) || worst > DIVERGED_ERROR;
+        // NaN counts as above: a non-finite error is not settled.
+        if worst.is_nan() || worst >= SETTLING_THRESHOLD {
+            self.last_above = Some(t);
+        }
+        // Left Riemann sum: the row's value holds over the step that follows it.
+        if t < self.duration - 0.5 * self.dt {
+            self.cost += sq * self.dt;
+        }
+        self.last_row.copy_from_slice(row);
+        if bad && self.diverged_at.is_none() {
+            self.diverged_at = Some(t);
+        }
+        bad
+    }
+
+    /// The summary of the rows fed so far.
+    pub fn finish(&self) -> Summary {
+        let l = self.layout;
+        let row = &self.last_row;
+        let end_time = row[0];
+        let settling_time = match (self.last_above, self.first_t) {
+            (None, first) => first,
+            (Some(t), _) if t >= end_time => None,
+            (Some(t), _) => Some(t + self.dt),
+        };
+        let slice = |off: usize, len: usize| row[off..off + len].to_vec();
+        let mut residual = vec![0.0; l.dof];
+        for (j, r) in residual.iter_mut().enumerate() {
+            let fs: f64 = (0..l.slaves)
+                .map(|i| row[l.slave(i) + l.force() + j])
+                .sum::<f64>()
+                / l.slaves as f64;
+            *r = row[l.master() + l.force() + j] + fs;
+        }
+        Summary {
+            max_error_last_second: self.max_last.clone(),
+            settling_time: if self.diverged_at.is_some() {
+                None
+            } else {
+                settling_time
+            },
+            settling_threshold: SETTLING_THRESHOLD,
+            cost: self.cost,
+            final_velocity_master: slice(l.master() + l.dq(), l.dof),
+            final_velocity_slaves: (0..l.slaves)
+                .map(|i| slice(l.slave(i) + l.dq(), l.dof))
+                .collect(),
+            force_residual: residual.iter().map(|x| x * x).sum::<f64>().sqrt(),
+            diverged: self.diverged_at.is_some(),
+            diverged_at: self.diverged_at,
+            divergence_criterion: format!(
+                "a non-finite state, max_i |e_i|∞ > {DIVERGED_ERROR} rad, or a joint speed > {DIVERGED_VELOCITY} rad/s"
+            ),
+            end_time,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn header_matches_width_and_names() {
+        let l = TraceLayout {
+            dof: 2,
+            slaves: 3,
+            task: 2,
+        };
+        let h = l.header();
+        assert_eq!(h.len(), l.width());
+        assert_eq!(h[l.master()], "qm_1");
+        assert_eq!(h[l.master() + l.dq() + 1], "dqm_2");
+        assert_eq!(h[l.slave(2)], "qs3_1");
+        assert_eq!(h[l.slave(1) + l.error() + 1], "e2_2");
+        assert_eq!(h[l.slave(0) + l.position()], "ps1_1");
+        assert_eq!(h.last().map(String::as_str), Some("e3_2"));
+    }
+
+    #[test]
+    fn summary_settling_and_cost() {
+        let l = TraceLayout {
+            dof: 1,
+            slaves: 2,
+            task: 1,
+        };
+        let mut b = SummaryBuilder::new(l, 3.0, 1.0);
+        for (t, e) in [(0.0, 1.0), (1.0, 0.5), (2.0, 0.001), (3.0, 0.002)] {
+            let mut row = vec![0.0; l.width()];
+            row[0] = t;
+            row[l.slave(0) + l.error()] = e;
+            row[l.slave(1) + l.error()] = -e;
+            assert!(!b.push(&row));
+        }
+        let s = b.finish();
+        assert_eq!(s.settling_time, Some(2.0));
+        assert!((s.cost - (2.0 + 0.5 + 2e-6)).abs() < 1e-12, "{}", s.cost);
+        assert_eq!(s.max_error_last_second, vec![0.002, 0.002]);
+        assert!(!s.diverged);
+    }
+}

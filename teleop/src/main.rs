@@ -1,0 +1,49 @@
+//! `teleop`: the testbed's offline front-end — the reference simulator, the
+//! scenario catalogue, and the certification of Theorems 1 and 2.
+//!
+//! Exit codes: 0 success, 1 failure, 2 bad input (see [`error`]).
+
+mod certify_cmd;
+mod error;
+mod sim_cmd;
+
+use clap::{Parser, Subcommand};
+use error::CliError;
+use std::process::ExitCode;
+
+/// Networked teleoperation of one master and N slaves under RR/TOD scheduling.
+#[derive(Debug, Parser)]
+#[command(name = "teleop", version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Run the deterministic reference simulation of a scenario.
+    Sim(sim_cmd::SimArgs),
+    /// List the built-in scenarios, or print one as TOML.
+    Scenarios(sim_cmd::ScenariosArgs),
+    /// Certify a sampling interval and delay bound with the paper's LMIs.
+    Certify(certify_cmd::CertifyArgs),
+}
+
+fn run(cli: Cli) -> Result<(), CliError> {
+    match cli.command {
+        Command::Sim(a) => sim_cmd::run_sim(a),
+        Command::Scenarios(a) => sim_cmd::run_scenarios(a),
+        Command::Certify(a) => certify_cmd::run(a),
+    }
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match run(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("teleop: {e}");
+            ExitCode::from(e.exit_code())
+        }
+    }
+}

@@ -1,0 +1,173 @@
+//! `teleop sim` and `teleop scenarios`.
+
+use crate::error::CliError;
+use std::fs;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+use teleop_common::cli::ScenarioArgs;
+use teleop_common::config::{BUILTIN_NAMES, Scenario};
+use teleop_common::network::Grant;
+use teleop_common::record::{GrantLog, GrantStats, RunSummary};
+use teleop_common::sim::{Observer, Simulation};
+use teleop_common::trace::{TraceLayout, TraceWriter};
+
+/// Arguments of `teleop sim`.
+#[derive(Debug, clap::Args)]
+pub struct SimArgs {
+    #[command(flatten)]
+    scenario: ScenarioArgs,
+    /// Output directory (created); default `runs/sim-<scenario>-<protocol>`.
+    #[arg(long, value_name = "DIR")]
+    out: Option<PathBuf>,
+    /// Write every K-th step to trace.csv (the summary uses every step).
+    #[arg(long, default_value_t = 1, value_name = "K", value_parser = clap::value_parser!(u64).range(1..))]
+    trace_every: u64,
+    /// Print nothing but errors.
+    #[arg(long)]
+    quiet: bool,
+}
+
+/// Arguments of `teleop scenarios`.
+#[derive(Debug, clap::Args)]
+pub struct ScenariosArgs {
+    #[command(subcommand)]
+    action: Option<ScenariosAction>,
+}
+
+#[derive(Debug, clap::Subcommand)]
+enum ScenariosAction {
+    /// Print a scenario (built-in name or file) as TOML that --scenario FILE reads back.
+    Show {
+        /// Scenario name or file.
+        name: String,
+    },
+}
+
+struct Recorder<W: std::io::Write> {
+    trace: TraceWriter<W>,
+    every: i64,
+    grants: GrantLog,
+    dt_ns: i64,
+    io_error: Option<std::io::Error>,
+}
+
+impl<W: std::io::Write> Observer for Recorder<W> {
+    fn grant(&mut self, g: &Grant) {
+        self.grants.granted(*g);
+    }
+    fn delivered(&mut self, g: &Grant, step: i64) {
+        self.grants.applied(g.k, step * self.dt_ns);
+    }
+    fn row(&mut self, step: i64, row: &[f64]) {
+        if step % self.every == 0 && self.io_error.is_none() {
+            if let Err(e) = self.trace.row(row) {
+                self.io_error = Some(e);
+            }
+        }
+    }
+}
+
+fn io_failed(path: &Path, e: std::io::Error) -> CliError {
+    CliError::Failed(format!("cannot write {}: {e}", path.display()))
+}
+
+/// Runs `teleop sim`.
+pub fn run_sim(a: SimArgs) -> Result<(), CliError> {
+    let s = a
+        .scenario
+        .load()
+        .map_err(|e| CliError::BadInput(e.to_string()))?;
+    let out = a
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from(format!("runs/sim-{}-{}", s.name, s.protocol)));
+    let mut sim = Simulation::new(&s).map_err(|e| CliError::BadInput(e.to_string()))?;
+    fs::create_dir_all(&out).map_err(|e| io_failed(&out, e))?;
+    let layout: TraceLayout = sim.layout();
+    let trace_path = out.join("trace.csv");
+    let file = fs::File::create(&trace_path).map_err(|e| io_failed(&trace_path, e))?;
+    let trace = TraceWriter::new(std::io::BufWriter::with_capacity(1 << 20, file), &layout)
+        .map_err(|e| io_failed(&trace_path, e))?;
+    let mut rec = Recorder {
+        trace,
+        every: a.trace_every as i64,
+        grants: GrantLog::with_capacity((s.duration / s.sampling) as usize + 2),
+        dt_ns: s.dt_ns(),
+        io_error: None,
+    };
+    let started = Instant::now();
+    let summary = sim.run(&mut rec);
+    let wall = started.elapsed().as_secs_f64();
+    if let Some(e) = rec.io_error.take() {
+        return Err(io_failed(&trace_path, e));
+    }
+    rec.trace.finish().map_err(|e| io_failed(&trace_path, e))?;
+    let grants_path = out.join("grants.csv");
+    rec.grants
+        .write_csv(&grants_path)
+        .map_err(|e| io_failed(&grants_path, e))?;
+    let run = RunSummary::new(&s, summary, GrantStats::of(&rec.grants, s.n_slaves()));
+    let summary_path = out.join("summary.json");
+    run.write(&summary_path)
+        .map_err(|e| io_failed(&summary_path, e))?;
+    if !a.quiet {
+        print_summary(&s, &run, wall);
+        println!("wrote {}", out.display());
+    }
+    Ok(())
+}
+
+fn print_summary(s: &Scenario, r: &RunSummary, wall: f64) {
+    let m = &r.summary;
+    println!(
+        "{} / {}: N = {}, h = {} s, MAD = {} s, {} s simulated in {:.3} s ({:.0}× real time)",
+        s.name,
+        s.protocol,
+        s.n_slaves(),
+        s.sampling,
+        s.mad,
+        m.end_time,
+        wall,
+        m.end_time / wall.max(1e-9)
+    );
+    let settle = m
+        .settling_time
+        .map_or("not settled".to_string(), |t| format!("{t:.3} s"));
+    println!(
+        "  settling (max |e_i| < {} rad): {settle}; cost ∫Σ|e_i|² dt = {:.6}; force residual = {:.4} N·m; diverged: {}",
+        m.settling_threshold, m.cost, m.force_residual, m.diverged
+    );
+    for (i, e) in m.max_error_last_second.iter().enumerate() {
+        println!(
+            "  slave {}: max |e| over the last second = {e:.3e} rad, grants = {}",
+            i + 1,
+            r.grants.per_slave[i]
+        );
+    }
+}
+
+/// Runs `teleop scenarios`.
+pub fn run_scenarios(a: ScenariosArgs) -> Result<(), CliError> {
+    match a.action {
+        None => {
+            for name in BUILTIN_NAMES {
+                if let Some(s) = Scenario::builtin(name) {
+                    println!(
+                        "{name:<14} N = {}, h = {} s, MAD = {} s, {}: {}",
+                        s.n_slaves(),
+                        s.sampling,
+                        s.mad,
+                        s.protocol,
+                        s.description
+                    );
+                }
+            }
+            Ok(())
+        }
+        Some(ScenariosAction::Show { name }) => {
+            let s = Scenario::load(&name).map_err(|e| CliError::BadInput(e.to_string()))?;
+            print!("{}", s.to_toml());
+            Ok(())
+        }
+    }
+}
