@@ -92,7 +92,10 @@ pub struct DelaySource {
 #[derive(Debug, Clone)]
 enum Source {
     Constant(f64),
-    Paper { offset: f64, amplitude: f64 },
+    Paper {
+        offset: f64,
+        amplitude: f64,
+    },
     Uniform {
         lo: f64,
         hi: f64,

@@ -12,9 +12,15 @@ pub mod control;
 pub mod delay;
 pub mod force;
 pub mod hold;
+#[cfg(feature = "ipc")]
+pub mod ipc;
 pub mod model;
 pub mod network;
+#[cfg(feature = "process")]
+pub mod process;
 pub mod protocol;
 pub mod record;
 pub mod sim;
+#[cfg(feature = "ipc")]
+pub mod timing;
 pub mod trace;

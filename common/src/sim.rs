@@ -41,19 +41,61 @@ fn pair_gains(s: &Scenario, i: usize) -> PairGains {
     }
 }
 
-/// The master robot: plant, controller `eq:taum` and holds q̂_si.
+/// One simulated robot with what its last control tick computed: the arm half
+/// shared by the master and the slaves.
 #[derive(Debug)]
-pub struct MasterNode {
+pub struct Robot {
     /// The simulated arm.
     pub plant: Plant,
+    /// Control torque τ of the last tick, held over the step.
+    pub tau: DVector<f64>,
+    /// External torque f at the last tick (for the trace; the integrator evaluates
+    /// f at every stage).
+    pub force: DVector<f64>,
+    /// End-effector position at the last tick.
+    pub position: DVector<f64>,
+}
+
+impl Robot {
+    fn new(plant: Plant) -> Self {
+        let (n, task) = (plant.arm().dof(), plant.arm().task_dim());
+        Robot {
+            plant,
+            tau: DVector::zeros(n),
+            force: DVector::zeros(n),
+            position: DVector::zeros(task),
+        }
+    }
+
+    /// Measures f and the end-effector position at time t.
+    pub fn sense(&mut self, t: f64) {
+        self.plant.external_torque(t, &mut self.force);
+        self.plant.end_effector(&mut self.position);
+    }
+
+    /// Integrates over [t, t + dt] with the τ of the last tick.
+    pub fn integrate(&mut self, t: f64, dt: f64) {
+        self.plant.integrate(t, dt, &self.tau);
+    }
+
+    /// Writes this robot's q, q̇, τ, f and position into the block at `off`.
+    pub fn record(&self, layout: &TraceLayout, off: usize, row: &mut [f64]) {
+        let n = layout.dof;
+        row[off..off + n].copy_from_slice(self.plant.state.q.as_slice());
+        row[off + layout.dq()..][..n].copy_from_slice(self.plant.state.dq.as_slice());
+        row[off + layout.tau()..][..n].copy_from_slice(self.tau.as_slice());
+        row[off + layout.force()..][..n].copy_from_slice(self.force.as_slice());
+        row[off + layout.position()..][..layout.task].copy_from_slice(self.position.as_slice());
+    }
+}
+
+/// The master robot: arm, controller `eq:taum` and holds q̂_si.
+#[derive(Debug)]
+pub struct MasterNode {
+    /// The arm and its last tick.
+    pub robot: Robot,
     controller: MasterController,
     holds: Vec<SampleHold>,
-    /// τ_m computed at the last [`MasterNode::control`].
-    pub tau: DVector<f64>,
-    /// f_m at the last [`MasterNode::control`].
-    pub force: DVector<f64>,
-    /// End-effector position at the last [`MasterNode::control`].
-    pub position: DVector<f64>,
 }
 
 impl MasterNode {
@@ -65,15 +107,11 @@ impl MasterNode {
             wall: None,
         };
         let plant = Plant::new(m.arm.build(), Box::new(env), dvec(&m.q0), dvec(&m.dq0));
-        let task = plant.arm().task_dim();
         let pairs = (0..s.n_slaves()).map(|i| pair_gains(s, i)).collect();
         MasterNode {
-            plant,
+            robot: Robot::new(plant),
             controller: MasterController::new(pairs, s.master_law),
             holds: vec![SampleHold::zero(s.dof); s.n_slaves()],
-            tau: DVector::zeros(s.dof),
-            force: DVector::zeros(s.dof),
-            position: DVector::zeros(task),
         }
     }
 
@@ -87,52 +125,33 @@ impl MasterNode {
         &self.holds
     }
 
-    /// Computes τ_m, f_m and the end-effector position at time t.
+    /// The control tick at time t: τ_m from the state and the holds, f_m, position.
     pub fn control(&mut self, t: f64) {
-        let st = &self.plant.state;
+        let r = &mut self.robot;
+        let st = &r.plant.state;
         self.controller.torque(
-            self.plant.arm(),
+            r.plant.arm(),
             &st.q,
             &st.dq,
             self.holds.iter().map(SampleHold::value),
-            &mut self.tau,
+            &mut r.tau,
         );
-        self.plant.external_torque(t, &mut self.force);
-        self.plant.end_effector(&mut self.position);
+        r.sense(t);
     }
 
-    /// Integrates over [t, t + dt] with the τ_m of the last [`MasterNode::control`].
-    pub fn integrate(&mut self, t: f64, dt: f64) {
-        self.plant.integrate(t, dt, &self.tau);
-    }
-
-    /// Writes this robot's columns of a trace row.
+    /// Writes the master's columns of a trace row.
     pub fn record(&self, layout: &TraceLayout, row: &mut [f64]) {
-        record_robot(
-            layout,
-            layout.master(),
-            &self.plant,
-            &self.tau,
-            &self.force,
-            &self.position,
-            row,
-        );
+        self.robot.record(layout, layout.master(), row);
     }
 }
 
-/// Slave i: plant (with the wall, if any), controller `eq:taus`, hold q̂_m.
+/// Slave i: arm (with the wall, if any), controller `eq:taus`, hold q̂_m.
 #[derive(Debug)]
 pub struct SlaveNode {
-    /// The simulated arm.
-    pub plant: Plant,
+    /// The arm and its last tick.
+    pub robot: Robot,
     controller: SlaveController,
     hold: SampleHold,
-    /// τ_si computed at the last [`SlaveNode::control`].
-    pub tau: DVector<f64>,
-    /// f_si at the last [`SlaveNode::control`].
-    pub force: DVector<f64>,
-    /// End-effector position at the last [`SlaveNode::control`].
-    pub position: DVector<f64>,
     /// 0-based index i − 1.
     pub index: usize,
 }
@@ -146,14 +165,10 @@ impl SlaveNode {
             wall: s.wall,
         };
         let plant = Plant::new(c.arm.build(), Box::new(env), dvec(&c.q0), dvec(&c.dq0));
-        let task = plant.arm().task_dim();
         SlaveNode {
-            plant,
+            robot: Robot::new(plant),
             controller: SlaveController::new(pair_gains(s, index)),
             hold: SampleHold::zero(s.dof),
-            tau: DVector::zeros(s.dof),
-            force: DVector::zeros(s.dof),
-            position: DVector::zeros(task),
             index,
         }
     }
@@ -168,38 +183,19 @@ impl SlaveNode {
         &self.hold
     }
 
-    /// Computes τ_si, f_si and the end-effector position at time t.
+    /// The control tick at time t: τ_si from the state and q̂_m, f_si, position.
     pub fn control(&mut self, t: f64) {
-        let st = &self.plant.state;
-        self.controller.torque(
-            self.plant.arm(),
-            &st.q,
-            &st.dq,
-            self.hold.value(),
-            &mut self.tau,
-        );
-        self.plant.external_torque(t, &mut self.force);
-        self.plant.end_effector(&mut self.position);
+        let r = &mut self.robot;
+        let st = &r.plant.state;
+        self.controller
+            .torque(r.plant.arm(), &st.q, &st.dq, self.hold.value(), &mut r.tau);
+        r.sense(t);
     }
 
-    /// Integrates over [t, t + dt] with the τ_si of the last [`SlaveNode::control`].
-    pub fn integrate(&mut self, t: f64, dt: f64) {
-        self.plant.integrate(t, dt, &self.tau);
-    }
-
-    /// Writes this robot's columns of a trace row, e_i = q_m − (q_si − γ_i) included
+    /// Writes slave i's columns of a trace row, e_i = q_m − (q_si − γ_i) included
     /// (`q_master` is q_m at the same step).
     pub fn record(&self, layout: &TraceLayout, q_master: &[f64], row: &mut [f64]) {
-        let off = layout.slave(self.index);
-        record_robot(
-            layout,
-            off,
-            &self.plant,
-            &self.tau,
-            &self.force,
-            &self.position,
-            row,
-        );
+        self.robot.record(layout, layout.slave(self.index), row);
         write_error(
             layout,
             self.index,
@@ -223,23 +219,6 @@ pub fn write_error(
     for j in 0..layout.dof {
         row[off + layout.error() + j] = q_master[j] - (row[off + j] - gamma[j]);
     }
-}
-
-fn record_robot(
-    layout: &TraceLayout,
-    off: usize,
-    plant: &Plant,
-    tau: &DVector<f64>,
-    force: &DVector<f64>,
-    position: &DVector<f64>,
-    row: &mut [f64],
-) {
-    let n = layout.dof;
-    row[off..off + n].copy_from_slice(plant.state.q.as_slice());
-    row[off + layout.dq()..][..n].copy_from_slice(plant.state.dq.as_slice());
-    row[off + layout.tau()..][..n].copy_from_slice(tau.as_slice());
-    row[off + layout.force()..][..n].copy_from_slice(force.as_slice());
-    row[off + layout.position()..][..layout.task].copy_from_slice(position.as_slice());
 }
 
 /// The protocol a scenario names, with its parameters.
@@ -325,7 +304,7 @@ impl Simulation {
         let layout = TraceLayout {
             dof: s.dof,
             slaves: s.n_slaves(),
-            task: master.plant.arm().task_dim(),
+            task: master.robot.plant.arm().task_dim(),
         };
         Ok(Simulation {
             network: build_network(s).map_err(SimError::Delay)?,
@@ -374,11 +353,11 @@ impl Simulation {
         let t = step_time(step, self.dt_ns);
         if step % self.steps_per_sample == 0 {
             for (buf, s) in self.slave_q.iter_mut().zip(&self.slaves) {
-                buf.copy_from(&s.plant.state.q);
+                buf.copy_from(&s.robot.plant.state.q);
             }
             let g = self
                 .network
-                .sample(&self.master.plant.state.q, &self.slave_q);
+                .sample(&self.master.robot.plant.state.q, &self.slave_q);
             obs.grant(&g);
         }
         while let Some(p) = self.network.pop_arrived(step * self.dt_ns) {
@@ -398,7 +377,7 @@ impl Simulation {
         }
         self.row[0] = t;
         self.master.record(&self.layout, &mut self.row);
-        let qm = self.master.plant.state.q.as_slice();
+        let qm = self.master.robot.plant.state.q.as_slice();
         for s in &self.slaves {
             s.record(&self.layout, qm, &mut self.row);
         }
@@ -408,9 +387,9 @@ impl Simulation {
             return false;
         }
         let dt = self.dt_ns as f64 * 1e-9;
-        self.master.integrate(t, dt);
+        self.master.robot.integrate(t, dt);
         for s in &mut self.slaves {
-            s.integrate(t, dt);
+            s.robot.integrate(t, dt);
         }
         self.next_step += 1;
         true

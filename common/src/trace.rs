@@ -84,22 +84,37 @@ impl TraceLayout {
         self.robot_width()
     }
 
+    /// Column names of one robot's block: `tag` is `m` or `s<i>`.
+    pub fn robot_columns(&self, tag: &str) -> Vec<String> {
+        let mut h = Vec::with_capacity(self.robot_width());
+        for q in ["q", "dq", "tau", "f"] {
+            for j in 1..=self.dof {
+                h.push(format!("{q}{tag}_{j}"));
+            }
+        }
+        for j in 1..=self.task {
+            h.push(format!("p{tag}_{j}"));
+        }
+        h
+    }
+
+    /// Header of a robot process's own trace: `t` and its block.
+    pub fn robot_header(&self, tag: &str) -> Vec<String> {
+        let mut h = vec!["t".to_string()];
+        h.extend(self.robot_columns(tag));
+        h
+    }
+
+    /// Width of a robot process's own trace row.
+    pub fn robot_row_width(&self) -> usize {
+        1 + self.robot_width()
+    }
+
     /// The CSV header.
     pub fn header(&self) -> Vec<String> {
-        let mut h = vec!["t".to_string()];
-        let robot = |h: &mut Vec<String>, tag: &str, idx: &str| {
-            for q in ["q", "dq", "tau", "f"] {
-                for j in 1..=self.dof {
-                    h.push(format!("{q}{tag}{idx}_{j}"));
-                }
-            }
-            for j in 1..=self.task {
-                h.push(format!("p{tag}{idx}_{j}"));
-            }
-        };
-        robot(&mut h, "m", "");
+        let mut h = self.robot_header("m");
         for i in 1..=self.slaves {
-            robot(&mut h, "s", &i.to_string());
+            h.extend(self.robot_columns(&format!("s{i}")));
             for j in 1..=self.dof {
                 h.push(format!("e{i}_{j}"));
             }
@@ -117,11 +132,16 @@ pub struct TraceWriter<W: Write> {
 
 impl<W: Write> TraceWriter<W> {
     /// Writes the header of `layout` to `out`.
-    pub fn new(mut out: W, layout: &TraceLayout) -> std::io::Result<Self> {
-        writeln!(out, "{}", layout.header().join(","))?;
+    pub fn new(out: W, layout: &TraceLayout) -> std::io::Result<Self> {
+        Self::with_header(out, &layout.header())
+    }
+
+    /// Writes `header` to `out`.
+    pub fn with_header(mut out: W, header: &[String]) -> std::io::Result<Self> {
+        writeln!(out, "{}", header.join(","))?;
         Ok(TraceWriter {
             out,
-            line: String::with_capacity(32 * layout.width()),
+            line: String::with_capacity(32 * header.len()),
         })
     }
 
@@ -143,6 +163,101 @@ impl<W: Write> TraceWriter<W> {
     pub fn finish(mut self) -> std::io::Result<W> {
         self.out.flush()?;
         Ok(self.out)
+    }
+}
+
+/// Rows handed from a real-time loop to a writer thread in fixed blocks, so the loop
+/// never formats, writes or (in steady state) allocates: blocks come back to it
+/// through a return channel once written.
+pub struct RowSink {
+    width: usize,
+    rows_per_block: usize,
+    block: Vec<f64>,
+    full: std::sync::mpsc::Sender<Vec<f64>>,
+    empty: std::sync::mpsc::Receiver<Vec<f64>>,
+    writer: Option<std::thread::JoinHandle<std::io::Result<()>>>,
+}
+
+impl RowSink {
+    /// Starts a writer thread writing `header` and then the rows to `path`.
+    pub fn create(path: &std::path::Path, header: &[String]) -> std::io::Result<Self> {
+        let width = header.len();
+        let rows_per_block = 1024;
+        let file = std::fs::File::create(path)?;
+        let mut w =
+            TraceWriter::with_header(std::io::BufWriter::with_capacity(1 << 20, file), header)?;
+        let (full_tx, full_rx) = std::sync::mpsc::channel::<Vec<f64>>();
+        let (empty_tx, empty_rx) = std::sync::mpsc::channel::<Vec<f64>>();
+        for _ in 0..4 {
+            let _ = empty_tx.send(Vec::with_capacity(width * rows_per_block));
+        }
+        let writer = std::thread::Builder::new()
+            .name("trace-writer".into())
+            .spawn(move || -> std::io::Result<()> {
+                for mut block in full_rx {
+                    for row in block.chunks(width) {
+                        w.row(row)?;
+                    }
+                    block.clear();
+                    // The loop may have finished; a dropped receiver is fine.
+                    let _ = empty_tx.send(block);
+                }
+                w.finish().map(|_| ())
+            })?;
+        Ok(RowSink {
+            width,
+            rows_per_block,
+            block: Vec::with_capacity(width * rows_per_block),
+            full: full_tx,
+            empty: empty_rx,
+            writer: Some(writer),
+        })
+    }
+
+    /// Queues one row (its length must be the header's).
+    pub fn push(&mut self, row: &[f64]) {
+        debug_assert_eq!(row.len(), self.width);
+        self.block.extend_from_slice(row);
+        if self.block.len() >= self.width * self.rows_per_block {
+            self.hand_over();
+        }
+    }
+
+    fn hand_over(&mut self) {
+        let next = self
+            .empty
+            .try_recv()
+            .unwrap_or_else(|_| Vec::with_capacity(self.width * self.rows_per_block));
+        let full = std::mem::replace(&mut self.block, next);
+        // If the writer died its error is reported by `finish`.
+        let _ = self.full.send(full);
+    }
+
+    /// Writes what is queued, stops the writer and reports its I/O result.
+    pub fn finish(mut self) -> std::io::Result<()> {
+        self.close()
+    }
+
+    fn close(&mut self) -> std::io::Result<()> {
+        if !self.block.is_empty() {
+            self.hand_over();
+        }
+        // Closing the channel ends the writer's loop.
+        let (dead_tx, _) = std::sync::mpsc::channel();
+        drop(std::mem::replace(&mut self.full, dead_tx));
+        match self.writer.take() {
+            Some(h) => h
+                .join()
+                .unwrap_or_else(|_| Err(std::io::Error::other("trace writer panicked"))),
+            None => Ok(()),
+        }
+    }
+}
+
+impl Drop for RowSink {
+    /// A sink dropped without `finish` (an early return) still writes its rows.
+    fn drop(&mut self) {
+        let _ = self.close();
     }
 }
 

@@ -1,1 +1,497 @@
-fn main() {}
+//! `scheduler`: the network process. At every sampling instant s_k it grants one
+//! slave (RR or TOD), and at t_k = s_k + T_k delivers that slave's sample to the
+//! master and the master's sample to every slave — the same [`Network`] the
+//! reference simulator drives.
+//!
+//! `scheduler cleanup --prefix P` removes what dead processes left in shared memory.
+//!
+//! Exit codes: 0 success (also after SIGINT/SIGTERM, with everything flushed),
+//! 1 failure (I/O, iceoryx2, a robot that never joined or finished), 2 bad input or
+//! a mismatched robot.
+
+use clap::{Parser, Subcommand};
+use nalgebra::DVector;
+use serde::Serialize;
+use std::process::ExitCode;
+use std::sync::atomic::Ordering;
+use teleop_common::config::Scenario;
+use teleop_common::ipc::{
+    ClockMode, Command, ControlMsg, DeliveryMsg, Header, MAX_DOF, PAYLOAD_LAYOUT, SENDER_SCHEDULER,
+    SchedulerPorts, Status, StatusMsg, alive_nodes, cleanup_dead_nodes, services_of_run,
+};
+use teleop_common::network::{Network, Packet};
+use teleop_common::process::{Clock, ProcessArgs, ProcessError, stop_flag, write_json};
+use teleop_common::record::GrantLog;
+use teleop_common::sim::{build_network, step_at_or_after};
+use teleop_common::timing::{now_ns, set_timer_slack_1ns, sleep_for, sleep_until};
+
+/// The network between the master and the slaves.
+#[derive(Debug, Parser)]
+#[command(
+    name = "scheduler",
+    version,
+    about,
+    args_conflicts_with_subcommands = true
+)]
+struct Args {
+    #[command(subcommand)]
+    command: Option<Cmd>,
+    #[command(flatten)]
+    process: ProcessArgs,
+}
+
+#[derive(Debug, Subcommand)]
+enum Cmd {
+    /// Remove iceoryx2 resources left by dead processes (of any run) and report what
+    /// is left of run PREFIX.
+    Cleanup {
+        /// The run's prefix.
+        #[arg(long, default_value = "teleop", value_name = "PREFIX")]
+        prefix: String,
+    },
+}
+
+/// `scheduler.stats.json`.
+#[derive(Debug, Default, Serialize)]
+struct SchedulerStats {
+    role: &'static str,
+    clock: String,
+    grants: usize,
+    /// Largest actual − intended delivery time (ns), real time only.
+    max_delivery_lateness_ns: i64,
+    /// Sampling instants at which some robot's sample was missing (real time).
+    missing_samples: u64,
+    /// Robots that did not report Done before the scheduler gave up.
+    unfinished: Vec<String>,
+    stopped_early: bool,
+}
+
+struct Scheduler {
+    s: Scenario,
+    ports: SchedulerPorts,
+    network: Network,
+    log: GrantLog,
+    stats: SchedulerStats,
+    /// Latest sample per robot: (k, q).
+    latest: Vec<Option<(u64, [f64; MAX_DOF])>>,
+    master_q: DVector<f64>,
+    slave_q: Vec<DVector<f64>>,
+    seq: u64,
+    fingerprint: u64,
+    timeout_ns: i64,
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    done: Vec<bool>,
+}
+
+fn role_name(sender: u32) -> String {
+    if sender == 0 {
+        "master".into()
+    } else {
+        format!("slave{sender}")
+    }
+}
+
+impl Scheduler {
+    fn robots(&self) -> usize {
+        self.s.n_slaves() + 1
+    }
+
+    fn control(
+        &mut self,
+        command: Command,
+        mode: ClockMode,
+        epoch_ns: i64,
+        to_step: i64,
+        through: i64,
+    ) -> Result<(), ProcessError> {
+        self.seq += 1;
+        self.ports.control.send(ControlMsg {
+            seq: self.seq,
+            command: command as u32,
+            mode: mode as u32,
+            epoch_ns,
+            fingerprint: self.fingerprint,
+            layout: PAYLOAD_LAYOUT,
+            to_step,
+            deliveries_through: through,
+        })?;
+        Ok(())
+    }
+
+    fn check_robot(&self, m: &StatusMsg) -> Result<(), ProcessError> {
+        let who = role_name(m.sender);
+        if m.layout != PAYLOAD_LAYOUT {
+            return Err(ProcessError::Mismatch(format!(
+                "{who} (pid {}) was built with payload layout {:016x}, the scheduler with {PAYLOAD_LAYOUT:016x}",
+                m.pid, m.layout
+            )));
+        }
+        if m.fingerprint != self.fingerprint {
+            return Err(ProcessError::Mismatch(format!(
+                "{who} (pid {}) runs scenario fingerprint {:016x}, the scheduler {:016x}: start every process with the same --scenario and overrides",
+                m.pid, m.fingerprint, self.fingerprint
+            )));
+        }
+        if m.sender as usize >= self.robots() {
+            return Err(ProcessError::Mismatch(format!(
+                "{who} is not part of a run with {} slaves",
+                self.s.n_slaves()
+            )));
+        }
+        Ok(())
+    }
+
+    /// Drains status messages: hellos are checked, acks and done recorded.
+    fn drain_status(&mut self, acks: &mut [i64]) -> Result<(), ProcessError> {
+        while let Some(m) = self.ports.status.try_recv()? {
+            self.check_robot(&m)?;
+            let i = m.sender as usize;
+            match m.kind {
+                k if k == Status::Ack as u32 => acks[i] = acks[i].max(m.step),
+                k if k == Status::Done as u32 => self.done[i] = true,
+                _ => {}
+            }
+        }
+        Ok(())
+    }
+
+    fn drain_samples(&mut self) -> Result<(), ProcessError> {
+        while let Some(m) = self.ports.samples.try_recv()? {
+            if let Some(slot) = self.latest.get_mut(m.header.sender as usize)
+                && slot.is_none_or(|(k, _)| m.header.k >= k)
+            {
+                *slot = Some((m.header.k, m.q));
+            }
+        }
+        Ok(())
+    }
+
+    fn has_sample(&self, robot: usize, k: u64) -> bool {
+        self.latest[robot].is_some_and(|(kk, _)| kk == k)
+    }
+
+    /// Waits until every robot has said hello.
+    fn join(&mut self) -> Result<(), ProcessError> {
+        let deadline = now_ns() + self.timeout_ns;
+        let mut seen = vec![false; self.robots()];
+        while !seen.iter().all(|x| *x) {
+            if self.stop.load(Ordering::SeqCst) {
+                return Err(ProcessError::Timeout(
+                    "stopped before every robot joined".into(),
+                ));
+            }
+            while let Some(m) = self.ports.status.try_recv()? {
+                self.check_robot(&m)?;
+                seen[m.sender as usize] = true;
+            }
+            if now_ns() > deadline {
+                let missing: Vec<String> = (0..self.robots())
+                    .filter(|i| !seen[*i])
+                    .map(|i| role_name(i as u32))
+                    .collect();
+                return Err(ProcessError::Timeout(format!(
+                    "robots never joined within {} s: {}",
+                    self.timeout_ns as f64 * 1e-9,
+                    missing.join(", ")
+                )));
+            }
+            sleep_for(1_000_000);
+        }
+        Ok(())
+    }
+
+    /// Builds the sample vectors for instant k and grants it. Robots whose sample
+    /// of k is missing are not live for this instant.
+    fn grant(&mut self, k: u64) {
+        let n = self.s.dof;
+        if let Some((_, q)) = self.latest[0] {
+            self.master_q.copy_from_slice(&q[..n]);
+        }
+        let mut missing = !self.has_sample(0, k);
+        for i in 0..self.s.n_slaves() {
+            let fresh = self.has_sample(i + 1, k);
+            if let Some((_, q)) = self.latest[i + 1] {
+                self.slave_q[i].copy_from_slice(&q[..n]);
+            }
+            missing |= !fresh;
+            self.network.set_live(i, fresh);
+        }
+        if missing {
+            self.stats.missing_samples += 1;
+        }
+        let g = self.network.sample(&self.master_q, &self.slave_q);
+        self.log.granted(g);
+        for i in 0..self.s.n_slaves() {
+            self.network.set_live(i, true);
+        }
+    }
+
+    fn deliver(&mut self, p: &Packet, apply_step: i64) -> Result<(), ProcessError> {
+        let g = p.grant;
+        let header = Header {
+            k: g.k,
+            s_k_ns: g.s_k_ns,
+            send_ns: now_ns(),
+            sender: SENDER_SCHEDULER,
+            reserved: 0,
+        };
+        let mut msg = DeliveryMsg {
+            header,
+            slave: g.slave.map_or(0, |i| i as u32 + 1),
+            dof: self.s.dof as u32,
+            intended_ns: g.arrival_ns,
+            apply_step,
+            q: [0.0; MAX_DOF],
+        };
+        msg.q[..self.s.dof].copy_from_slice(p.q_slave.as_slice());
+        self.ports.deliver_master.send(msg)?;
+        msg.q[..self.s.dof].copy_from_slice(p.q_master.as_slice());
+        self.ports.deliver_slaves.send(msg)?;
+        Ok(())
+    }
+
+    fn run_lockstep(&mut self) -> Result<(), ProcessError> {
+        let dt_ns = self.s.dt_ns();
+        let sps = self.s.steps_per_sample();
+        let total = self.s.total_steps();
+        let robots = self.robots();
+        let mut acks = vec![-1_i64; robots];
+        let mut through: i64 = -1;
+        let mut next_sample_step = 0;
+        loop {
+            let arrival = self
+                .network
+                .next_arrival_ns()
+                .map(|a| step_at_or_after(a, dt_ns));
+            let mut event = total + 1;
+            if next_sample_step <= total {
+                event = event.min(next_sample_step);
+            }
+            if let Some(a) = arrival.filter(|a| *a <= total) {
+                event = event.min(a);
+            }
+            self.control(Command::Advance, ClockMode::Lockstep, 0, event, through)?;
+            if event > total {
+                return self.wait_done();
+            }
+            let sampling = event == next_sample_step;
+            let k = (event / sps) as u64;
+            let started = now_ns();
+            loop {
+                if self.stop.load(Ordering::SeqCst) {
+                    self.stats.stopped_early = true;
+                    return Ok(());
+                }
+                self.drain_status(&mut acks)?;
+                let ready = if sampling {
+                    self.drain_samples()?;
+                    (0..robots).all(|r| self.has_sample(r, k))
+                } else {
+                    acks.iter().all(|a| *a >= event)
+                };
+                if ready {
+                    break;
+                }
+                if now_ns() - started > self.timeout_ns {
+                    let late: Vec<String> = (0..robots)
+                        .filter(|r| {
+                            if sampling {
+                                !self.has_sample(*r, k)
+                            } else {
+                                acks[*r] < event
+                            }
+                        })
+                        .map(|r| role_name(r as u32))
+                        .collect();
+                    return Err(ProcessError::Timeout(format!(
+                        "lockstep: step {event}: no answer from {} within {} s",
+                        late.join(", "),
+                        self.timeout_ns as f64 * 1e-9
+                    )));
+                }
+                sleep_for(10_000);
+            }
+            if sampling {
+                self.grant(k);
+                next_sample_step += sps;
+            }
+            while let Some(p) = self.network.pop_arrived(event * dt_ns) {
+                self.deliver(&p, event)?;
+                self.log.applied(p.grant.k, event * dt_ns);
+                through = p.grant.k as i64;
+                self.network.recycle(p);
+            }
+        }
+    }
+
+    fn run_realtime(&mut self, epoch: i64) -> Result<(), ProcessError> {
+        let h = self.s.sampling_ns();
+        let dt_ns = self.s.dt_ns();
+        let end = self.s.total_steps() * dt_ns;
+        // Robots publish at s_k plus their wake-up latency; look a little later, and
+        // wait at most half a sampling interval (or 20 ms) for stragglers.
+        let guard = 200_000.min(h / 4);
+        let patience = (h / 2).min(20_000_000);
+        let robots = self.robots();
+        let mut k: u64 = 0;
+        let mut acks = vec![-1_i64; robots];
+        loop {
+            if self.stop.load(Ordering::SeqCst) {
+                self.stats.stopped_early = true;
+                self.control(Command::Stop, ClockMode::Realtime, epoch, 0, -1)?;
+                return Ok(());
+            }
+            let s_k = k as i64 * h;
+            let next_sample = (s_k <= end).then_some(s_k + guard);
+            // A packet landing after the robots' last step has no one to apply it.
+            let next_arrival = self.network.next_arrival_ns().filter(|a| *a <= end);
+            let (at, is_arrival) = match (next_sample, next_arrival) {
+                (None, None) => break,
+                (Some(s), Some(a)) if a <= s => (a, true),
+                (None, Some(a)) => (a, true),
+                (Some(s), _) => (s, false),
+            };
+            sleep_until(epoch + at);
+            if is_arrival {
+                let now = now_ns() - epoch;
+                while let Some(p) = self.network.pop_arrived(now) {
+                    self.deliver(&p, step_at_or_after(p.grant.arrival_ns, dt_ns))?;
+                    let actual = now_ns() - epoch;
+                    self.log.applied(p.grant.k, actual);
+                    self.stats.max_delivery_lateness_ns = self
+                        .stats
+                        .max_delivery_lateness_ns
+                        .max(actual - p.grant.arrival_ns);
+                    self.network.recycle(p);
+                }
+            } else {
+                let give_up = epoch + s_k + patience;
+                loop {
+                    self.drain_samples()?;
+                    if (0..robots).all(|r| self.has_sample(r, k)) || now_ns() >= give_up {
+                        break;
+                    }
+                    sleep_for(20_000);
+                }
+                self.grant(k);
+                k += 1;
+            }
+            self.drain_status(&mut acks)?;
+        }
+        self.wait_done()
+    }
+
+    /// Waits (bounded) for every robot's Done.
+    fn wait_done(&mut self) -> Result<(), ProcessError> {
+        let mut acks = vec![-1_i64; self.robots()];
+        let deadline = now_ns() + self.timeout_ns.min(10_000_000_000);
+        while !self.done.iter().all(|d| *d) && now_ns() < deadline {
+            if self.stop.load(Ordering::SeqCst) {
+                break;
+            }
+            self.drain_status(&mut acks)?;
+            sleep_for(1_000_000);
+        }
+        self.stats.unfinished = (0..self.robots())
+            .filter(|r| !self.done[*r])
+            .map(|r| role_name(r as u32))
+            .collect();
+        Ok(())
+    }
+}
+
+fn run(args: Args) -> Result<(), ProcessError> {
+    if let Some(Cmd::Cleanup { prefix }) = args.command {
+        let cleaned = cleanup_dead_nodes();
+        let left = services_of_run(&prefix);
+        eprintln!(
+            "scheduler cleanup: removed {cleaned} dead node(s); {} iceoryx2 node(s) alive; {} service(s) of prefix {} left",
+            alive_nodes(),
+            left.len(),
+            prefix
+        );
+        return Ok(());
+    }
+    let a = args.process;
+    let s = a
+        .scenario
+        .load()
+        .map_err(|e| ProcessError::BadInput(e.to_string()))?;
+    if s.dof > MAX_DOF {
+        return Err(ProcessError::BadInput(format!(
+            "`dof` = {}: the process testbed carries at most {MAX_DOF} joints",
+            s.dof
+        )));
+    }
+    let network = build_network(&s).map_err(|e| ProcessError::BadInput(e.to_string()))?;
+    cleanup_dead_nodes();
+    set_timer_slack_1ns();
+    let ports = SchedulerPorts::open(&a.prefix, s.n_slaves())?;
+    std::fs::create_dir_all(&a.out)
+        .map_err(|e| ProcessError::Io(format!("cannot create {}: {e}", a.out.display())))?;
+    let scenario_path = a.out.join("scenario.toml");
+    std::fs::write(&scenario_path, s.to_toml())
+        .map_err(|e| ProcessError::Io(format!("cannot write {}: {e}", scenario_path.display())))?;
+    let n = s.n_slaves();
+    let mut sch = Scheduler {
+        ports,
+        network,
+        log: GrantLog::with_capacity((s.duration / s.sampling) as usize + 2),
+        stats: SchedulerStats {
+            role: "scheduler",
+            clock: format!("{:?}", a.clock).to_lowercase(),
+            ..SchedulerStats::default()
+        },
+        latest: vec![None; n + 1],
+        master_q: DVector::zeros(s.dof),
+        slave_q: vec![DVector::zeros(s.dof); n],
+        seq: 0,
+        fingerprint: s.fingerprint(),
+        timeout_ns: (a.join_timeout * 1e9) as i64,
+        stop: stop_flag(),
+        done: vec![false; n + 1],
+        s,
+    };
+    let result = sch.join().and_then(|()| match a.clock {
+        Clock::Lockstep => {
+            sch.control(Command::Start, ClockMode::Lockstep, 0, 0, -1)?;
+            sch.run_lockstep()
+        }
+        Clock::Realtime => {
+            // Leave the robots time to see Start before step 0.
+            let epoch = now_ns() + 300_000_000;
+            sch.control(Command::Start, ClockMode::Realtime, epoch, 0, -1)?;
+            sch.run_realtime(epoch)
+        }
+    });
+    if result.is_err() || sch.stats.stopped_early {
+        // Tell the robots to flush and leave rather than wait for their timeouts.
+        let _ = sch.control(Command::Stop, a.clock.mode(), 0, 0, -1);
+    }
+    sch.stats.grants = sch.log.records().len();
+    let grants = a.out.join("grants.csv");
+    let written = sch
+        .log
+        .write_csv(&grants)
+        .map_err(|e| ProcessError::Io(format!("cannot write {}: {e}", grants.display())))
+        .and_then(|()| write_json(&a.out.join("scheduler.stats.json"), &sch.stats));
+    result.and(written)?;
+    if !sch.stats.unfinished.is_empty() {
+        return Err(ProcessError::Timeout(format!(
+            "robots did not finish: {}",
+            sch.stats.unfinished.join(", ")
+        )));
+    }
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Warn);
+    match run(Args::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("scheduler: {e}");
+            ExitCode::from(e.exit_code())
+        }
+    }
+}

@@ -5,6 +5,7 @@
 
 mod certify_cmd;
 mod error;
+mod merge_cmd;
 mod sim_cmd;
 
 use clap::{Parser, Subcommand};
@@ -27,6 +28,8 @@ enum Command {
     Scenarios(sim_cmd::ScenariosArgs),
     /// Certify a sampling interval and delay bound with the paper's LMIs.
     Certify(certify_cmd::CertifyArgs),
+    /// Merge a testbed run directory's per-process outputs into trace.csv and summary.json.
+    Merge(merge_cmd::MergeArgs),
 }
 
 fn run(cli: Cli) -> Result<(), CliError> {
@@ -34,6 +37,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
         Command::Sim(a) => sim_cmd::run_sim(a),
         Command::Scenarios(a) => sim_cmd::run_scenarios(a),
         Command::Certify(a) => certify_cmd::run(a),
+        Command::Merge(a) => merge_cmd::run(a),
     }
 }
 

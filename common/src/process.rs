@@ -1,0 +1,532 @@
+//! The robot process runtime shared by the `master` and `slave` binaries.
+//!
+//! A robot process runs exactly the step functions of [`crate::sim`] on its own
+//! [`MasterNode`] or [`SlaveNode`]; only where its inputs come from differs:
+//! deliveries arrive over iceoryx2 and its samples leave over iceoryx2. In lockstep
+//! the scheduler says how far to run; in real time the robot follows its own 1/dt
+//! deadlines on CLOCK_MONOTONIC.
+
+use crate::cli::ScenarioArgs;
+use crate::config::Scenario;
+use crate::ipc::{
+    ClockMode, Command, ControlMsg, DeliveryMsg, Header, IpcError, MAX_DOF, PAYLOAD_LAYOUT,
+    RobotPorts, SENDER_MASTER, SampleMsg, Status, StatusMsg, cleanup_dead_nodes,
+};
+use crate::sim::{MasterNode, Robot, SlaveNode, step_time};
+use crate::timing::{now_ns, set_timer_slack_1ns, sleep_for, sleep_until};
+use crate::trace::{RowSink, TraceLayout};
+use serde::Serialize;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+/// `--clock`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Clock {
+    /// Fixed-rate loops on CLOCK_MONOTONIC deadlines.
+    Realtime,
+    /// Event to event, driven by the scheduler, as fast as the machine goes.
+    Lockstep,
+}
+
+impl Clock {
+    /// The wire value.
+    pub fn mode(self) -> ClockMode {
+        match self {
+            Clock::Realtime => ClockMode::Realtime,
+            Clock::Lockstep => ClockMode::Lockstep,
+        }
+    }
+}
+
+/// Flags every process of the testbed takes besides the scenario's.
+#[derive(Debug, Clone, clap::Args)]
+pub struct ProcessArgs {
+    /// Scenario and overrides, as for `teleop sim`.
+    #[command(flatten)]
+    pub scenario: ScenarioArgs,
+    /// Run prefix: the iceoryx2 services are `teleop/<PREFIX>/…`. All processes of
+    /// a run must share it; `scripts/run.sh` picks a unique one per run.
+    #[arg(long, default_value = "teleop", value_name = "PREFIX")]
+    pub prefix: String,
+    /// Run directory, shared by all processes of a run.
+    #[arg(long, default_value = "runs/latest", value_name = "DIR")]
+    pub out: PathBuf,
+    /// realtime (1/dt deadlines) or lockstep (event-driven, bit-identical to teleop sim).
+    #[arg(long, value_enum, default_value = "realtime")]
+    pub clock: Clock,
+    /// Seconds to wait for the other processes before giving up.
+    #[arg(long, default_value_t = 30.0, value_name = "S")]
+    pub join_timeout: f64,
+}
+
+/// Why a robot process stopped with an error.
+#[derive(Debug)]
+pub enum ProcessError {
+    /// The scenario or a flag is invalid (exit code 2).
+    BadInput(String),
+    /// iceoryx2 failed.
+    Ipc(IpcError),
+    /// Writing the run directory failed.
+    Io(String),
+    /// The scheduler did not answer in time.
+    Timeout(String),
+    /// The scheduler runs another scenario or payload layout (exit code 2).
+    Mismatch(String),
+}
+
+impl std::fmt::Display for ProcessError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            ProcessError::BadInput(m) | ProcessError::Io(m) | ProcessError::Timeout(m) => {
+                f.write_str(m)
+            }
+            ProcessError::Mismatch(m) => write!(f, "refusing to join: {m}"),
+            ProcessError::Ipc(e) => write!(f, "{e}"),
+        }
+    }
+}
+
+impl std::error::Error for ProcessError {}
+
+impl ProcessError {
+    /// The documented exit code: 2 for bad input or a mismatch, 1 otherwise.
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            ProcessError::BadInput(_) | ProcessError::Mismatch(_) => 2,
+            _ => 1,
+        }
+    }
+}
+
+impl From<IpcError> for ProcessError {
+    fn from(e: IpcError) -> Self {
+        ProcessError::Ipc(e)
+    }
+}
+
+/// Installs a SIGINT/SIGTERM handler that raises the returned flag.
+pub fn stop_flag() -> Arc<AtomicBool> {
+    let flag = Arc::new(AtomicBool::new(false));
+    let f = flag.clone();
+    // Only fails if a handler is already installed, which means one flag exists.
+    let _ = ctrlc::set_handler(move || f.store(true, Ordering::SeqCst));
+    flag
+}
+
+/// What a robot process reports in `<role>.stats.json`.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct RobotStats {
+    /// `master` or `slave<i>`.
+    pub role: String,
+    /// `realtime` or `lockstep`.
+    pub clock: String,
+    /// Steps run.
+    pub steps: i64,
+    /// Cycles that woke after the next cycle's deadline.
+    pub overruns: u64,
+    /// Steps integrated with the held torque because the loop was late.
+    pub missed_steps: u64,
+    /// Largest wake-up latency (ns), real time only.
+    pub max_wake_latency_ns: i64,
+    /// Deliveries applied.
+    pub deliveries: u64,
+    /// Deliveries refused as not newer than the hold.
+    pub stale_deliveries: u64,
+    /// Samples published.
+    pub samples: u64,
+    /// Whether the run was stopped early (signal or Stop).
+    pub stopped_early: bool,
+}
+
+enum NodeKind {
+    Master(Box<MasterNode>),
+    Slave(Box<SlaveNode>),
+}
+
+/// One robot process.
+pub struct RobotProcess {
+    node: NodeKind,
+    sender: u32,
+    role: String,
+    scenario: Scenario,
+    layout: TraceLayout,
+    ports: RobotPorts,
+    row: Vec<f64>,
+    trace: Option<RowSink>,
+    stats: RobotStats,
+    out: PathBuf,
+    stop: Arc<AtomicBool>,
+    last_control_seq: u64,
+    dt_ns: i64,
+    steps_per_sample: i64,
+    total_steps: i64,
+}
+
+impl RobotProcess {
+    /// Sets up robot `sender` (0 master, i ≥ 1 slave i) from the flags.
+    pub fn new(args: &ProcessArgs, sender: u32) -> Result<Self, ProcessError> {
+        let scenario = args
+            .scenario
+            .load()
+            .map_err(|e| ProcessError::BadInput(e.to_string()))?;
+        let n = scenario.n_slaves();
+        if sender as usize > n {
+            return Err(ProcessError::BadInput(format!(
+                "--id {sender} is out of range: the scenario has {n} slaves (allowed: 1..={n})"
+            )));
+        }
+        if scenario.dof > MAX_DOF {
+            return Err(ProcessError::BadInput(format!(
+                "`dof` = {}: the process testbed carries at most {MAX_DOF} joints",
+                scenario.dof
+            )));
+        }
+        let (node, role) = if sender == SENDER_MASTER {
+            (
+                NodeKind::Master(Box::new(MasterNode::new(&scenario))),
+                "master".to_string(),
+            )
+        } else {
+            let i = sender as usize - 1;
+            (
+                NodeKind::Slave(Box::new(SlaveNode::new(&scenario, i))),
+                format!("slave{sender}"),
+            )
+        };
+        cleanup_dead_nodes();
+        let ports = RobotPorts::open(&args.prefix, n, sender)?;
+        std::fs::create_dir_all(&args.out)
+            .map_err(|e| ProcessError::Io(format!("cannot create {}: {e}", args.out.display())))?;
+        let layout = TraceLayout {
+            dof: scenario.dof,
+            slaves: n,
+            task: 2,
+        };
+        let tag = if sender == SENDER_MASTER {
+            "m".to_string()
+        } else {
+            format!("s{sender}")
+        };
+        let path = args.out.join(format!("{role}.trace.csv"));
+        let trace = RowSink::create(&path, &layout.robot_header(&tag))
+            .map_err(|e| ProcessError::Io(format!("cannot write {}: {e}", path.display())))?;
+        Ok(RobotProcess {
+            node,
+            sender,
+            stats: RobotStats {
+                role: role.clone(),
+                clock: format!("{:?}", args.clock).to_lowercase(),
+                ..RobotStats::default()
+            },
+            role,
+            row: vec![0.0; layout.robot_row_width()],
+            layout,
+            ports,
+            trace: Some(trace),
+            out: args.out.clone(),
+            stop: stop_flag(),
+            last_control_seq: 0,
+            dt_ns: scenario.dt_ns(),
+            steps_per_sample: scenario.steps_per_sample(),
+            total_steps: scenario.total_steps(),
+            scenario,
+        })
+    }
+
+    fn robot(&self) -> &Robot {
+        match &self.node {
+            NodeKind::Master(m) => &m.robot,
+            NodeKind::Slave(s) => &s.robot,
+        }
+    }
+
+    fn robot_mut(&mut self) -> &mut Robot {
+        match &mut self.node {
+            NodeKind::Master(m) => &mut m.robot,
+            NodeKind::Slave(s) => &mut s.robot,
+        }
+    }
+
+    fn apply(&mut self, d: &DeliveryMsg) {
+        let n = self.scenario.dof;
+        let fresh = match &mut self.node {
+            NodeKind::Master(m) => {
+                // slave = 0: no slave was live at s_k; nothing for the master.
+                d.slave == 0 || m.receive(d.slave as usize - 1, d.header.k, &d.q[..n])
+            }
+            NodeKind::Slave(s) => s.receive(d.header.k, &d.q[..n]),
+        };
+        if fresh {
+            self.stats.deliveries += 1;
+        } else {
+            self.stats.stale_deliveries += 1;
+        }
+    }
+
+    /// Applies every delivery received so far; returns the largest k seen.
+    fn drain_deliveries(&mut self) -> Result<Option<u64>, ProcessError> {
+        let mut last = None;
+        while let Some(d) = self.ports.deliveries.try_recv()? {
+            self.apply(&d);
+            last = Some(d.header.k);
+        }
+        Ok(last)
+    }
+
+    fn status(&self, kind: Status, step: i64) -> Result<(), ProcessError> {
+        self.ports.status.send(StatusMsg {
+            sender: self.sender,
+            kind: kind as u32,
+            fingerprint: self.scenario.fingerprint(),
+            layout: PAYLOAD_LAYOUT,
+            pid: std::process::id(),
+            reserved: 0,
+            step,
+            send_ns: now_ns(),
+        })?;
+        Ok(())
+    }
+
+    fn publish_sample(&mut self, step: i64) -> Result<(), ProcessError> {
+        let mut q = [0.0; MAX_DOF];
+        let state = &self.robot().plant.state.q;
+        q[..state.len()].copy_from_slice(state.as_slice());
+        let k = (step / self.steps_per_sample) as u64;
+        self.ports.samples.send(SampleMsg {
+            header: Header {
+                k,
+                s_k_ns: step * self.dt_ns,
+                send_ns: now_ns(),
+                sender: self.sender,
+                reserved: 0,
+            },
+            step,
+            dof: self.scenario.dof as u32,
+            reserved: 0,
+            q,
+        })?;
+        self.stats.samples += 1;
+        Ok(())
+    }
+
+    /// One integration step j with a fresh control tick (or, when `hold_torque`, with
+    /// the torque held from the last tick: a late loop's arm keeps moving).
+    fn run_step(&mut self, j: i64, hold_torque: bool) {
+        let t = step_time(j, self.dt_ns);
+        if hold_torque {
+            self.robot_mut().sense(t);
+        } else {
+            match &mut self.node {
+                NodeKind::Master(m) => m.control(t),
+                NodeKind::Slave(s) => s.control(t),
+            }
+        }
+        self.row[0] = t;
+        let (layout, row) = (self.layout, &mut self.row);
+        match &self.node {
+            NodeKind::Master(m) => m.robot.record(&layout, 1, row),
+            NodeKind::Slave(s) => s.robot.record(&layout, 1, row),
+        }
+        if let Some(sink) = self.trace.as_mut() {
+            sink.push(&self.row);
+        }
+        if j < self.total_steps {
+            let dt = self.dt_ns as f64 * 1e-9;
+            self.robot_mut().integrate(t, dt);
+        }
+        self.stats.steps = j + 1;
+    }
+
+    fn next_control(&mut self) -> Result<Option<ControlMsg>, ProcessError> {
+        while let Some(c) = self.ports.control.try_recv()? {
+            if c.seq > self.last_control_seq {
+                self.last_control_seq = c.seq;
+                return Ok(Some(c));
+            }
+        }
+        Ok(None)
+    }
+
+    fn check_peer(&self, c: &ControlMsg) -> Result<(), ProcessError> {
+        if c.layout != PAYLOAD_LAYOUT {
+            return Err(ProcessError::Mismatch(format!(
+                "the scheduler's payload layout is {:016x}, ours is {PAYLOAD_LAYOUT:016x} (binaries built from different sources)",
+                c.layout
+            )));
+        }
+        let ours = self.scenario.fingerprint();
+        if c.fingerprint != ours {
+            return Err(ProcessError::Mismatch(format!(
+                "the scheduler runs scenario fingerprint {:016x}, we were started with {ours:016x} (different scenario file or overrides)",
+                c.fingerprint
+            )));
+        }
+        Ok(())
+    }
+
+    /// Joins the session: says hello until the scheduler's Start arrives.
+    fn join(&mut self, timeout_s: f64) -> Result<ControlMsg, ProcessError> {
+        let deadline = now_ns() + (timeout_s * 1e9) as i64;
+        let mut next_hello = 0;
+        loop {
+            if self.stop.load(Ordering::SeqCst) {
+                return Err(ProcessError::Timeout(
+                    "stopped before the session started".into(),
+                ));
+            }
+            if let Some(c) = self.next_control()?
+                && Command::from_u32(c.command) == Some(Command::Start)
+            {
+                self.check_peer(&c)?;
+                return Ok(c);
+            }
+            let now = now_ns();
+            if now >= deadline {
+                return Err(ProcessError::Timeout(format!(
+                    "{}: no Start from the scheduler within {timeout_s} s (is it running with the same --prefix?)",
+                    self.role
+                )));
+            }
+            if now >= next_hello {
+                self.status(Status::Hello, 0)?;
+                next_hello = now + 50_000_000;
+            }
+            sleep_for(200_000);
+        }
+    }
+
+    /// Runs the whole session and writes this process's files.
+    pub fn run(mut self, join_timeout: f64) -> Result<(), ProcessError> {
+        set_timer_slack_1ns();
+        let start = self.join(join_timeout)?;
+        let result = match ClockMode::Lockstep as u32 == start.mode {
+            true => self.run_lockstep(join_timeout),
+            false => self.run_realtime(start.epoch_ns),
+        };
+        let finished = self.finish();
+        result.and(finished)
+    }
+
+    fn run_lockstep(&mut self, timeout_s: f64) -> Result<(), ProcessError> {
+        let mut current = 0;
+        let mut applied_through: i64 = -1;
+        let timeout_ns = (timeout_s * 1e9) as i64;
+        loop {
+            // Wait for the next Advance (or Stop), watching the clock only as a
+            // watchdog: nothing computed depends on it.
+            let waited_from = now_ns();
+            let c = loop {
+                if self.stop.load(Ordering::SeqCst) {
+                    self.stats.stopped_early = true;
+                    return Ok(());
+                }
+                if let Some(c) = self.next_control()? {
+                    break c;
+                }
+                if now_ns() - waited_from > timeout_ns {
+                    return Err(ProcessError::Timeout(format!(
+                        "{}: lockstep: no word from the scheduler for {timeout_s} s at step {current}",
+                        self.role
+                    )));
+                }
+                sleep_for(20_000);
+            };
+            match Command::from_u32(c.command) {
+                Some(Command::Stop) => {
+                    self.stats.stopped_early = current <= self.total_steps;
+                    return Ok(());
+                }
+                Some(Command::Advance) => {}
+                _ => continue,
+            }
+            // Every delivery that takes effect at `current` must be applied first.
+            let waited_from = now_ns();
+            while applied_through < c.deliveries_through {
+                if let Some(k) = self.drain_deliveries()? {
+                    applied_through = applied_through.max(k as i64);
+                    continue;
+                }
+                if now_ns() - waited_from > timeout_ns {
+                    return Err(ProcessError::Timeout(format!(
+                        "{}: lockstep: delivery k = {} never arrived",
+                        self.role, c.deliveries_through
+                    )));
+                }
+                sleep_for(10_000);
+            }
+            let to = c.to_step.min(self.total_steps + 1);
+            for j in current..to {
+                self.run_step(j, false);
+            }
+            current = to;
+            if current > self.total_steps {
+                self.status(Status::Done, current)?;
+                return Ok(());
+            }
+            if current % self.steps_per_sample == 0 {
+                self.publish_sample(current)?;
+            } else {
+                self.status(Status::Ack, current)?;
+            }
+        }
+    }
+
+    fn run_realtime(&mut self, epoch_ns: i64) -> Result<(), ProcessError> {
+        let mut j = 0;
+        while j <= self.total_steps {
+            let deadline = epoch_ns + j * self.dt_ns;
+            sleep_until(deadline);
+            let wake = now_ns();
+            self.stats.max_wake_latency_ns = self.stats.max_wake_latency_ns.max(wake - deadline);
+            // Woke past later deadlines: integrate through them with the held torque,
+            // so that simulated time keeps up with wall time.
+            let behind = ((wake - deadline) / self.dt_ns).min(self.total_steps - j);
+            if behind > 0 {
+                self.stats.overruns += 1;
+                for _ in 0..behind {
+                    if j % self.steps_per_sample == 0 {
+                        self.publish_sample(j)?;
+                    }
+                    self.run_step(j, true);
+                    self.stats.missed_steps += 1;
+                    j += 1;
+                }
+            }
+            self.drain_deliveries()?;
+            if j % self.steps_per_sample == 0 {
+                self.publish_sample(j)?;
+            }
+            self.run_step(j, false);
+            j += 1;
+            if self.stop.load(Ordering::SeqCst) {
+                self.stats.stopped_early = true;
+                break;
+            }
+            if let Some(c) = self.next_control()?
+                && Command::from_u32(c.command) == Some(Command::Stop)
+            {
+                self.stats.stopped_early = j <= self.total_steps;
+                break;
+            }
+        }
+        self.status(Status::Done, j)?;
+        Ok(())
+    }
+
+    fn finish(&mut self) -> Result<(), ProcessError> {
+        let trace = self.trace.take().map(RowSink::finish).transpose();
+        let path = self.out.join(format!("{}.stats.json", self.role));
+        write_json(&path, &self.stats)?;
+        trace.map_err(|e| ProcessError::Io(format!("{}: trace: {e}", self.role)))?;
+        Ok(())
+    }
+}
+
+/// Writes `value` as pretty JSON to `path`.
+pub fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), ProcessError> {
+    let text = serde_json::to_string_pretty(value)
+        .map_err(|e| ProcessError::Io(format!("{}: {e}", path.display())))?;
+    std::fs::write(path, text + "\n")
+        .map_err(|e| ProcessError::Io(format!("cannot write {}: {e}", path.display())))
+}

@@ -1,0 +1,67 @@
+//! The real-time clock: CLOCK_MONOTONIC, absolute-deadline sleeps and timer slack.
+//!
+//! WaitSet intervals round to whole milliseconds and drop ticks, so every fixed-rate
+//! loop sleeps with `clock_nanosleep(TIMER_ABSTIME)` on its own deadlines instead.
+
+/// CLOCK_MONOTONIC now, in nanoseconds.
+pub fn now_ns() -> i64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid, writable timespec; CLOCK_MONOTONIC always exists.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    ts.tv_sec * 1_000_000_000 + ts.tv_nsec
+}
+
+/// Sleeps until CLOCK_MONOTONIC reaches `deadline_ns` (returns at once if past),
+/// resuming after signals so a handler cannot shorten a cycle.
+pub fn sleep_until(deadline_ns: i64) {
+    let ts = libc::timespec {
+        tv_sec: deadline_ns.div_euclid(1_000_000_000),
+        tv_nsec: deadline_ns.rem_euclid(1_000_000_000),
+    };
+    loop {
+        // SAFETY: `ts` is a valid timespec; the remainder pointer may be null with
+        // TIMER_ABSTIME.
+        let rc = unsafe {
+            libc::clock_nanosleep(
+                libc::CLOCK_MONOTONIC,
+                libc::TIMER_ABSTIME,
+                &ts,
+                std::ptr::null_mut(),
+            )
+        };
+        if rc != libc::EINTR {
+            return;
+        }
+    }
+}
+
+/// Sleeps for `ns` nanoseconds from now.
+pub fn sleep_for(ns: i64) {
+    sleep_until(now_ns() + ns);
+}
+
+/// Sets this thread's timer slack to 1 ns, so the kernel does not batch our wake-ups
+/// (the default slack is 50 µs). Returns whether it took effect.
+pub fn set_timer_slack_1ns() -> bool {
+    // SAFETY: PR_SET_TIMERSLACK takes an unsigned long; no pointers involved.
+    unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong, 0, 0, 0) == 0 }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sleeps_until_the_deadline() {
+        let start = now_ns();
+        let deadline = start + 2_000_000;
+        sleep_until(deadline);
+        assert!(now_ns() >= deadline);
+        // A past deadline returns at once: no reordering of the clock.
+        sleep_until(start);
+        assert!(now_ns() >= deadline);
+    }
+}

@@ -1,0 +1,715 @@
+//! `teleop merge RUN_DIR`: turns the per-process outputs of a testbed run into the
+//! files `teleop sim` writes, so that the two can be compared file for file.
+//!
+//! A run directory holds `scenario.toml` (the effective scenario), one trace per robot
+//! process (`master.trace.csv`, `slave<i>.trace.csv`: `t` and that robot's block of
+//! [`TraceLayout::header`], without the `e<i>_j` columns), the scheduler's
+//! `grants.csv`, and one `<role>.stats.json` per process. This command writes
+//! `trace.csv` (the full rows, e_i computed with [`write_error`], the simulator's own
+//! function) and `summary.json` (as `teleop sim` does, plus `complete`, `incomplete`
+//! and `processes`).
+//!
+//! Values are never reformatted through another precision: a field is parsed with
+//! `str::parse::<f64>`, which inverts Rust's shortest round-trip `{}` formatting
+//! exactly, and written back with the same [`TraceWriter`]. That is what makes the
+//! merged trace of a lockstep run byte-identical to `teleop sim`'s.
+//!
+//! Exit codes: 0 merged and fine; 1 merged, but the run diverged or a file is missing
+//! or short (everything is still written); 2 the run directory cannot be merged at all
+//! (no or invalid `scenario.toml`, a header that does not belong to the scenario).
+
+use crate::error::CliError;
+use serde::Serialize;
+use serde::ser::SerializeMap;
+use std::fs;
+use std::io::{BufRead, BufReader, BufWriter};
+use std::path::{Path, PathBuf};
+use teleop_common::config::Scenario;
+use teleop_common::network::{Grant, secs_to_ns};
+use teleop_common::record::{GrantLog, GrantStats, RunSummary};
+use teleop_common::sim::{step_time, write_error};
+use teleop_common::trace::{SummaryBuilder, TraceLayout, TraceWriter};
+
+/// Arguments of `teleop merge`.
+#[derive(Debug, clap::Args)]
+pub struct MergeArgs {
+    /// Run directory written by the master, slave and scheduler processes; trace.csv
+    /// and summary.json are written into it.
+    #[arg(value_name = "RUN_DIR")]
+    run_dir: PathBuf,
+}
+
+/// The header `grants.csv` must have (the one [`GrantLog::write_csv`] writes).
+const GRANTS_HEADER: &str = "k,s_k,slave,T_k,t_k,applied";
+
+/// One robot process's trace, read line by line in step with the others so that a
+/// long run is merged without holding any trace in memory.
+struct TraceSource {
+    /// File name inside the run directory (for messages and `incomplete`).
+    name: String,
+    /// `None` once the file is missing or has failed.
+    reader: Option<BufReader<fs::File>>,
+    /// Where the block's columns go in the full row (the `t` column excluded).
+    offset: usize,
+    /// Fields per line, `t` included.
+    width: usize,
+    /// Rows read successfully.
+    rows: usize,
+    /// Why the file ended before the merge needed it to, if it did.
+    problem: Option<String>,
+    line: String,
+}
+
+/// What reading the next row of a trace gave.
+enum Next {
+    Row,
+    End,
+}
+
+impl TraceSource {
+    /// Opens `name` and checks its header against `expected`. A missing or empty file
+    /// (a process that died before writing) is a short file, not an error; a complete
+    /// header naming other columns means the file belongs to another scenario.
+    fn open(
+        dir: &Path,
+        name: String,
+        expected: &[String],
+        offset: usize,
+    ) -> Result<Self, CliError> {
+        let path = dir.join(&name);
+        let mut src = TraceSource {
+            name,
+            reader: None,
+            offset,
+            width: expected.len(),
+            rows: 0,
+            problem: None,
+            line: String::new(),
+        };
+        let file = match fs::File::open(&path) {
+            Ok(f) => f,
+            Err(e) => {
+                src.problem = Some(format!("cannot open: {e}"));
+                return Ok(src);
+            }
+        };
+        let mut reader = BufReader::with_capacity(1 << 18, file);
+        match read_full_line(&mut reader, &mut src.line) {
+            Err(e) => src.problem = Some(format!("cannot read: {e}")),
+            Ok(false) => src.problem = Some("no header: the file is empty or cut off".into()),
+            Ok(true) => {
+                let found: Vec<&str> = src.line.split(',').collect();
+                if found != expected {
+                    return Err(CliError::BadInput(format!(
+                        "{}: {}",
+                        path.display(),
+                        header_mismatch(expected, &found)
+                    )));
+                }
+                src.reader = Some(reader);
+            }
+        }
+        Ok(src)
+    }
+
+    /// Reads the next row into `row` (its `t` into `t`), or records why it cannot.
+    fn next(&mut self, row: &mut [f64], t: &mut f64) -> Next {
+        let Some(reader) = self.reader.as_mut() else {
+            return Next::End;
+        };
+        let line_no = self.rows + 2;
+        let failure = match read_full_line(reader, &mut self.line) {
+            Err(e) => Some(format!("cannot read line {line_no}: {e}")),
+            Ok(false) if self.line.is_empty() => None,
+            Ok(false) => Some(format!(
+                "line {line_no} is cut off (no end of line): the process stopped mid-write"
+            )),
+            Ok(true) => parse_fields(&self.line, self.width, line_no, |i, v| {
+                if i == 0 {
+                    *t = v;
+                } else {
+                    row[self.offset + i - 1] = v;
+                }
+            })
+            .err(),
+        };
+        match failure {
+            None if self.line.is_empty() => {
+                self.reader = None;
+                Next::End
+            }
+            None => {
+                self.rows += 1;
+                Next::Row
+            }
+            Some(f) => {
+                self.fail(f);
+                Next::End
+            }
+        }
+    }
+
+    /// Stops reading this file and records why.
+    fn fail(&mut self, why: String) {
+        self.reader = None;
+        self.problem.get_or_insert(why);
+    }
+
+    /// Reads (and discards) what is left, so a short file reports how short it is
+    /// even when another file ended first.
+    fn count_rest(&mut self, scratch: &mut [f64]) {
+        let mut t = 0.0;
+        while let Next::Row = self.next(scratch, &mut t) {}
+    }
+}
+
+/// Reads one line without its end of line; true if it was complete. A crashed writer
+/// can leave a last line cut anywhere, even inside a number that still parses, so
+/// only a line ending in `\n` is trusted.
+fn read_full_line(r: &mut impl BufRead, line: &mut String) -> std::io::Result<bool> {
+    line.clear();
+    r.read_line(line)?;
+    let complete = line.ends_with('\n');
+    while line.ends_with('\n') || line.ends_with('\r') {
+        line.pop();
+    }
+    Ok(complete)
+}
+
+/// Parses a CSV line of exactly `width` numbers, handing each to `put(index, value)`.
+fn parse_fields(
+    line: &str,
+    width: usize,
+    line_no: usize,
+    mut put: impl FnMut(usize, f64),
+) -> Result<(), String> {
+    let mut n = 0;
+    for (i, field) in line.split(',').enumerate() {
+        if i >= width {
+            break;
+        }
+        let v = field
+            .parse::<f64>()
+            .map_err(|_| format!("line {line_no}, field {}: `{field}` is not a number", i + 1))?;
+        put(i, v);
+        n = i + 1;
+    }
+    let total = line.split(',').count();
+    if n != width || total != width {
+        return Err(format!(
+            "line {line_no} has {total} fields, expected {width}"
+        ));
+    }
+    Ok(())
+}
+
+/// Says where a header departs from the expected one.
+fn header_mismatch(expected: &[String], found: &[&str]) -> String {
+    let first = expected
+        .iter()
+        .zip(found)
+        .position(|(e, f)| e != f)
+        .unwrap_or(expected.len().min(found.len()));
+    let at = |v: Option<&str>| v.map_or("nothing".to_string(), |s| format!("`{s}`"));
+    format!(
+        "the header does not match the scenario ({} columns expected, {} found; column {} is {} where {} was expected)",
+        expected.len(),
+        found.len(),
+        first + 1,
+        at(found.get(first).copied()),
+        at(expected.get(first).map(String::as_str)),
+    )
+}
+
+/// `grants.csv` parsed back into a [`GrantLog`], with what was wrong with it.
+struct Grants {
+    log: GrantLog,
+    problem: Option<String>,
+}
+
+/// Parses `grants.csv`. Times go back to integer ns with [`secs_to_ns`], which inverts
+/// the `ns as f64 · 1e-9` of [`GrantLog::write_csv`] for any run shorter than ~100
+/// days. A missing, cut-off or malformed file yields the grants before the problem.
+fn read_grants(dir: &Path, slaves: usize) -> Result<Grants, CliError> {
+    let path = dir.join("grants.csv");
+    let mut out = Grants {
+        log: GrantLog::default(),
+        problem: None,
+    };
+    let file = match fs::File::open(&path) {
+        Ok(f) => f,
+        Err(e) => {
+            out.problem = Some(format!("cannot open: {e}"));
+            return Ok(out);
+        }
+    };
+    let mut r = BufReader::new(file);
+    let mut line = String::new();
+    match read_full_line(&mut r, &mut line) {
+        Err(e) => out.problem = Some(format!("cannot read: {e}")),
+        Ok(false) => out.problem = Some("no header: the file is empty or cut off".into()),
+        Ok(true) if line != GRANTS_HEADER => {
+            return Err(CliError::BadInput(format!(
+                "{}: header `{line}` is not `{GRANTS_HEADER}`",
+                path.display()
+            )));
+        }
+        Ok(true) => loop {
+            let line_no = out.log.records().len() + 2;
+            let complete = match read_full_line(&mut r, &mut line) {
+                Ok(c) => c,
+                Err(e) => {
+                    out.problem = Some(format!("cannot read line {line_no}: {e}"));
+                    break;
+                }
+            };
+            if line.is_empty() && !complete {
+                break;
+            }
+            if !complete {
+                out.problem = Some(format!("line {line_no} is cut off (no end of line)"));
+                break;
+            }
+            let expected_k = out.log.records().len() as u64;
+            match parse_grant(&line, slaves, expected_k) {
+                Ok((grant, applied)) => {
+                    out.log.granted(grant);
+                    if let Some(a) = applied {
+                        out.log.applied(grant.k, a);
+                    }
+                }
+                Err(e) => {
+                    out.problem = Some(format!("line {line_no}: {e}"));
+                    break;
+                }
+            }
+        },
+    }
+    Ok(out)
+}
+
+/// One line of `grants.csv`: the grant and when it was applied (ns). k must be the
+/// line's index: the log is indexed by k, and a gap means lost lines.
+fn parse_grant(line: &str, slaves: usize, expected_k: u64) -> Result<(Grant, Option<i64>), String> {
+    let f: Vec<&str> = line.split(',').collect();
+    if f.len() != 6 {
+        return Err(format!("{} fields, expected 6 ({GRANTS_HEADER})", f.len()));
+    }
+    let secs = |i: usize, name: &str| -> Result<i64, String> {
+        f[i].parse::<f64>()
+            .ok()
+            .filter(|v| v.is_finite())
+            .map(secs_to_ns)
+            .ok_or_else(|| format!("{name} = `{}` is not a time in seconds", f[i]))
+    };
+    let k: u64 = f[0]
+        .parse()
+        .map_err(|_| format!("k = `{}` is not a sampling index", f[0]))?;
+    if k != expected_k {
+        return Err(format!("k = {k} where {expected_k} was expected"));
+    }
+    let slave = match f[2] {
+        "" => None,
+        s => match s.parse::<usize>() {
+            Ok(i) if (1..=slaves).contains(&i) => Some(i - 1),
+            _ => return Err(format!("slave = `{s}` is not in 1..={slaves}")),
+        },
+    };
+    let applied = match f[5] {
+        "" => None,
+        _ => Some(secs(5, "applied")?),
+    };
+    Ok((
+        Grant {
+            k,
+            s_k_ns: secs(1, "s_k")?,
+            slave,
+            delay_ns: secs(3, "T_k")?,
+            arrival_ns: secs(4, "t_k")?,
+        },
+        applied,
+    ))
+}
+
+/// The per-process statistics, in role order (master, slave1…slaveN, scheduler);
+/// `None` for a file that is missing or not a JSON object.
+struct Processes(Vec<(String, Option<serde_json::Value>)>);
+
+impl Serialize for Processes {
+    /// A JSON object in role order (a map type would sort `slave10` before `slave2`).
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        let mut m = s.serialize_map(Some(self.0.len()))?;
+        for (role, v) in &self.0 {
+            m.serialize_entry(role, v)?;
+        }
+        m.end()
+    }
+}
+
+impl Processes {
+    /// An integer field of a role's stats, for the table.
+    fn count(&self, role: &str, key: &str) -> Option<u64> {
+        self.0
+            .iter()
+            .find(|(r, _)| r == role)
+            .and_then(|(_, v)| v.as_ref())
+            .and_then(|v| v.get(key))
+            .and_then(serde_json::Value::as_u64)
+    }
+}
+
+/// Reads `<role>.stats.json` for every role; problems are appended to `incomplete`.
+fn read_stats(dir: &Path, roles: &[String], incomplete: &mut Vec<(String, String)>) -> Processes {
+    let mut out = Vec::with_capacity(roles.len());
+    for role in roles {
+        let name = format!("{role}.stats.json");
+        let parsed = fs::read_to_string(dir.join(&name))
+            .map_err(|e| format!("cannot read: {e}"))
+            .and_then(|text| {
+                serde_json::from_str::<serde_json::Value>(&text)
+                    .map_err(|e| format!("not JSON ({e}): the process stopped mid-write?"))
+            })
+            .and_then(|v| {
+                if v.is_object() {
+                    Ok(v)
+                } else {
+                    Err("not a JSON object".to_string())
+                }
+            });
+        match parsed {
+            Ok(v) => {
+                if let Some(r) = v.get("role").and_then(serde_json::Value::as_str)
+                    && r != role
+                {
+                    eprintln!("teleop merge: warning: {name} says role `{r}`");
+                }
+                out.push((role.clone(), Some(v)));
+            }
+            Err(why) => {
+                incomplete.push((name, why));
+                out.push((role.clone(), None));
+            }
+        }
+    }
+    Processes(out)
+}
+
+/// `summary.json` of a merged run: `teleop sim`'s fields first, in its order.
+#[derive(Serialize)]
+struct MergedSummary<'a> {
+    #[serde(flatten)]
+    run: &'a RunSummary,
+    /// Whether every expected file was there and long enough.
+    complete: bool,
+    /// The files that were missing, short or malformed.
+    incomplete: Vec<&'a str>,
+    /// Each process's `<role>.stats.json`, whole.
+    processes: &'a Processes,
+}
+
+fn io_failed(path: &Path, e: impl std::fmt::Display) -> CliError {
+    CliError::Failed(format!("cannot write {}: {e}", path.display()))
+}
+
+/// Reads the effective scenario the processes wrote; relative paths in it (a CSV
+/// delay file) resolve against the run directory.
+fn read_scenario(dir: &Path) -> Result<Scenario, CliError> {
+    if !dir.is_dir() {
+        return Err(CliError::BadInput(format!(
+            "RUN_DIR {}: not a directory",
+            dir.display()
+        )));
+    }
+    let path = dir.join("scenario.toml");
+    let text = fs::read_to_string(&path)
+        .map_err(|e| CliError::BadInput(format!("cannot read {}: {e}", path.display())))?;
+    let mut s = Scenario::from_toml(&text, &path.display().to_string())
+        .map_err(|e| CliError::BadInput(e.to_string()))?;
+    s.base_dir = dir.to_path_buf();
+    s.validate()
+        .map_err(|e| CliError::BadInput(format!("{}: {e}", path.display())))?;
+    Ok(s)
+}
+
+/// Runs `teleop merge`.
+pub fn run(a: MergeArgs) -> Result<(), CliError> {
+    let dir = a.run_dir.as_path();
+    let s = read_scenario(dir)?;
+    let n = s.n_slaves();
+    let layout = TraceLayout {
+        dof: s.dof,
+        slaves: n,
+        task: s.master.arm.build().task_dim(),
+    };
+    // Each process writes `t` and its own block of the full header; e_i is ours.
+    let header = layout.header();
+    let block = layout.error();
+    let expected = |off: usize| -> Vec<String> {
+        std::iter::once(header[0].clone())
+            .chain(header[off..off + block].iter().cloned())
+            .collect()
+    };
+    let mut sources = vec![TraceSource::open(
+        dir,
+        "master.trace.csv".into(),
+        &expected(layout.master()),
+        layout.master(),
+    )?];
+    for i in 0..n {
+        sources.push(TraceSource::open(
+            dir,
+            format!("slave{}.trace.csv", i + 1),
+            &expected(layout.slave(i)),
+            layout.slave(i),
+        )?);
+    }
+    let grants = read_grants(dir, n)?;
+
+    let trace_path = dir.join("trace.csv");
+    let file = fs::File::create(&trace_path).map_err(|e| io_failed(&trace_path, e))?;
+    let mut trace = TraceWriter::new(BufWriter::with_capacity(1 << 20, file), &layout)
+        .map_err(|e| io_failed(&trace_path, e))?;
+    let mut summary = SummaryBuilder::new(layout, s.duration, s.dt);
+    let (dt_ns, total_steps) = (s.dt_ns(), s.total_steps());
+    let gammas: Vec<&[f64]> = s.slaves.iter().map(|c| c.gamma.as_slice()).collect();
+    let mut row = vec![0.0; layout.width()];
+    let mut q_master = vec![0.0; layout.dof];
+    let mut times = vec![0.0; sources.len()];
+    let mut merged_steps: i64 = 0;
+    let mut diverged = false;
+    let mut short = false;
+    // Step by step, as the simulator does: stop after the last step or at the first
+    // row that shows divergence (the simulator writes that row and stops there).
+    for step in 0..=total_steps {
+        let t = step_time(step, dt_ns);
+        let mut all = true;
+        for (src, time) in sources.iter_mut().zip(times.iter_mut()) {
+            match src.next(&mut row, time) {
+                Next::Row if time.to_bits() == t.to_bits() => {}
+                Next::Row => {
+                    // The row is unusable: it does not count as read.
+                    src.rows -= 1;
+                    src.fail(format!(
+                        "line {}: t = {time} where step {step} is at t = {t}",
+                        src.rows + 2
+                    ));
+                    all = false;
+                }
+                Next::End => all = false,
+            }
+        }
+        if !all {
+            short = true;
+            break;
+        }
+        row[0] = t;
+        q_master.copy_from_slice(&row[layout.master()..][..layout.dof]);
+        for (i, gamma) in gammas.iter().enumerate() {
+            write_error(&layout, i, &q_master, gamma, &mut row);
+        }
+        trace.row(&row).map_err(|e| io_failed(&trace_path, e))?;
+        merged_steps = step + 1;
+        if summary.push(&row) {
+            diverged = true;
+            break;
+        }
+    }
+    trace.finish().map_err(|e| io_failed(&trace_path, e))?;
+
+    // Which files fell short of what the run needed: every step unless it diverged.
+    let needed_rows = usize::try_from(if diverged {
+        merged_steps
+    } else {
+        total_steps + 1
+    })
+    .unwrap_or(0);
+    let mut incomplete: Vec<(String, String)> = Vec::new();
+    let mut scratch = vec![0.0; layout.width()];
+    for src in &mut sources {
+        if short {
+            src.count_rest(&mut scratch);
+        }
+        if src.rows < needed_rows {
+            let why = src.problem.take().unwrap_or_else(|| "ends early".into());
+            incomplete.push((
+                src.name.clone(),
+                format!("{} of {needed_rows} rows; {why}", src.rows),
+            ));
+        } else if !short && !diverged && src.reader.is_some() {
+            let mut t = 0.0;
+            if let Next::Row = src.next(&mut scratch, &mut t) {
+                eprintln!(
+                    "teleop merge: warning: {} has rows after t = {} s (the scenario's end); ignored",
+                    src.name, s.duration
+                );
+            }
+        }
+    }
+
+    // The grants of the merged span: the simulator samples at every step it runs, so a
+    // run cut at step j has the instants s_k ≤ j·dt.
+    let last_ns = (merged_steps - 1).max(0) * dt_ns;
+    let mut log = GrantLog::default();
+    for r in grants.log.records() {
+        if merged_steps > 0 && r.grant.s_k_ns <= last_ns {
+            log.granted(r.grant);
+            if let Some(a) = r.applied_ns {
+                log.applied(r.grant.k, a);
+            }
+        }
+    }
+    let needed_grants = if merged_steps > 0 {
+        ((merged_steps - 1) / s.steps_per_sample().max(1) + 1) as usize
+    } else {
+        0
+    };
+    // A problem even past the merged span means the scheduler did not finish cleanly.
+    if log.records().len() < needed_grants || grants.problem.is_some() {
+        let why = grants.problem.as_deref().unwrap_or("ends early");
+        incomplete.push((
+            "grants.csv".into(),
+            format!(
+                "{} of {needed_grants} sampling instants; {why}",
+                log.records().len()
+            ),
+        ));
+    }
+
+    let mut roles: Vec<String> = std::iter::once("master".to_string())
+        .chain((1..=n).map(|i| format!("slave{i}")))
+        .collect();
+    roles.push("scheduler".into());
+    let processes = read_stats(dir, &roles, &mut incomplete);
+
+    let run = RunSummary::new(&s, summary.finish(), GrantStats::of(&log, n));
+    let merged = MergedSummary {
+        run: &run,
+        complete: incomplete.is_empty(),
+        incomplete: incomplete.iter().map(|(f, _)| f.as_str()).collect(),
+        processes: &processes,
+    };
+    let summary_path = dir.join("summary.json");
+    let text = serde_json::to_string_pretty(&merged).map_err(|e| io_failed(&summary_path, e))?;
+    fs::write(&summary_path, text + "\n").map_err(|e| io_failed(&summary_path, e))?;
+
+    print_table(&s, &run, &processes, &roles, merged_steps);
+    for (file, why) in &incomplete {
+        println!("  incomplete: {file}: {why}");
+    }
+    println!(
+        "wrote {} and {}",
+        trace_path.display(),
+        summary_path.display()
+    );
+
+    let mut failures = Vec::new();
+    if let Some(t) = run.summary.diverged_at {
+        failures.push(format!("the run diverged at t = {t} s"));
+    }
+    if !incomplete.is_empty() {
+        let files: Vec<&str> = incomplete.iter().map(|(f, _)| f.as_str()).collect();
+        failures.push(format!("incomplete: {}", files.join(", ")));
+    }
+    if failures.is_empty() {
+        Ok(())
+    } else {
+        Err(CliError::Failed(failures.join("; ")))
+    }
+}
+
+/// The short table `scripts/run.sh` ends with.
+fn print_table(s: &Scenario, r: &RunSummary, p: &Processes, roles: &[String], rows: i64) {
+    let m = &r.summary;
+    println!(
+        "{} / {}: N = {}, h = {} s, MAD = {} s; {rows} rows merged, up to t = {:.3} s of {} s",
+        s.name,
+        s.protocol,
+        s.n_slaves(),
+        s.sampling,
+        s.mad,
+        m.end_time,
+        s.duration
+    );
+    let settle = m
+        .settling_time
+        .map_or("not settled".to_string(), |t| format!("{t:.3} s"));
+    let diverged = m
+        .diverged_at
+        .map_or("no".to_string(), |t| format!("YES at t = {t} s"));
+    println!(
+        "  settling (max |e_i| < {} rad): {settle}; cost = {:.6}; diverged: {diverged}",
+        m.settling_threshold, m.cost
+    );
+    println!(
+        "  {:<8} {:>22} {:>8}",
+        "slave", "max |e| last 1 s (rad)", "grants"
+    );
+    for (i, e) in m.max_error_last_second.iter().enumerate() {
+        let g = r.grants.per_slave.get(i).copied().unwrap_or(0);
+        println!("  {:<8} {e:>22.3e} {g:>8}", i + 1);
+    }
+    println!(
+        "  {:<10} {:>9} {:>13}",
+        "process", "overruns", "missed steps"
+    );
+    let show = |v: Option<u64>| v.map_or("-".to_string(), |x| x.to_string());
+    for role in roles {
+        println!(
+            "  {role:<10} {:>9} {:>13}",
+            show(p.count(role, "overruns")),
+            show(p.count(role, "missed_steps"))
+        );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fields_round_trip_the_exact_bits() {
+        for v in [0.1 + 0.2, -0.0, 1e-300, f64::MAX, 5e-324, -1.0 / 3.0] {
+            let text = format!("{v}");
+            let mut got = 0.0;
+            parse_fields(&text, 1, 2, |_, x| got = x).expect("parses");
+            assert_eq!(got.to_bits(), v.to_bits(), "{text}");
+        }
+    }
+
+    #[test]
+    fn fields_count_is_checked() {
+        assert!(parse_fields("1,2,3", 2, 5, |_, _| {}).is_err());
+        assert!(parse_fields("1", 2, 5, |_, _| {}).is_err());
+        assert!(parse_fields("1,x", 2, 5, |_, _| {}).is_err());
+        assert!(parse_fields("1,2", 2, 5, |_, _| {}).is_ok());
+    }
+
+    #[test]
+    fn grant_line_parses_back_to_ns() {
+        let (g, applied) =
+            parse_grant("3,0.30000000000000004,2,0.05,0.35,0.351", 3, 3).expect("parses");
+        assert_eq!(
+            (g.k, g.s_k_ns, g.slave, g.delay_ns, g.arrival_ns),
+            (3, 300_000_000, Some(1), 50_000_000, 350_000_000)
+        );
+        assert_eq!(applied, Some(351_000_000));
+        let (g, applied) = parse_grant("0,0,,0.04,0.04,", 3, 0).expect("parses");
+        assert_eq!((g.slave, applied), (None, None));
+        assert!(parse_grant("1,0,1,0,0,", 3, 0).is_err(), "k gap");
+        assert!(
+            parse_grant("0,0,4,0,0,", 3, 0).is_err(),
+            "slave out of range"
+        );
+        assert!(parse_grant("0,0,1,0,0", 3, 0).is_err(), "five fields");
+    }
+
+    #[test]
+    fn cut_line_is_not_trusted() {
+        let mut r = std::io::Cursor::new(b"1,2\n3,4".to_vec());
+        let mut line = String::new();
+        assert!(read_full_line(&mut r, &mut line).expect("read"));
+        assert_eq!(line, "1,2");
+        assert!(!read_full_line(&mut r, &mut line).expect("read"));
+        assert_eq!(line, "3,4");
+    }
+}

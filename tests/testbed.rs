@@ -1,0 +1,276 @@
+//! The multi-process testbed: scheduler, master and N slaves over iceoryx2.
+//!
+//! Each test uses its own run prefix (`teleop/<prefix>/…` services), so tests run in
+//! parallel without meeting, and checks that nothing of its prefix is left after.
+
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use teleop_common::ipc::services_of_run;
+use teleop_tests::{TempDir, bin, read_csv, run_in};
+
+/// Starts scheduler, master and slaves with the same flags; waits for all and
+/// returns each one's (role, exit code, stderr).
+fn run_testbed(
+    dir: &Path,
+    prefix: &str,
+    slaves: usize,
+    flags: &[&str],
+) -> Vec<(String, i32, String)> {
+    let mut common: Vec<String> = vec![
+        "--prefix".into(),
+        prefix.into(),
+        "--out".into(),
+        "run".into(),
+    ];
+    common.extend(flags.iter().map(|s| s.to_string()));
+    let spawn = |name: &str, extra: &[String]| -> Child {
+        Command::new(bin(name))
+            .args(extra)
+            .args(&common)
+            .current_dir(dir)
+            .env("IOX2_LOG_LEVEL", "Warn")
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap_or_else(|e| panic!("cannot start {name}: {e}"))
+    };
+    let mut children = vec![("scheduler".to_string(), spawn("scheduler", &[]))];
+    children.push(("master".to_string(), spawn("master", &[])));
+    for i in 1..=slaves {
+        children.push((
+            format!("slave{i}"),
+            spawn("slave", &["--id".into(), i.to_string()]),
+        ));
+    }
+    children
+        .into_iter()
+        .map(|(role, c)| {
+            let out = c.wait_with_output().expect("wait");
+            let code = out.status.code().unwrap_or(-1);
+            (
+                role,
+                code,
+                String::from_utf8_lossy(&out.stderr).into_owned(),
+            )
+        })
+        .collect()
+}
+
+fn assert_all_ok(results: &[(String, i32, String)]) {
+    for (role, code, err) in results {
+        assert_eq!(*code, 0, "{role} exited {code}:\n{err}");
+    }
+}
+
+fn assert_no_leftovers(prefix: &str) {
+    let left = services_of_run(prefix);
+    assert!(
+        left.is_empty(),
+        "services of {prefix} left behind: {left:?}"
+    );
+}
+
+/// Every process's own trace equals `teleop sim`'s columns, value for value, and the
+/// scheduler's grants.csv equals the simulator's.
+fn assert_lockstep_matches_sim(
+    dir: &Path,
+    scenario: &str,
+    protocol: &str,
+    slaves: usize,
+    duration: &str,
+) {
+    let n = slaves.to_string();
+    run_in(
+        dir,
+        "teleop",
+        &[
+            "sim",
+            "--scenario",
+            scenario,
+            "--protocol",
+            protocol,
+            "--slaves",
+            &n,
+            "--duration",
+            duration,
+            "--out",
+            "sim",
+            "--quiet",
+        ],
+    )
+    .expect_code(0);
+    let (sim_header, sim_rows) = read_csv(&dir.join("sim/trace.csv"));
+    let mut roles = vec!["master".to_string()];
+    roles.extend((1..=slaves).map(|i| format!("slave{i}")));
+    for role in roles {
+        let (header, rows) = read_csv(&dir.join(format!("run/{role}.trace.csv")));
+        assert_eq!(
+            rows.len(),
+            sim_rows.len(),
+            "{scenario}/{protocol}/N={slaves}: {role} rows"
+        );
+        let idx: Vec<usize> = header
+            .iter()
+            .map(|h| {
+                sim_header
+                    .iter()
+                    .position(|s| s == h)
+                    .unwrap_or_else(|| panic!("{role}: column {h}"))
+            })
+            .collect();
+        for (r, (mine, sim)) in rows.iter().zip(&sim_rows).enumerate() {
+            for (c, i) in idx.iter().enumerate() {
+                assert!(
+                    mine[c].to_bits() == sim[*i].to_bits(),
+                    "{scenario}/{protocol}/N={slaves}: {role} row {r} column {}: {} vs sim {}",
+                    header[c],
+                    mine[c],
+                    sim[*i]
+                );
+            }
+        }
+    }
+    let a = std::fs::read_to_string(dir.join("sim/grants.csv")).expect("sim grants");
+    let b = std::fs::read_to_string(dir.join("run/grants.csv")).expect("run grants");
+    assert_eq!(a, b, "{scenario}/{protocol}/N={slaves}: grants differ");
+}
+
+/// Lockstep equals `teleop sim` bit for bit: three scenarios × two protocols at N = 3.
+#[test]
+fn lockstep_equals_sim_for_every_scenario_and_protocol() {
+    for scenario in ["free-motion", "bounded-force", "wall-contact"] {
+        for protocol in ["rr", "tod"] {
+            let dir = TempDir::new(&format!("lockstep-{scenario}-{protocol}"));
+            let prefix = format!("t{}-ls-{scenario}-{protocol}", std::process::id());
+            let flags = [
+                "--clock",
+                "lockstep",
+                "--scenario",
+                scenario,
+                "--protocol",
+                protocol,
+                "--duration",
+                "4",
+                "--slaves",
+                "3",
+            ];
+            assert_all_ok(&run_testbed(dir.path(), &prefix, 3, &flags));
+            assert_no_leftovers(&prefix);
+            assert_lockstep_matches_sim(dir.path(), scenario, protocol, 3, "4");
+        }
+    }
+}
+
+/// And for N = 2 and N = 5.
+#[test]
+fn lockstep_equals_sim_for_two_and_five_slaves() {
+    for n in [2usize, 5] {
+        let dir = TempDir::new(&format!("lockstep-n{n}"));
+        let prefix = format!("t{}-ls-n{n}", std::process::id());
+        let ns = n.to_string();
+        let flags = [
+            "--clock",
+            "lockstep",
+            "--slaves",
+            &ns,
+            "--protocol",
+            "tod",
+            "--duration",
+            "3",
+        ];
+        assert_all_ok(&run_testbed(dir.path(), &prefix, n, &flags));
+        assert_no_leftovers(&prefix);
+        assert_lockstep_matches_sim(dir.path(), "free-motion", "tod", n, "3");
+    }
+}
+
+/// A shortened real-time free-motion run converges and stays near `teleop sim`.
+///
+/// Tolerance: 0.1 rad on every joint. In real time a delivery lands at the first
+/// robot cycle after it is published (sometimes one 1 ms step later than in the
+/// simulator), and a cycle delayed by the VM integrates with its held torque; both
+/// perturb the transient by far less than the 0.1 rad bound, and the formation still
+/// converges, which the final check asserts.
+#[test]
+fn realtime_run_converges_and_tracks_the_simulator() {
+    let tmp = TempDir::new("realtime");
+    let dir = tmp.path();
+    let prefix = format!("t{}-rt", std::process::id());
+    let flags = ["--clock", "realtime", "--duration", "6"];
+    assert_all_ok(&run_testbed(dir, &prefix, 3, &flags));
+    assert_no_leftovers(&prefix);
+    run_in(
+        dir,
+        "teleop",
+        &["sim", "--duration", "6", "--out", "sim", "--quiet"],
+    )
+    .expect_code(0);
+    let (sim_header, sim_rows) = read_csv(&dir.join("sim/trace.csv"));
+    let (mh, master) = read_csv(&dir.join("run/master.trace.csv"));
+    assert_eq!(
+        master.len(),
+        sim_rows.len(),
+        "one row per step, late steps included"
+    );
+    let mut slaves = Vec::new();
+    for i in 1..=3 {
+        slaves.push(read_csv(&dir.join(format!("run/slave{i}.trace.csv"))));
+    }
+    let col = |h: &[String], name: &str| h.iter().position(|x| x == name).expect("column");
+    let mut worst: f64 = 0.0;
+    for (r, sim) in sim_rows.iter().enumerate() {
+        for j in 1..=2 {
+            let name = format!("qm_{j}");
+            worst = worst.max((master[r][col(&mh, &name)] - sim[col(&sim_header, &name)]).abs());
+            for (i, (h, rows)) in slaves.iter().enumerate() {
+                let name = format!("qs{}_{j}", i + 1);
+                worst = worst.max((rows[r][col(h, &name)] - sim[col(&sim_header, &name)]).abs());
+            }
+        }
+    }
+    assert!(
+        worst < 0.1,
+        "real-time trace departs from the simulator by {worst} rad"
+    );
+    // Converged: e_i = q_m − (q_si − γ_i) small at the end.
+    let gammas = [[0.1, -0.3], [-0.3, 0.15], [0.2, 0.15]];
+    let last = master.len() - 1;
+    for (i, (h, rows)) in slaves.iter().enumerate() {
+        for j in 1..=2 {
+            let e = master[last][col(&mh, &format!("qm_{j}"))]
+                - (rows[last][col(h, &format!("qs{}_{j}", i + 1))] - gammas[i][j - 1]);
+            assert!(
+                e.abs() < 0.01,
+                "slave {} joint {j}: e = {e} at the end",
+                i + 1
+            );
+        }
+    }
+    // Deliveries: at or after their intended t_k, in order, one slave per instant.
+    let (gh, grants) = read_csv(&dir.join("run/grants.csv"));
+    let (t_k, applied, slave) = (col(&gh, "t_k"), col(&gh, "applied"), col(&gh, "slave"));
+    let mut last_applied = f64::NEG_INFINITY;
+    for g in &grants {
+        if g[applied].is_nan() {
+            continue; // in flight when the run ended
+        }
+        assert!(g[applied] >= g[t_k] - 1e-9, "delivered before t_k: {g:?}");
+        assert!(g[applied] >= last_applied, "out of order: {g:?}");
+        last_applied = g[applied];
+        assert!(
+            (1.0..=3.0).contains(&g[slave]),
+            "one granted slave per instant: {g:?}"
+        );
+    }
+    let stats: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.join("run/master.stats.json")).expect("stats"),
+    )
+    .expect("json");
+    let delivered = grants.iter().filter(|g| !g[applied].is_nan()).count() as u64;
+    let got =
+        stats["deliveries"].as_u64().unwrap_or(0) + stats["stale_deliveries"].as_u64().unwrap_or(0);
+    assert_eq!(
+        got, delivered,
+        "the master received exactly one slave sample per delivered instant"
+    );
+}
