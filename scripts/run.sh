@@ -13,7 +13,11 @@
 set -euo pipefail
 
 usage() {
-  sed -n '5,7p' "$0" | sed 's/^# \{0,1\}//' >&2
+  cat <<'EOF'
+usage: scripts/run.sh [--scenario NAME|FILE] [--protocol rr|tod] [--sampling S]
+                      [--duration S] [--slaves N] [--clock realtime|lockstep]
+                      [--prefix P] [--out DIR] [--uncertified]
+EOF
 }
 
 die() { # exit code, message
@@ -40,7 +44,7 @@ while [ $# -gt 0 ]; do
       [ $# -ge 2 ] || die 2 "$opt needs a value"
       val=$2
       shift 2 ;;
-    *) usage; die 2 "unknown option '$opt'" ;;
+    *) usage >&2; die 2 "unknown option '$opt'" ;;
   esac
   case $opt in
     --scenario) scenario=$val ;;
@@ -86,7 +90,7 @@ limit=$(awk -v d="$duration" 'BEGIN { printf "%d", (d > 0 ? d : 0) + 60.999 }')
 # here: it will refuse an uncertified scenario unless --uncertified was given.
 # HOOK: currently does nothing.
 preflight() {
-  :
+  : "uncertified=$uncertified"
 }
 preflight
 
@@ -101,7 +105,7 @@ mkdir -p "$out"
 # the default disposition so a forwarded Ctrl-C reaches even one without a handler.
 launch=()
 if env --default-signal=INT true 2>/dev/null; then
-  launch=(env --default-signal=INT,TERM)
+  launch=(env '--default-signal=INT,TERM')
 fi
 
 roles=() pids=() status=()
@@ -128,6 +132,7 @@ signal_all() { # signal
 
 interrupted=''
 stop_deadline=''
+# shellcheck disable=SC2317 # called from the traps below
 on_signal() { # signal
   interrupted=$1
   local who
@@ -150,7 +155,8 @@ echo "run.sh: $scenario, N = $n, clock $clock, prefix $prefix: ${#pids[@]} proce
 
 failed=0
 deadline=$((SECONDS + limit))
-term_sent=''
+watchdog=armed # armed → term (SIGTERM sent) → killed (SIGKILL sent)
+term_at=0
 while :; do
   running=0
   for i in "${!pids[@]}"; do
@@ -160,23 +166,21 @@ while :; do
     else
       st=0
       wait "${pids[$i]}" || st=$?
-      status[$i]=$st
+      status[i]=$st
     fi
   done
   [ "$running" -eq 1 ] || break
-  if [ -z "$term_sent" ] && [ "$SECONDS" -ge "$deadline" ]; then
+  if [ "$watchdog" = armed ] && [ "$SECONDS" -ge "$deadline" ]; then
     echo "run.sh: watchdog: still running after ${limit} s (duration + 60 s): $(signal_all TERM); sent SIGTERM" >&2
-    term_sent=$SECONDS
-    failed=1
-  elif [ -n "$term_sent" ] && [ "$SECONDS" -ge $((term_sent + 5)) ]; then
+    watchdog=term term_at=$SECONDS failed=1
+  elif [ "$watchdog" = term ] && [ "$SECONDS" -ge $((term_at + 5)) ]; then
     echo "run.sh: watchdog: still running 5 s after SIGTERM: $(signal_all KILL); sent SIGKILL" >&2
-    term_sent=$((SECONDS + 1000000))
+    watchdog=killed
   elif [ -n "$stop_deadline" ] && [ "$SECONDS" -ge "$stop_deadline" ]; then
     echo "run.sh: not stopped 15 s after SIG$interrupted: $(signal_all KILL); sent SIGKILL" >&2
-    stop_deadline=$((SECONDS + 1000000))
-    failed=1
+    stop_deadline=$((SECONDS + 3600)) failed=1
   fi
-  sleep 0.2
+  sleep 0.2 || true # a Ctrl-C reaches sleep too; the trap has handled it
 done
 trap - EXIT
 
@@ -184,11 +188,13 @@ for i in "${!pids[@]}"; do
   st=${status[$i]}
   if [ "$st" -gt 128 ] && sig=$(kill -l $((st - 128)) 2>/dev/null); then
     echo "run.sh: ${roles[$i]} died by signal SIG$sig (see $out/${roles[$i]}.log)" >&2
-    failed=1
   elif [ "$st" -ne 0 ]; then
     echo "run.sh: ${roles[$i]} exited with status $st (see $out/${roles[$i]}.log)" >&2
-    failed=1
+  else
+    continue
   fi
+  failed=1
+  tail -n 3 "$out/${roles[$i]}.log" | sed 's/^/    /' >&2
 done
 
 if ! "$bin/scheduler" cleanup --prefix "$prefix" >>"$out/cleanup.log" 2>&1; then

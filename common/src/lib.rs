@@ -14,12 +14,16 @@ pub mod force;
 pub mod hold;
 #[cfg(feature = "ipc")]
 pub mod ipc;
+#[cfg(feature = "jitter")]
+pub mod jitter;
 pub mod model;
 pub mod network;
 #[cfg(feature = "process")]
 pub mod process;
 pub mod protocol;
 pub mod record;
+#[cfg(feature = "ipc")]
+pub mod rt;
 pub mod sim;
 #[cfg(feature = "ipc")]
 pub mod timing;

@@ -12,10 +12,13 @@ use crate::ipc::{
     ClockMode, Command, ControlMsg, DeliveryMsg, Header, IpcError, MAX_DOF, PAYLOAD_LAYOUT,
     RobotPorts, SENDER_MASTER, SampleMsg, Status, StatusMsg, cleanup_dead_nodes,
 };
+use crate::jitter::{JitterFiles, JitterRecorder, LatencySummary};
+use crate::rt::{RtReport, RtRequest};
 use crate::sim::{MasterNode, Robot, SlaveNode, step_time};
-use crate::timing::{now_ns, set_timer_slack_1ns, sleep_for, sleep_until};
+use crate::timing::{now_ns, sleep_for, sleep_until};
 use crate::trace::{RowSink, TraceLayout};
 use serde::Serialize;
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -58,6 +61,33 @@ pub struct ProcessArgs {
     /// Seconds to wait for the other processes before giving up.
     #[arg(long, default_value_t = 30.0, value_name = "S")]
     pub join_timeout: f64,
+    /// Run the loop under SCHED_FIFO at this priority (1–99; needs privilege).
+    #[arg(long, value_name = "PRIO", value_parser = clap::value_parser!(i32).range(1..=99))]
+    pub fifo: Option<i32>,
+    /// Pin the process to this CPU.
+    #[arg(long, value_name = "N")]
+    pub cpu: Option<usize>,
+    /// Lock all memory (no page faults in the loop).
+    #[arg(long)]
+    pub mlockall: bool,
+    /// Hold /dev/cpu_dma_latency at 0 µs for the run.
+    #[arg(long)]
+    pub dma_latency: bool,
+    /// No live status line (the scheduler prints one per second otherwise).
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+impl ProcessArgs {
+    /// The real-time set-up these flags ask for.
+    pub fn rt_request(&self) -> RtRequest {
+        RtRequest {
+            fifo: self.fifo,
+            cpu: self.cpu,
+            mlockall: self.mlockall,
+            dma_latency: self.dma_latency,
+        }
+    }
 }
 
 /// Why a robot process stopped with an error.
@@ -137,7 +167,20 @@ pub struct RobotStats {
     pub samples: u64,
     /// Whether the run was stopped early (signal or Stop).
     pub stopped_early: bool,
+    /// Real-time set-up in effect.
+    pub rt: RtReport,
+    /// Latency percentiles (ns), real time only: `wake` (wake-up minus deadline),
+    /// `exec` (cycle work), `period` (wake to wake), `transport` (scheduler's send
+    /// to our receive of a delivery).
+    pub latency: BTreeMap<String, LatencySummary>,
 }
+
+/// Metrics a robot records, in [`JitterRecorder`] order.
+const ROBOT_METRICS: [&str; 4] = ["wake", "exec", "period", "transport"];
+const WAKE: usize = 0;
+const EXEC: usize = 1;
+const PERIOD: usize = 2;
+const TRANSPORT: usize = 3;
 
 enum NodeKind {
     Master(Box<MasterNode>),
@@ -158,6 +201,8 @@ pub struct RobotProcess {
     out: PathBuf,
     stop: Arc<AtomicBool>,
     last_control_seq: u64,
+    jitter: Option<JitterRecorder>,
+    rt_request: RtRequest,
     dt_ns: i64,
     steps_per_sample: i64,
     total_steps: i64,
@@ -227,6 +272,8 @@ impl RobotProcess {
             out: args.out.clone(),
             stop: stop_flag(),
             last_control_seq: 0,
+            jitter: None,
+            rt_request: args.rt_request(),
             dt_ns: scenario.dt_ns(),
             steps_per_sample: scenario.steps_per_sample(),
             total_steps: scenario.total_steps(),
@@ -268,6 +315,9 @@ impl RobotProcess {
     fn drain_deliveries(&mut self) -> Result<Option<u64>, ProcessError> {
         let mut last = None;
         while let Some(d) = self.ports.deliveries.try_recv()? {
+            if let Some(j) = self.jitter.as_mut() {
+                j.record(TRANSPORT, now_ns() - d.header.send_ns);
+            }
             self.apply(&d);
             last = Some(d.header.k);
         }
@@ -398,7 +448,8 @@ impl RobotProcess {
 
     /// Runs the whole session and writes this process's files.
     pub fn run(mut self, join_timeout: f64) -> Result<(), ProcessError> {
-        set_timer_slack_1ns();
+        let (rt, _guard) = crate::rt::apply(&self.role, self.rt_request);
+        self.stats.rt = rt;
         let start = self.join(join_timeout)?;
         let result = match ClockMode::Lockstep as u32 == start.mode {
             true => self.run_lockstep(join_timeout),
@@ -473,12 +524,28 @@ impl RobotProcess {
     }
 
     fn run_realtime(&mut self, epoch_ns: i64) -> Result<(), ProcessError> {
+        let files = JitterFiles {
+            dir: self.out.clone(),
+            role: self.role.clone(),
+        };
+        self.jitter = Some(
+            JitterRecorder::new(&ROBOT_METRICS, epoch_ns, files)
+                .map_err(|e| ProcessError::Io(format!("{}: latency log: {e}", self.role)))?,
+        );
         let mut j = 0;
+        let mut last_wake = None;
         while j <= self.total_steps {
             let deadline = epoch_ns + j * self.dt_ns;
             sleep_until(deadline);
             let wake = now_ns();
             self.stats.max_wake_latency_ns = self.stats.max_wake_latency_ns.max(wake - deadline);
+            if let Some(rec) = self.jitter.as_mut() {
+                rec.record(WAKE, wake - deadline);
+                if let Some(prev) = last_wake {
+                    rec.record(PERIOD, wake - prev);
+                }
+            }
+            last_wake = Some(wake);
             // Woke past later deadlines: integrate through them with the held torque,
             // so that simulated time keeps up with wall time.
             let behind = ((wake - deadline) / self.dt_ns).min(self.total_steps - j);
@@ -499,6 +566,11 @@ impl RobotProcess {
             }
             self.run_step(j, false);
             j += 1;
+            if let Some(rec) = self.jitter.as_mut() {
+                let now = now_ns();
+                rec.record(EXEC, now - wake);
+                rec.tick(now);
+            }
             if self.stop.load(Ordering::SeqCst) {
                 self.stats.stopped_early = true;
                 break;
@@ -516,6 +588,14 @@ impl RobotProcess {
 
     fn finish(&mut self) -> Result<(), ProcessError> {
         let trace = self.trace.take().map(RowSink::finish).transpose();
+        if let Some(rec) = self.jitter.take() {
+            let summaries = rec
+                .finish(now_ns())
+                .map_err(|e| ProcessError::Io(format!("{}: latency files: {e}", self.role)))?;
+            for (name, s) in summaries {
+                self.stats.latency.insert(name.to_string(), s);
+            }
+        }
         let path = self.out.join(format!("{}.stats.json", self.role));
         write_json(&path, &self.stats)?;
         trace.map_err(|e| ProcessError::Io(format!("{}: trace: {e}", self.role)))?;

@@ -12,6 +12,7 @@
 use clap::{Parser, Subcommand};
 use nalgebra::DVector;
 use serde::Serialize;
+use std::collections::BTreeMap;
 use std::process::ExitCode;
 use std::sync::atomic::Ordering;
 use teleop_common::config::Scenario;
@@ -19,11 +20,13 @@ use teleop_common::ipc::{
     ClockMode, Command, ControlMsg, DeliveryMsg, Header, MAX_DOF, PAYLOAD_LAYOUT, SENDER_SCHEDULER,
     SchedulerPorts, Status, StatusMsg, alive_nodes, cleanup_dead_nodes, services_of_run,
 };
+use teleop_common::jitter::{JitterFiles, JitterRecorder, LatencySummary};
 use teleop_common::network::{Network, Packet};
 use teleop_common::process::{Clock, ProcessArgs, ProcessError, stop_flag, write_json};
 use teleop_common::record::GrantLog;
+use teleop_common::rt::RtReport;
 use teleop_common::sim::{build_network, step_at_or_after};
-use teleop_common::timing::{now_ns, set_timer_slack_1ns, sleep_for, sleep_until};
+use teleop_common::timing::{now_ns, sleep_for, sleep_until};
 
 /// The network between the master and the slaves.
 #[derive(Debug, Parser)]
@@ -64,7 +67,17 @@ struct SchedulerStats {
     /// Robots that did not report Done before the scheduler gave up.
     unfinished: Vec<String>,
     stopped_early: bool,
+    /// Real-time set-up in effect.
+    rt: RtReport,
+    /// Latency percentiles (ns), real time only: `lateness` (actual − intended
+    /// delivery time t_k) and `transport` (a robot's send to our receive of a sample).
+    latency: BTreeMap<String, LatencySummary>,
 }
+
+/// Metrics the scheduler records, in [`JitterRecorder`] order.
+const SCHEDULER_METRICS: [&str; 2] = ["lateness", "transport"];
+const LATENESS: usize = 0;
+const TRANSPORT: usize = 1;
 
 struct Scheduler {
     s: Scenario,
@@ -81,6 +94,9 @@ struct Scheduler {
     timeout_ns: i64,
     stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
     done: Vec<bool>,
+    jitter: Option<JitterRecorder>,
+    quiet: bool,
+    out: std::path::PathBuf,
 }
 
 fn role_name(sender: u32) -> String {
@@ -157,6 +173,9 @@ impl Scheduler {
 
     fn drain_samples(&mut self) -> Result<(), ProcessError> {
         while let Some(m) = self.ports.samples.try_recv()? {
+            if let Some(j) = self.jitter.as_mut() {
+                j.record(TRANSPORT, now_ns() - m.header.send_ns);
+            }
             if let Some(slot) = self.latest.get_mut(m.header.sender as usize)
                 && slot.is_none_or(|(k, _)| m.header.k >= k)
             {
@@ -335,6 +354,17 @@ impl Scheduler {
         let robots = self.robots();
         let mut k: u64 = 0;
         let mut acks = vec![-1_i64; robots];
+        let files = JitterFiles {
+            dir: self.out.clone(),
+            role: "scheduler".into(),
+        };
+        self.jitter = Some(
+            JitterRecorder::new(&SCHEDULER_METRICS, epoch, files)
+                .map_err(|e| ProcessError::Io(format!("scheduler: latency log: {e}")))?,
+        );
+        // The live line, like cyclictest's: delivery lateness in µs this second.
+        let mut line = StatusLine::default();
+        let mut next_line = epoch + 1_000_000_000;
         loop {
             if self.stop.load(Ordering::SeqCst) {
                 self.stats.stopped_early = true;
@@ -358,10 +388,13 @@ impl Scheduler {
                     self.deliver(&p, step_at_or_after(p.grant.arrival_ns, dt_ns))?;
                     let actual = now_ns() - epoch;
                     self.log.applied(p.grant.k, actual);
-                    self.stats.max_delivery_lateness_ns = self
-                        .stats
-                        .max_delivery_lateness_ns
-                        .max(actual - p.grant.arrival_ns);
+                    let late = actual - p.grant.arrival_ns;
+                    self.stats.max_delivery_lateness_ns =
+                        self.stats.max_delivery_lateness_ns.max(late);
+                    line.add(late);
+                    if let Some(j) = self.jitter.as_mut() {
+                        j.record(LATENESS, late);
+                    }
                     self.network.recycle(p);
                 }
             } else {
@@ -377,8 +410,30 @@ impl Scheduler {
                 k += 1;
             }
             self.drain_status(&mut acks)?;
+            let now = now_ns();
+            if let Some(j) = self.jitter.as_mut() {
+                j.tick(now);
+            }
+            if now >= next_line {
+                if !self.quiet {
+                    line.print(self.log.records().len());
+                }
+                next_line += 1_000_000_000;
+            }
         }
         self.wait_done()
+    }
+
+    fn finish_jitter(&mut self) -> Result<(), ProcessError> {
+        if let Some(rec) = self.jitter.take() {
+            let summaries = rec
+                .finish(now_ns())
+                .map_err(|e| ProcessError::Io(format!("scheduler: latency files: {e}")))?;
+            for (name, s) in summaries {
+                self.stats.latency.insert(name.to_string(), s);
+            }
+        }
+        Ok(())
     }
 
     /// Waits (bounded) for every robot's Done.
@@ -397,6 +452,44 @@ impl Scheduler {
             .map(|r| role_name(r as u32))
             .collect();
         Ok(())
+    }
+}
+
+/// Min/Act/Avg/Max of delivery lateness, cyclictest style, over the whole run.
+#[derive(Default)]
+struct StatusLine {
+    count: u64,
+    min: i64,
+    act: i64,
+    sum: i64,
+    max: i64,
+}
+
+impl StatusLine {
+    fn add(&mut self, v: i64) {
+        self.min = if self.count == 0 { v } else { self.min.min(v) };
+        self.max = self.max.max(v);
+        self.act = v;
+        self.sum += v;
+        self.count += 1;
+    }
+
+    fn print(&self, grants: usize) {
+        let us = |v: i64| v / 1000;
+        let avg = if self.count > 0 {
+            self.sum / self.count as i64
+        } else {
+            0
+        };
+        eprintln!(
+            "T: scheduler ({:>6}) C: {:>7} lateness µs Min: {:>6} Act: {:>6} Avg: {:>6} Max: {:>6}",
+            std::process::id(),
+            grants,
+            us(self.min),
+            us(self.act),
+            us(avg),
+            us(self.max)
+        );
     }
 }
 
@@ -425,12 +518,22 @@ fn run(args: Args) -> Result<(), ProcessError> {
     }
     let network = build_network(&s).map_err(|e| ProcessError::BadInput(e.to_string()))?;
     cleanup_dead_nodes();
-    set_timer_slack_1ns();
+    let (rt, _rt_guard) = teleop_common::rt::apply("scheduler", a.rt_request());
     let ports = SchedulerPorts::open(&a.prefix, s.n_slaves())?;
     std::fs::create_dir_all(&a.out)
         .map_err(|e| ProcessError::Io(format!("cannot create {}: {e}", a.out.display())))?;
     let scenario_path = a.out.join("scenario.toml");
-    std::fs::write(&scenario_path, s.to_toml())
+    // The run directory's copy must stand on its own: a relative CSV delay list is
+    // made absolute (the processes' own copies, and so the fingerprint, keep it as
+    // given).
+    let mut standalone = s.clone();
+    if let teleop_common::delay::DelayModel::Csv { path } = &mut standalone.delay
+        && path.is_relative()
+    {
+        let joined = s.base_dir.join(&*path);
+        *path = std::fs::canonicalize(&joined).unwrap_or(joined);
+    }
+    std::fs::write(&scenario_path, standalone.to_toml())
         .map_err(|e| ProcessError::Io(format!("cannot write {}: {e}", scenario_path.display())))?;
     let n = s.n_slaves();
     let mut sch = Scheduler {
@@ -440,8 +543,12 @@ fn run(args: Args) -> Result<(), ProcessError> {
         stats: SchedulerStats {
             role: "scheduler",
             clock: format!("{:?}", a.clock).to_lowercase(),
+            rt,
             ..SchedulerStats::default()
         },
+        jitter: None,
+        quiet: a.quiet,
+        out: a.out.clone(),
         latest: vec![None; n + 1],
         master_q: DVector::zeros(s.dof),
         slave_q: vec![DVector::zeros(s.dof); n],
@@ -468,6 +575,7 @@ fn run(args: Args) -> Result<(), ProcessError> {
         // Tell the robots to flush and leave rather than wait for their timeouts.
         let _ = sch.control(Command::Stop, a.clock.mode(), 0, 0, -1);
     }
+    let jitter = sch.finish_jitter();
     sch.stats.grants = sch.log.records().len();
     let grants = a.out.join("grants.csv");
     let written = sch
@@ -475,7 +583,7 @@ fn run(args: Args) -> Result<(), ProcessError> {
         .write_csv(&grants)
         .map_err(|e| ProcessError::Io(format!("cannot write {}: {e}", grants.display())))
         .and_then(|()| write_json(&a.out.join("scheduler.stats.json"), &sch.stats));
-    result.and(written)?;
+    result.and(written).and(jitter)?;
     if !sch.stats.unfinished.is_empty() {
         return Err(ProcessError::Timeout(format!(
             "robots did not finish: {}",

@@ -228,8 +228,10 @@ struct Grants {
 }
 
 /// Parses `grants.csv`. Times go back to integer ns with [`secs_to_ns`], which inverts
-/// the `ns as f64 · 1e-9` of [`GrantLog::write_csv`] for any run shorter than ~100
-/// days. A missing, cut-off or malformed file yields the grants before the problem.
+/// the `ns as f64 · 1e-9` of [`GrantLog::write_csv`] exactly for runs of days (f64
+/// keeps ns well below half a unit there), so the grant statistics equal the
+/// simulator's. A missing, cut-off or malformed file yields the grants before the
+/// problem.
 fn read_grants(dir: &Path, slaves: usize) -> Result<Grants, CliError> {
     let path = dir.join("grants.csv");
     let mut out = Grants {
@@ -431,6 +433,73 @@ fn read_scenario(dir: &Path) -> Result<Scenario, CliError> {
     Ok(s)
 }
 
+/// How far [`merge_rows`] got.
+struct Merged {
+    /// Rows written (steps 0..steps).
+    steps: i64,
+    /// It stopped at a row that shows divergence.
+    diverged: bool,
+    /// It stopped because a trace ended or failed.
+    short: bool,
+}
+
+/// Writes the full rows, step by step as the simulator does, until the last step,
+/// the first row that shows divergence (the simulator writes that row and stops
+/// there), or the first step some trace lacks.
+fn merge_rows<W: std::io::Write>(
+    s: &Scenario,
+    layout: &TraceLayout,
+    sources: &mut [TraceSource],
+    trace: &mut TraceWriter<W>,
+    summary: &mut SummaryBuilder,
+) -> std::io::Result<Merged> {
+    let (dt_ns, total_steps) = (s.dt_ns(), s.total_steps());
+    let gammas: Vec<&[f64]> = s.slaves.iter().map(|c| c.gamma.as_slice()).collect();
+    let mut row = vec![0.0; layout.width()];
+    let mut q_master = vec![0.0; layout.dof];
+    let mut times = vec![0.0; sources.len()];
+    let mut merged = Merged {
+        steps: 0,
+        diverged: false,
+        short: false,
+    };
+    for step in 0..=total_steps {
+        let t = step_time(step, dt_ns);
+        let mut all = true;
+        for (src, time) in sources.iter_mut().zip(times.iter_mut()) {
+            match src.next(&mut row, time) {
+                Next::Row if time.to_bits() == t.to_bits() => {}
+                Next::Row => {
+                    // The row is unusable: it does not count as read.
+                    src.rows -= 1;
+                    src.fail(format!(
+                        "line {}: t = {time} where step {step} is at t = {t}",
+                        src.rows + 2
+                    ));
+                    all = false;
+                }
+                Next::End => all = false,
+            }
+        }
+        if !all {
+            merged.short = true;
+            break;
+        }
+        row[0] = t;
+        q_master.copy_from_slice(&row[layout.master()..][..layout.dof]);
+        for (i, gamma) in gammas.iter().enumerate() {
+            write_error(layout, i, &q_master, gamma, &mut row);
+        }
+        trace.row(&row)?;
+        merged.steps = step + 1;
+        if summary.push(&row) {
+            merged.diverged = true;
+            break;
+        }
+    }
+    Ok(merged)
+}
+
 /// Runs `teleop merge`.
 pub fn run(a: MergeArgs) -> Result<(), CliError> {
     let dir = a.run_dir.as_path();
@@ -471,49 +540,12 @@ pub fn run(a: MergeArgs) -> Result<(), CliError> {
         .map_err(|e| io_failed(&trace_path, e))?;
     let mut summary = SummaryBuilder::new(layout, s.duration, s.dt);
     let (dt_ns, total_steps) = (s.dt_ns(), s.total_steps());
-    let gammas: Vec<&[f64]> = s.slaves.iter().map(|c| c.gamma.as_slice()).collect();
-    let mut row = vec![0.0; layout.width()];
-    let mut q_master = vec![0.0; layout.dof];
-    let mut times = vec![0.0; sources.len()];
-    let mut merged_steps: i64 = 0;
-    let mut diverged = false;
-    let mut short = false;
-    // Step by step, as the simulator does: stop after the last step or at the first
-    // row that shows divergence (the simulator writes that row and stops there).
-    for step in 0..=total_steps {
-        let t = step_time(step, dt_ns);
-        let mut all = true;
-        for (src, time) in sources.iter_mut().zip(times.iter_mut()) {
-            match src.next(&mut row, time) {
-                Next::Row if time.to_bits() == t.to_bits() => {}
-                Next::Row => {
-                    // The row is unusable: it does not count as read.
-                    src.rows -= 1;
-                    src.fail(format!(
-                        "line {}: t = {time} where step {step} is at t = {t}",
-                        src.rows + 2
-                    ));
-                    all = false;
-                }
-                Next::End => all = false,
-            }
-        }
-        if !all {
-            short = true;
-            break;
-        }
-        row[0] = t;
-        q_master.copy_from_slice(&row[layout.master()..][..layout.dof]);
-        for (i, gamma) in gammas.iter().enumerate() {
-            write_error(&layout, i, &q_master, gamma, &mut row);
-        }
-        trace.row(&row).map_err(|e| io_failed(&trace_path, e))?;
-        merged_steps = step + 1;
-        if summary.push(&row) {
-            diverged = true;
-            break;
-        }
-    }
+    let Merged {
+        steps: merged_steps,
+        diverged,
+        short,
+    } = merge_rows(&s, &layout, &mut sources, &mut trace, &mut summary)
+        .map_err(|e| io_failed(&trace_path, e))?;
     trace.finish().map_err(|e| io_failed(&trace_path, e))?;
 
     // Which files fell short of what the run needed: every step unless it diverged.

@@ -59,10 +59,11 @@ impl<W: std::io::Write> Observer for Recorder<W> {
         self.grants.applied(g.k, step * self.dt_ns);
     }
     fn row(&mut self, step: i64, row: &[f64]) {
-        if step % self.every == 0 && self.io_error.is_none() {
-            if let Err(e) = self.trace.row(row) {
-                self.io_error = Some(e);
-            }
+        if step % self.every == 0
+            && self.io_error.is_none()
+            && let Err(e) = self.trace.row(row)
+        {
+            self.io_error = Some(e);
         }
     }
 }
