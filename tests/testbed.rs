@@ -130,6 +130,14 @@ fn assert_lockstep_matches_sim(
             }
         }
     }
+    // And `teleop merge` joins them into the simulator's trace.csv, byte for byte.
+    run_in(dir, "teleop", &["merge", "run"]).expect_code(0);
+    let merged = std::fs::read(dir.join("run/trace.csv")).expect("merged trace");
+    let reference = std::fs::read(dir.join("sim/trace.csv")).expect("sim trace");
+    assert!(
+        merged == reference,
+        "{scenario}/{protocol}/N={slaves}: merged trace differs from teleop sim's"
+    );
     let a = std::fs::read_to_string(dir.join("sim/grants.csv")).expect("sim grants");
     let b = std::fs::read_to_string(dir.join("run/grants.csv")).expect("run grants");
     assert_eq!(a, b, "{scenario}/{protocol}/N={slaves}: grants differ");

@@ -354,39 +354,94 @@ fn open<T: std::fmt::Debug + ZeroCopySend + 'static>(
         })
 }
 
+/// Which transport carries the samples: iceoryx2 shared memory, or UDP loopback
+/// as the baseline it is measured against.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Transport {
+    /// Zero-copy shared memory (the testbed's transport).
+    Iceoryx2,
+    /// Datagrams on 127.0.0.1 (the baseline).
+    Udp,
+}
+
+/// Views a payload as its bytes. Payloads are `#[repr(C)]` with explicit
+/// `reserved` fields, so they have no padding and every byte is initialised.
+fn bytes_of<T: Copy>(msg: &T) -> &[u8] {
+    // SAFETY: T is a padding-free repr(C) payload (see above); the slice covers
+    // exactly the value and lives as long as the borrow.
+    unsafe { std::slice::from_raw_parts((msg as *const T).cast::<u8>(), std::mem::size_of::<T>()) }
+}
+
 /// A publisher of `T`.
-pub struct Pub<T: std::fmt::Debug + ZeroCopySend + 'static> {
-    port: Publisher<ipc::Service, T, ()>,
-    name: String,
+pub enum Pub<T: std::fmt::Debug + ZeroCopySend + 'static> {
+    /// Over iceoryx2.
+    Iox {
+        /// The port.
+        port: Publisher<ipc::Service, T, ()>,
+        /// Service name, for errors.
+        name: String,
+    },
+    /// Over UDP loopback.
+    Udp(crate::udp::UdpPub),
 }
 
 impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Pub<T> {
     /// Publishes `msg` to every subscriber; returns how many received it.
     pub fn send(&self, msg: T) -> Result<usize, IpcError> {
-        let sample = self
-            .port
-            .loan_uninit()
-            .map_err(|e| IpcError::Send(format!("{}: {e:?}", self.name)))?;
-        sample
-            .write_payload(msg)
-            .send()
-            .map_err(|e| IpcError::Send(format!("{}: {e:?}", self.name)))
+        match self {
+            Pub::Iox { port, name } => {
+                let sample = port
+                    .loan_uninit()
+                    .map_err(|e| IpcError::Send(format!("{name}: {e:?}")))?;
+                sample
+                    .write_payload(msg)
+                    .send()
+                    .map_err(|e| IpcError::Send(format!("{name}: {e:?}")))
+            }
+            Pub::Udp(p) => Ok(p.send(bytes_of(&msg))),
+        }
     }
 }
 
 /// A subscriber of `T`.
-pub struct Sub<T: std::fmt::Debug + ZeroCopySend + 'static> {
-    port: Subscriber<ipc::Service, T, ()>,
-    name: String,
+pub enum Sub<T: std::fmt::Debug + ZeroCopySend + 'static> {
+    /// Over iceoryx2.
+    Iox {
+        /// The port.
+        port: Subscriber<ipc::Service, T, ()>,
+        /// Service name, for errors.
+        name: String,
+    },
+    /// Over UDP loopback.
+    Udp(crate::udp::UdpSub),
 }
 
 impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Sub<T> {
     /// The next message, if any; never blocks.
     pub fn try_recv(&self) -> Result<Option<T>, IpcError> {
-        match self.port.receive() {
-            Ok(Some(s)) => Ok(Some(*s.payload())),
-            Ok(None) => Ok(None),
-            Err(e) => Err(IpcError::Receive(format!("{}: {e:?}", self.name))),
+        match self {
+            Sub::Iox { port, name } => match port.receive() {
+                Ok(Some(s)) => Ok(Some(*s.payload())),
+                Ok(None) => Ok(None),
+                Err(e) => Err(IpcError::Receive(format!("{name}: {e:?}"))),
+            },
+            Sub::Udp(u) => loop {
+                let mut buf = [0u8; 256];
+                match u.try_recv(&mut buf) {
+                    Ok(Some(n)) if n == std::mem::size_of::<T>() => {
+                        // SAFETY: exactly size_of::<T>() bytes of a T sent by a
+                        // process of the same build (the layout is checked at join);
+                        // every bit pattern of our payloads is a valid value.
+                        return Ok(Some(unsafe {
+                            std::ptr::read_unaligned(buf.as_ptr().cast::<T>())
+                        }));
+                    }
+                    // A datagram of another size is not ours: skip it.
+                    Ok(Some(_)) => continue,
+                    Ok(None) => return Ok(None),
+                    Err(e) => return Err(IpcError::Receive(format!("udp: {e}"))),
+                }
+            },
         }
     }
 }
@@ -404,7 +459,7 @@ fn publisher<T: std::fmt::Debug + ZeroCopySend + Copy + 'static>(
             name: name.clone(),
             reason: format!("{e:?}"),
         })?;
-    Ok(Pub { port, name })
+    Ok(Pub::Iox { port, name })
 }
 
 fn subscriber<T: std::fmt::Debug + ZeroCopySend + Copy + 'static>(
@@ -420,7 +475,27 @@ fn subscriber<T: std::fmt::Debug + ZeroCopySend + Copy + 'static>(
             name: name.clone(),
             reason: format!("{e:?}"),
         })?;
-    Ok(Sub { port, name })
+    Ok(Sub::Iox { port, name })
+}
+
+fn udp_pub<T: std::fmt::Debug + ZeroCopySend + 'static>(
+    ports: Vec<u16>,
+) -> Result<Pub<T>, IpcError> {
+    crate::udp::UdpPub::new(ports)
+        .map(Pub::Udp)
+        .map_err(|e| IpcError::Port {
+            name: "udp".into(),
+            reason: e.to_string(),
+        })
+}
+
+fn udp_sub<T: std::fmt::Debug + ZeroCopySend + 'static>(port: u16) -> Result<Sub<T>, IpcError> {
+    crate::udp::UdpSub::bind(port)
+        .map(Sub::Udp)
+        .map_err(|e| IpcError::Port {
+            name: format!("udp 127.0.0.1:{port}"),
+            reason: e.to_string(),
+        })
 }
 
 /// Services' QoS for N slaves.
@@ -495,9 +570,20 @@ pub struct SchedulerPorts {
 
 impl SchedulerPorts {
     /// Opens (or creates) the run's services as the scheduler.
-    pub fn open(prefix: &str, slaves: usize) -> Result<Self, IpcError> {
+    pub fn open(prefix: &str, slaves: usize, transport: Transport) -> Result<Self, IpcError> {
         let names = ServiceNames::new(prefix)?;
         let node = node(&format!("{prefix}-scheduler"))?;
+        if transport == Transport::Udp {
+            let plan = crate::udp::PortPlan::new(prefix, slaves);
+            return Ok(SchedulerPorts {
+                samples: udp_sub(plan.samples())?,
+                status: udp_sub(plan.status())?,
+                deliver_master: udp_pub(vec![plan.deliver_master()])?,
+                deliver_slaves: udp_pub(plan.all_slave_deliveries())?,
+                control: udp_pub(plan.all_controls())?,
+                node,
+            });
+        }
         let q = run_qos(slaves);
         Ok(SchedulerPorts {
             samples: subscriber(&node, names.name("samples"), q.samples)?,
@@ -526,7 +612,12 @@ pub struct RobotPorts {
 
 impl RobotPorts {
     /// Opens (or creates) the run's services as robot `sender` (0 master, i slave i).
-    pub fn open(prefix: &str, slaves: usize, sender: u32) -> Result<Self, IpcError> {
+    pub fn open(
+        prefix: &str,
+        slaves: usize,
+        sender: u32,
+        transport: Transport,
+    ) -> Result<Self, IpcError> {
         let names = ServiceNames::new(prefix)?;
         let role = if sender == SENDER_MASTER {
             "master".to_string()
@@ -534,6 +625,21 @@ impl RobotPorts {
             format!("slave{sender}")
         };
         let node = node(&format!("{prefix}-{role}"))?;
+        if transport == Transport::Udp {
+            let plan = crate::udp::PortPlan::new(prefix, slaves);
+            let deliveries = if sender == SENDER_MASTER {
+                plan.deliver_master()
+            } else {
+                plan.deliver_slave(sender)
+            };
+            return Ok(RobotPorts {
+                samples: udp_pub(vec![plan.samples()])?,
+                status: udp_pub(vec![plan.status()])?,
+                deliveries: udp_sub(deliveries)?,
+                control: udp_sub(plan.control(sender))?,
+                node,
+            });
+        }
         let q = run_qos(slaves);
         let (deliveries, dq) = if sender == SENDER_MASTER {
             ("deliver-master", q.deliver_master)

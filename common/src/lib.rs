@@ -28,3 +28,5 @@ pub mod sim;
 #[cfg(feature = "ipc")]
 pub mod timing;
 pub mod trace;
+#[cfg(feature = "ipc")]
+pub mod udp;

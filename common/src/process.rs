@@ -10,7 +10,7 @@ use crate::cli::ScenarioArgs;
 use crate::config::Scenario;
 use crate::ipc::{
     ClockMode, Command, ControlMsg, DeliveryMsg, Header, IpcError, MAX_DOF, PAYLOAD_LAYOUT,
-    RobotPorts, SENDER_MASTER, SampleMsg, Status, StatusMsg, cleanup_dead_nodes,
+    RobotPorts, SENDER_MASTER, SampleMsg, Status, StatusMsg, Transport, cleanup_dead_nodes,
 };
 use crate::jitter::{JitterFiles, JitterRecorder, LatencySummary};
 use crate::rt::{RtReport, RtRequest};
@@ -76,6 +76,28 @@ pub struct ProcessArgs {
     /// No live status line (the scheduler prints one per second otherwise).
     #[arg(long)]
     pub quiet: bool,
+    /// iceoryx2 (shared memory) or udp (loopback datagrams, the baseline).
+    #[arg(long, value_enum, default_value = "iceoryx2")]
+    pub transport: TransportArg,
+}
+
+/// `--transport`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum TransportArg {
+    /// Zero-copy shared memory.
+    Iceoryx2,
+    /// UDP on 127.0.0.1.
+    Udp,
+}
+
+impl TransportArg {
+    /// The transport.
+    pub fn transport(self) -> Transport {
+        match self {
+            TransportArg::Iceoryx2 => Transport::Iceoryx2,
+            TransportArg::Udp => Transport::Udp,
+        }
+    }
 }
 
 impl ProcessArgs {
@@ -240,7 +262,7 @@ impl RobotProcess {
             )
         };
         cleanup_dead_nodes();
-        let ports = RobotPorts::open(&args.prefix, n, sender)?;
+        let ports = RobotPorts::open(&args.prefix, n, sender, args.transport.transport())?;
         std::fs::create_dir_all(&args.out)
             .map_err(|e| ProcessError::Io(format!("cannot create {}: {e}", args.out.display())))?;
         let layout = TraceLayout {

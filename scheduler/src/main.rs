@@ -519,7 +519,7 @@ fn run(args: Args) -> Result<(), ProcessError> {
     let network = build_network(&s).map_err(|e| ProcessError::BadInput(e.to_string()))?;
     cleanup_dead_nodes();
     let (rt, _rt_guard) = teleop_common::rt::apply("scheduler", a.rt_request());
-    let ports = SchedulerPorts::open(&a.prefix, s.n_slaves())?;
+    let ports = SchedulerPorts::open(&a.prefix, s.n_slaves(), a.transport.transport())?;
     std::fs::create_dir_all(&a.out)
         .map_err(|e| ProcessError::Io(format!("cannot create {}: {e}", a.out.display())))?;
     let scenario_path = a.out.join("scenario.toml");

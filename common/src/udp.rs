@@ -1,0 +1,128 @@
+//! The UDP loopback transport: the baseline that iceoryx2's transport latency is
+//! measured against (`--transport udp`), carrying the same `#[repr(C)]` payloads as
+//! datagrams. It never touches the iceoryx2 path: [`crate::ipc::Pub`] and
+//! [`crate::ipc::Sub`] pick one or the other once, at start.
+//!
+//! Every subscriber binds 127.0.0.1 at a port derived from the run prefix and its
+//! role, and publishers send one datagram per subscriber, so two runs with
+//! different prefixes use different ports.
+
+use std::net::{Ipv4Addr, SocketAddrV4, UdpSocket};
+
+/// Base port of run `prefix`: 300 ports per run, between 20000 and 65000.
+pub fn base_port(prefix: &str) -> u16 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in prefix.bytes() {
+        h ^= u64::from(b);
+        h = h.wrapping_mul(0x0000_0100_0000_01b3);
+    }
+    20_000 + (h % 150) as u16 * 300
+}
+
+/// A sending socket and the subscribers' addresses.
+#[derive(Debug)]
+pub struct UdpPub {
+    socket: UdpSocket,
+    to: Vec<SocketAddrV4>,
+}
+
+/// A bound, non-blocking receiving socket.
+#[derive(Debug)]
+pub struct UdpSub {
+    socket: UdpSocket,
+}
+
+fn loopback(port: u16) -> SocketAddrV4 {
+    SocketAddrV4::new(Ipv4Addr::LOCALHOST, port)
+}
+
+impl UdpPub {
+    /// A publisher to the subscribers at `ports`.
+    pub fn new(ports: Vec<u16>) -> std::io::Result<Self> {
+        let socket = UdpSocket::bind(loopback(0))?;
+        Ok(UdpPub {
+            socket,
+            to: ports.into_iter().map(loopback).collect(),
+        })
+    }
+
+    /// Sends `bytes` to every subscriber; returns how many sends succeeded (a
+    /// subscriber that is not up yet just misses the datagram, as on a network).
+    pub fn send(&self, bytes: &[u8]) -> usize {
+        self.to
+            .iter()
+            .filter(|a| {
+                self.socket
+                    .send_to(bytes, *a)
+                    .is_ok_and(|n| n == bytes.len())
+            })
+            .count()
+    }
+}
+
+impl UdpSub {
+    /// A subscriber bound at `port`.
+    pub fn bind(port: u16) -> std::io::Result<Self> {
+        let socket = UdpSocket::bind(loopback(port))?;
+        socket.set_nonblocking(true)?;
+        Ok(UdpSub { socket })
+    }
+
+    /// The next datagram into `buf`, if one is waiting; `Ok(None)` when none is.
+    pub fn try_recv(&self, buf: &mut [u8]) -> std::io::Result<Option<usize>> {
+        match self.socket.recv(buf) {
+            Ok(n) => Ok(Some(n)),
+            Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => Ok(None),
+            Err(e) => Err(e),
+        }
+    }
+}
+
+/// Port offsets of the services within a run's range (N slaves).
+#[derive(Debug, Clone, Copy)]
+pub struct PortPlan {
+    base: u16,
+    slaves: u16,
+}
+
+impl PortPlan {
+    /// The plan of run `prefix` with `slaves` slaves.
+    pub fn new(prefix: &str, slaves: usize) -> Self {
+        PortPlan {
+            base: base_port(prefix),
+            slaves: slaves as u16,
+        }
+    }
+    /// The scheduler's samples port.
+    pub fn samples(&self) -> u16 {
+        self.base
+    }
+    /// The scheduler's status port.
+    pub fn status(&self) -> u16 {
+        self.base + 1
+    }
+    /// The master's delivery port.
+    pub fn deliver_master(&self) -> u16 {
+        self.base + 2
+    }
+    /// Robot `sender`'s control port (0 master, i slave i).
+    pub fn control(&self, sender: u32) -> u16 {
+        self.base + 3 + sender as u16
+    }
+    /// Slave i's delivery port (1-based).
+    pub fn deliver_slave(&self, i: u32) -> u16 {
+        self.base + 3 + self.slaves + i as u16
+    }
+    /// Every robot's control port.
+    pub fn all_controls(&self) -> Vec<u16> {
+        (0..=u32::from(self.slaves))
+            .map(|s| self.control(s))
+            .collect()
+    }
+    /// Every slave's delivery port.
+    pub fn all_slave_deliveries(&self) -> Vec<u16> {
+        (1..=u32::from(self.slaves))
+            .map(|i| self.deliver_slave(i))
+            .collect()
+    }
+}

@@ -1,0 +1,22 @@
+#!/usr/bin/env bash
+# Benchmark (not a test) of the reference simulator: the 20 s free-motion scenario
+# at dt = 1 ms for N = 2, 3, 8, 32, 128, without writing the trace (every step still
+# feeds the summary). Prints simulated seconds per wall second.
+#   scripts/bench-sim.sh [--protocol rr|tod]
+set -euo pipefail
+cd "$(dirname "$0")/.."
+cargo build --release --locked -q -p teleop
+out=$(mktemp -d)
+trap 'rm -rf "$out"' EXIT
+printf '%6s %12s %14s\n' N wall_s x_real_time
+for n in 2 3 8 32 128; do
+  best=""
+  for _ in 1 2 3; do
+    s=$(date +%s.%N)
+    target/release/teleop sim --slaves "$n" --trace-every 1000000000 --out "$out/n$n" --quiet "$@"
+    e=$(date +%s.%N)
+    t=$(echo "$e - $s" | bc -l)
+    if [ -z "$best" ] || [ "$(echo "$t < $best" | bc -l)" = 1 ]; then best=$t; fi
+  done
+  printf '%6s %12.4f %14.0f\n' "$n" "$best" "$(echo "20 / $best" | bc -l)"
+done
