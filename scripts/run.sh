@@ -86,11 +86,27 @@ n=${slaves:-$(grep -c '^\[\[slaves\]\]' <<<"$shown" || true)}
 # Real-time runs take the scenario's duration; a minute more means something hangs.
 limit=$(awk -v d="$duration" 'BEGIN { printf "%d", (d > 0 ? d : 0) + 60.999 }')
 
-# The certification pre-flight (Theorems 1 and 2 for the scenario's h and MAD) goes
-# here: it will refuse an uncertified scenario unless --uncertified was given.
-# HOOK: currently does nothing.
+# The certification pre-flight: Theorems 1 and 2 for the scenario's protocol, h and
+# MAD. An uncertified run is refused (exit 1) unless --uncertified, which warns and
+# goes on: the paper's own h = 1.14 s is the example in the README.
 preflight() {
-  : "uncertified=$uncertified"
+  local check=(--scenario "$scenario")
+  [ -z "$protocol" ] || check+=(--protocol "$protocol")
+  [ -z "$sampling" ] || check+=(--sampling "$sampling")
+  [ -z "$slaves" ] || check+=(--slaves "$slaves")
+  local rc=0
+  "$bin/teleop" certify check "${check[@]}" || rc=$?
+  case $rc in
+    0) ;;
+    1)
+      if [ "$uncertified" = 1 ]; then
+        echo "run.sh: WARNING: running an uncertified configuration (--uncertified)" >&2
+      else
+        die 1 "refusing an uncertified configuration; pass --uncertified to run it anyway"
+      fi
+      ;;
+    *) die 2 "the certification check failed (exit $rc)" ;;
+  esac
 }
 preflight
 

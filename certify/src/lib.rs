@@ -1,1 +1,51 @@
-//! LMI certification (in progress).
+//! LMI certification of the scheduled teleoperation loop (Li et al., Sections III–IV).
+//!
+//! Given the slaves' gains K_i^p, K_i^d, a protocol and a delay bound MAD, this crate
+//! decides with an SDP solver (clarabel, PSD cone) whether
+//!
+//! * Theorem 1 (`eq:LMI_RR`, Round-Robin): there are R_m > 0, R_si > 0 with Π_i < 0 for
+//!   every slave, where h_M = MATI + MAD and h_S = N·MATI + MAD;
+//! * Theorem 2 (`eq:LMI_TOD` with Lemma 3's `eq:Omega_TOD`, Try-Once-Discard): there are
+//!   R_m, R_si, G_i, Q_i, U_i > 0 with Ω_i < 0 and Σ_i < 0, Π_i taken with h_S replaced
+//!   by h_M; the Q_i found are weights the TOD protocol `eq:Def_TOD` can use;
+//!
+//! and finds the largest certified MATI (or MAD) by bisection.
+//!
+//! The verdict is the solver's, reported as it is ([`Verdict`]): a feasible point is
+//! re-checked with our own eigen-decomposition before it is called a certificate;
+//! anything the solver could not settle is [`Verdict::Inconclusive`], never rounded to
+//! either side.
+//!
+//! ```no_run
+//! use teleop_certify::{Gains, Problem, Protocol};
+//! let gains = Gains::scalar(3, 2, &[20.0], &[20.0])?;
+//! let problem = Problem::builder(Protocol::RoundRobin, gains).build()?;
+//! let bound = problem.max_mati(0.2)?;
+//! println!("{:?}", bound.mati_max); // ≈ 0.4, Table I
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
+
+// clarabel's `sdp-openblas` feature needs a BLAS/LAPACK to link against; naming the
+// crate pulls in the system OpenBLAS.
+extern crate openblas_src as _;
+
+mod bound;
+pub mod closed_form;
+mod gains;
+mod lmi;
+pub mod map;
+mod problem;
+mod tables;
+mod theorems;
+
+pub use bound::{MadBound, MatiBound, MaxMadError, MaxMatiError, Search};
+pub use gains::{GainKind, Gains, GainsError};
+pub use problem::{
+    BuildError, Certificate, CertifyError, DEFAULT_MARGIN, DEFAULT_MAX_ITERATIONS,
+    DEFAULT_TOLERANCE, DelayBounds, Problem, ProblemBuilder, Protocol, SolverReport, TodReading,
+    Verdict,
+};
+pub use tables::{
+    PAPER_PRECISION, PaperTables, Quantity, TableCell, TablesError, TablesOptions, caption,
+    paper_tables,
+};

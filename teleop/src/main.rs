@@ -6,6 +6,7 @@
 mod certify_cmd;
 mod error;
 mod merge_cmd;
+mod report_cmd;
 mod sim_cmd;
 
 use clap::{Parser, Subcommand};
@@ -30,6 +31,8 @@ enum Command {
     Certify(certify_cmd::CertifyArgs),
     /// Merge a testbed run directory's per-process outputs into trace.csv and summary.json.
     Merge(merge_cmd::MergeArgs),
+    /// Plot a run (or two, compared) as SVG and PNG, with tables in report.md.
+    Report(report_cmd::ReportArgs),
 }
 
 fn run(cli: Cli) -> Result<(), CliError> {
@@ -38,6 +41,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
         Command::Scenarios(a) => sim_cmd::run_scenarios(a),
         Command::Certify(a) => certify_cmd::run(a),
         Command::Merge(a) => merge_cmd::run(a),
+        Command::Report(a) => report_cmd::run(a),
     }
 }
 

@@ -1,0 +1,324 @@
+//! `teleop certify check`: is a scenario's sampling interval h and delay bound MAD
+//! certified for its protocol, and by how much?
+//!
+//! RR: Theorem 1 at (h, MAD). TOD: Theorem 2 twice — with Q_i fixed to the weights the
+//! scenario's scheduler uses (up to the common scale the protocol cannot see), which is
+//! what certifies the run as configured, and with Q_i free, which is the theorem's best
+//! and supplies weights for `--write-weights`.
+//!
+//! Exit codes: 0 certified; 1 not certified or undecided (the report says which);
+//! 2 bad input.
+
+use std::path::{Path, PathBuf};
+
+use nalgebra::DMatrix;
+use serde::Serialize;
+use teleop_certify::{Gains, Problem, Protocol, Verdict};
+use teleop_common::cli::ScenarioArgs;
+use teleop_common::config::{Gain, ProtocolKind, Scenario};
+use teleop_common::delay::DelayModel;
+
+use super::bounds::{describe, matrix};
+use super::{SolverArgs, build_problem, print_json, seconds, theorem};
+use crate::error::CliError;
+
+/// Arguments of `teleop certify check`.
+#[derive(Debug, clap::Args)]
+pub(super) struct CheckArgs {
+    #[command(flatten)]
+    scenario: ScenarioArgs,
+    /// Write a copy of the scenario whose slaves' tod_weight are the Q_i found (TOD only).
+    #[arg(long, value_name = "FILE")]
+    write_weights: Option<PathBuf>,
+    /// Print JSON instead of text.
+    #[arg(long)]
+    json: bool,
+    #[command(flatten)]
+    solver: SolverArgs,
+}
+
+/// The bounds around the scenario's point, for one configuration of the theorem.
+#[derive(Debug, Serialize)]
+struct Margins {
+    /// Largest certified MATI at the scenario's MAD (null: none).
+    mati_max: Option<f64>,
+    /// mati_max − h: how far h may grow (negative: h is beyond the bound).
+    mati_margin: Option<f64>,
+    /// Largest certified MAD at the scenario's h (null: none).
+    mad_max: Option<f64>,
+    /// mad_max − MAD.
+    mad_margin: Option<f64>,
+}
+
+#[derive(Debug, Serialize)]
+struct Report {
+    command: &'static str,
+    scenario: String,
+    protocol: ProtocolKind,
+    theorem: String,
+    slaves: usize,
+    dof: usize,
+    sampling: f64,
+    mad: f64,
+    h_m: f64,
+    h_s: Option<f64>,
+    /// Whether the run as configured is certified.
+    certified: bool,
+    /// The verdict for the run as configured (TOD: with the scenario's weights).
+    verdict: Verdict,
+    margins: Margins,
+    /// TOD only: the verdict and margins with Q_i free.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    free_weights: Option<FreeWeights>,
+    /// TOD only: where the weights were written.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    weights_written: Option<PathBuf>,
+}
+
+#[derive(Debug, Serialize)]
+struct FreeWeights {
+    verdict: Verdict,
+    margins: Margins,
+}
+
+fn margins(p: &Problem, h: f64, mad: f64) -> Result<Margins, CliError> {
+    let mati = p
+        .max_mati(mad)
+        .map_err(|e| CliError::Failed(e.to_string()))?;
+    let madb = p.max_mad(h).map_err(|e| CliError::Failed(e.to_string()))?;
+    Ok(Margins {
+        mati_max: mati.mati_max,
+        mati_margin: mati.mati_max.map(|m| m - h),
+        mad_max: madb.mad_max,
+        mad_margin: madb.mad_max.map(|d| d - mad),
+    })
+}
+
+/// Runs `teleop certify check`.
+pub(super) fn run(a: CheckArgs) -> Result<(), CliError> {
+    let s = a
+        .scenario
+        .load()
+        .map_err(|e| CliError::BadInput(e.to_string()))?;
+    let protocol = match s.protocol {
+        ProtocolKind::Rr => Protocol::RoundRobin,
+        ProtocolKind::Tod => Protocol::TryOnceDiscard,
+    };
+    if a.write_weights.is_some() && protocol != Protocol::TryOnceDiscard {
+        return Err(CliError::BadInput(format!(
+            "--write-weights applies to TOD scenarios; scenario `{}` uses protocol rr (add --protocol tod)",
+            s.name
+        )));
+    }
+    let n = s.n_slaves();
+    let gains = Gains::new(
+        (0..n).map(|i| s.kp(i)).collect(),
+        (0..n).map(|i| s.kd(i)).collect(),
+    )
+    .map_err(|e| CliError::BadInput(format!("scenario `{}`: {e}", s.name)))?;
+    let (h, mad) = (s.sampling, s.mad);
+    let bounds = protocol.delay_bounds(n, h, mad);
+    let certify = |p: &Problem| {
+        p.certify(h, mad)
+            .map_err(|e| CliError::BadInput(format!("scenario `{}`: {e}", s.name)))
+    };
+
+    let (verdict, margin, free) = match protocol {
+        Protocol::RoundRobin => {
+            let p = build_problem(protocol, gains, &a.solver, None)?;
+            (certify(&p)?, margins(&p, h, mad)?, None)
+        }
+        Protocol::TryOnceDiscard => {
+            let weights: Vec<DMatrix<f64>> = (0..n).map(|i| s.tod_weight(i)).collect();
+            let fixed = build_problem(protocol, gains.clone(), &a.solver, Some(weights))?;
+            let free = build_problem(protocol, gains, &a.solver, None)?;
+            let free_weights = FreeWeights {
+                verdict: certify(&free)?,
+                margins: margins(&free, h, mad)?,
+            };
+            (
+                certify(&fixed)?,
+                margins(&fixed, h, mad)?,
+                Some(free_weights),
+            )
+        }
+    };
+
+    let weights_written = match &a.write_weights {
+        None => None,
+        Some(path) => {
+            let found = free
+                .as_ref()
+                .and_then(|f| f.verdict.certificate())
+                .ok_or_else(|| {
+                    CliError::Failed(format!(
+                        "no TOD weights certify h = {h} s, MAD = {mad} s for scenario `{}`: nothing written to {}",
+                        s.name,
+                        path.display()
+                    ))
+                })?;
+            write_weights(&s, &found.q, path)?;
+            Some(path.clone())
+        }
+    };
+
+    let certified = verdict.is_feasible();
+    let report = Report {
+        command: "check",
+        scenario: s.name.clone(),
+        protocol: s.protocol,
+        theorem: theorem(protocol, a.solver.reading.into()),
+        slaves: n,
+        dof: s.dof,
+        sampling: h,
+        mad,
+        h_m: bounds.h_m,
+        h_s: bounds.h_s,
+        certified,
+        verdict,
+        margins: margin,
+        free_weights: free,
+        weights_written,
+    };
+    if a.json {
+        print_json(&report)?;
+    } else {
+        print_text(&report);
+    }
+    if certified {
+        return Ok(());
+    }
+    let why = match &report.verdict {
+        Verdict::Inconclusive { .. } => "could not be decided (solver inconclusive)",
+        _ => "is not certified",
+    };
+    Err(CliError::Failed(format!(
+        "scenario `{}` ({}, h = {h} s, MAD = {mad} s) {why} by {}",
+        report.scenario, report.protocol, report.theorem
+    )))
+}
+
+fn print_text(r: &Report) {
+    let hs = r.h_s.map_or(String::new(), |v| format!(", h_S = {v} s"));
+    println!(
+        "scenario `{}`: {}, N = {}, n = {}, h = {} s, MAD = {} s (h_M = {} s{hs})",
+        r.scenario,
+        r.protocol.as_str().to_uppercase(),
+        r.slaves,
+        r.dof,
+        r.sampling,
+        r.mad,
+        r.h_m
+    );
+    let weights_note = if r.free_weights.is_some() {
+        " with the scenario's TOD weights"
+    } else {
+        ""
+    };
+    match &r.verdict {
+        Verdict::Feasible(c) => println!(
+            "  CERTIFIED by {}{weights_note}: every LMI holds with slack {:.3e}",
+            r.theorem, c.slack
+        ),
+        other => println!(
+            "  NOT CERTIFIED by {}{weights_note}: {}",
+            r.theorem,
+            describe(Some(other))
+        ),
+    }
+    print_margins(&r.margins, r.sampling, r.mad);
+    if let Some(f) = &r.free_weights {
+        match &f.verdict {
+            Verdict::Feasible(c) => {
+                println!(
+                    "  with free TOD weights Q_i (the theorem's best): certified, slack {:.3e}",
+                    c.slack
+                );
+                for (i, q) in c.q.iter().enumerate() {
+                    println!("    Q_{} = {}", i + 1, matrix(q));
+                }
+            }
+            other => println!(
+                "  with free TOD weights Q_i (the theorem's best): {}",
+                describe(Some(other))
+            ),
+        }
+        print_margins(&f.margins, r.sampling, r.mad);
+        if !r.certified && f.verdict.is_feasible() && r.weights_written.is_none() {
+            println!(
+                "  → certified with the weights Q_i above: --write-weights FILE writes a copy of the scenario that uses them"
+            );
+        }
+    }
+    if let Some(p) = &r.weights_written {
+        println!(
+            "  wrote {} (its slaves' tod_weight are the Q_i above)",
+            p.display()
+        );
+    }
+}
+
+fn print_margins(m: &Margins, h: f64, mad: f64) {
+    match (m.mati_max, m.mati_margin) {
+        (Some(max), Some(margin)) if margin >= 0.0 => println!(
+            "    largest certified h at MAD = {mad} s: {} s (h may grow by {} s)",
+            seconds(max),
+            seconds(margin)
+        ),
+        (Some(max), Some(margin)) => println!(
+            "    largest certified h at MAD = {mad} s: {} s (h = {h} s exceeds it by {:.5} s)",
+            seconds(max),
+            -margin
+        ),
+        _ => println!("    no h is certified at MAD = {mad} s"),
+    }
+    match (m.mad_max, m.mad_margin) {
+        (Some(max), Some(margin)) if margin >= 0.0 => println!(
+            "    largest certified MAD at h = {h} s: {} s (MAD may grow by {} s)",
+            seconds(max),
+            seconds(margin)
+        ),
+        (Some(max), Some(margin)) => println!(
+            "    largest certified MAD at h = {h} s: {} s (MAD = {mad} s exceeds it by {:.5} s)",
+            seconds(max),
+            -margin
+        ),
+        _ => println!("    no MAD is certified at h = {h} s, not even 0"),
+    }
+}
+
+/// A copy of `s` whose slaves use the weights `q`, written to `path`.
+fn write_weights(s: &Scenario, q: &[DMatrix<f64>], path: &Path) -> Result<(), CliError> {
+    let mut copy = s.clone();
+    // Only the weights' shape matters to the protocol; scaling to a largest eigenvalue
+    // of 1 keeps the numbers readable.
+    let top = q
+        .iter()
+        .map(|m| m.clone().symmetric_eigen().eigenvalues.max())
+        .fold(0.0, f64::max);
+    for (slave, m) in copy.slaves.iter_mut().zip(q) {
+        let m = m / top;
+        let is_scalar = (0..m.nrows()).all(|r| (0..m.ncols()).all(|c| r == c || m[(r, c)] == 0.0))
+            && m.diagonal().iter().all(|d| *d == m[(0, 0)]);
+        slave.tod_weight = Some(if is_scalar {
+            Gain::Scalar(m[(0, 0)])
+        } else {
+            Gain::Matrix(
+                (0..m.nrows())
+                    .map(|r| m.row(r).iter().copied().collect())
+                    .collect(),
+            )
+        });
+    }
+    // A relative delay list is relative to the original file's folder; the copy may
+    // live elsewhere, so it gets the resolved path.
+    if let DelayModel::Csv { path: list } = &copy.delay
+        && list.is_relative()
+    {
+        copy.delay = DelayModel::Csv {
+            path: s.base_dir.join(list),
+        };
+    }
+    std::fs::write(path, copy.to_toml())
+        .map_err(|e| CliError::Failed(format!("cannot write {}: {e}", path.display())))
+}
