@@ -5,7 +5,9 @@
 #
 #   scripts/run.sh [--scenario NAME|FILE] [--protocol rr|tod] [--sampling S]
 #                  [--duration S] [--slaves N] [--clock realtime|lockstep]
-#                  [--prefix P] [--out DIR] [--uncertified]
+#                  [--prefix P] [--out DIR] [--uncertified] [--no-report]
+#                  [--transport iceoryx2|udp] [--fifo PRIO] [--cpu N] [--mlockall]
+#                  [--dma-latency] [--quiet] [--join-timeout S]
 #
 # Exit code: 0 when every process exited 0 and the merged run is complete and did
 # not diverge; 1 when a process failed, the watchdog fired or the merge found a
@@ -16,7 +18,9 @@ usage() {
   cat <<'EOF'
 usage: scripts/run.sh [--scenario NAME|FILE] [--protocol rr|tod] [--sampling S]
                       [--duration S] [--slaves N] [--clock realtime|lockstep]
-                      [--prefix P] [--out DIR] [--uncertified]
+                      [--prefix P] [--out DIR] [--uncertified] [--no-report]
+                      [--transport iceoryx2|udp] [--fifo PRIO] [--cpu N] [--mlockall]
+                      [--dma-latency] [--quiet] [--join-timeout S]
 EOF
 }
 
@@ -33,13 +37,20 @@ root=$PWD
 
 scenario=free-motion
 protocol='' sampling='' duration='' slaves='' clock=realtime prefix='' out=''
-uncertified=0
+uncertified=0 no_report=0
+# Process flags passed through to every process unchanged (see `scheduler --help`).
+passthrough=()
 while [ $# -gt 0 ]; do
   opt=$1
   case $opt in
     --*=*) set -- "${opt%%=*}" "${opt#*=}" "${@:2}"; continue ;;
     -h | --help) usage; exit 0 ;;
     --uncertified) uncertified=1; shift; continue ;;
+    --no-report) no_report=1; shift; continue ;;
+    --mlockall | --dma-latency | --quiet) passthrough+=("$opt"); shift; continue ;;
+    --transport | --fifo | --cpu | --join-timeout)
+      [ $# -ge 2 ] || die 2 "$opt needs a value"
+      passthrough+=("$opt" "$2"); shift 2; continue ;;
     --scenario | --protocol | --sampling | --duration | --slaves | --clock | --prefix | --out)
       [ $# -ge 2 ] || die 2 "$opt needs a value"
       val=$2
@@ -115,6 +126,7 @@ flags=(--prefix "$prefix" --out "$out" --clock "$clock" --scenario "$scenario")
 [ -z "$sampling" ] || flags+=(--sampling "$sampling")
 [ -z "$duration" ] || flags+=(--duration "$duration")
 [ -z "$slaves" ] || flags+=(--slaves "$slaves")
+flags+=("${passthrough[@]}")
 mkdir -p "$out"
 
 # Asynchronous commands of a script start with SIGINT ignored; give the processes
@@ -219,6 +231,10 @@ fi
 
 merge=0
 "$bin/teleop" merge "$out" || merge=$?
+# Plots and report.md; a failure here does not hide the run's own result.
+if [ "$no_report" = 0 ] && [ -f "$out/trace.csv" ]; then
+  "$bin/teleop" report "$out" >/dev/null || echo "run.sh: warning: teleop report failed" >&2
+fi
 echo "run directory: $out"
 
 if [ -n "$interrupted" ]; then

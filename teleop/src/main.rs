@@ -3,6 +3,7 @@
 //!
 //! Exit codes: 0 success, 1 failure, 2 bad input (see [`error`]).
 
+mod baseline_cmd;
 mod certify_cmd;
 mod error;
 mod merge_cmd;
@@ -31,6 +32,8 @@ enum Command {
     Certify(certify_cmd::CertifyArgs),
     /// Merge a testbed run directory's per-process outputs into trace.csv and summary.json.
     Merge(merge_cmd::MergeArgs),
+    /// Convert cyclictest's -h histogram output to an HdrHistogram .hgrm baseline.
+    CyclictestHgrm(baseline_cmd::CyclictestArgs),
     /// Plot a run (or two, compared) as SVG and PNG, with tables in report.md.
     Report(report_cmd::ReportArgs),
 }
@@ -41,6 +44,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
         Command::Scenarios(a) => sim_cmd::run_scenarios(a),
         Command::Certify(a) => certify_cmd::run(a),
         Command::Merge(a) => merge_cmd::run(a),
+        Command::CyclictestHgrm(a) => baseline_cmd::run(a),
         Command::Report(a) => report_cmd::run(a),
     }
 }

@@ -19,10 +19,6 @@ use teleop_common::config::ProtocolKind;
 use super::{SolverArgs, build_problem, seconds};
 use crate::error::CliError;
 
-/// DejaVu Sans (Bitstream Vera licence, `teleop/assets/DejaVuSans-LICENSE.txt`), the
-/// font the report figures embed: the plot's text must not depend on system fonts.
-static FONT: &[u8] = include_bytes!("../../assets/DejaVuSans.ttf");
-
 /// `--delay`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 enum DelayArg {
@@ -183,7 +179,8 @@ pub(super) fn run(a: MapArgs) -> Result<(), CliError> {
     let json = serde_json::to_string_pretty(&result)
         .map_err(|e| CliError::Failed(format!("cannot encode JSON: {e}")))?;
     write("map.json", json)?;
-    register_plot_font(FONT);
+    // One embedded copy of the font serves every plot of the binary.
+    register_plot_font(crate::report_cmd::figure::FONT_BYTES);
     let text = render(&result, &out.join("map.svg"), &out.join("map.png"))
         .map_err(|e| CliError::Failed(e.to_string()))?;
     summarise(&result);

@@ -16,7 +16,7 @@ pub const FONT: &str = "sans-serif";
 /// DejaVu Sans (Bitstream Vera licence, `teleop/assets/DejaVuSans-LICENSE.txt`):
 /// embedded because CI machines have no system fonts, and plotters' `ab_glyph`
 /// backend draws text only with fonts registered from bytes.
-static FONT_BYTES: &[u8] = include_bytes!("../../assets/DejaVuSans.ttf");
+pub(crate) static FONT_BYTES: &[u8] = include_bytes!("../../assets/DejaVuSans.ttf");
 
 /// Registers the embedded font for every style; plotters falls back to the normal
 /// style, so one registration covers bold and italic text too.

@@ -26,7 +26,7 @@
 //! file (nothing is written, the message names the file and line); 1 writing failed.
 
 mod data;
-mod figure;
+pub(crate) mod figure;
 mod figures;
 mod markdown;
 
