@@ -189,6 +189,22 @@ fn lockstep_equals_sim_for_two_and_five_slaves() {
         assert_all_ok(&run_testbed(dir.path(), &prefix, n, &flags));
         assert_no_leftovers(&prefix);
         assert_lockstep_matches_sim(dir.path(), "free-motion", "tod", n, "3");
+        // The report of a lockstep run: non-empty SVG and PNG pictures.
+        run_in(dir.path(), "teleop", &["report", "run"]).expect_code(0);
+        let svg = std::fs::read_to_string(dir.path().join("run/errors.svg")).expect("errors.svg");
+        assert!(
+            svg.contains("<svg") && svg.contains("</svg>"),
+            "errors.svg is not SVG"
+        );
+        let png = std::fs::read(dir.path().join("run/errors.png")).expect("errors.png");
+        assert!(
+            png.starts_with(b"\x89PNG\r\n\x1a\n") && png.len() > 1000,
+            "errors.png is not a PNG"
+        );
+        assert!(
+            std::fs::read_to_string(dir.path().join("run/report.md"))
+                .is_ok_and(|m| m.contains("errors.svg"))
+        );
     }
 }
 
