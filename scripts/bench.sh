@@ -43,7 +43,9 @@ cyclic() { # name
   "$bin/teleop" cyclictest-hgrm "$work/$1.ct" "$work/$1/cyclictest.hgrm" 2>/dev/null
 }
 testbed() { # name transport slaves
-  scripts/run.sh --duration "$duration" --transport "$2" --slaves "$3" --no-report --quiet \
+  # --uncertified: large N at this h is not certified by Theorem 1 (the pre-flight
+  # says so in the log); the benchmark measures timing, not stability.
+  scripts/run.sh --duration "$duration" --transport "$2" --slaves "$3" --no-report --quiet --uncertified \
     "${rt[@]}" --out "$work/$1" --prefix "bench-$1-$$" >"$work/$1.log" 2>&1 || true
 }
 
@@ -98,7 +100,7 @@ lines = ["# Benchmarks", "",
          "(a 2-core VM whose host pauses it: tails past p99 belong to the VM). "
          "Latencies in µs. Wake-up: the median over the robot processes of each one's "
          "percentile; transport: robot → scheduler sample latency (send timestamp to "
-         "receive), the scheduler polling every 20 µs while it waits for samples.", "",
+         "receive), the scheduler spinning from s_k while it waits for the samples.", "",
          "## N = 3, idle and loaded", "",
          "| case | wake p50 | wake p99 | cyclictest p50 | cyclictest p99 | wake p50 ratio | wake p99 ratio | transport p50 | transport p99 | UDP p50 | UDP p99 | UDP/iox p50 | overruns % |",
          "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]

@@ -347,9 +347,13 @@ impl Scheduler {
         let h = self.s.sampling_ns();
         let dt_ns = self.s.dt_ns();
         let end = self.s.total_steps() * dt_ns;
-        // Robots publish at s_k plus their wake-up latency; look a little later, and
-        // wait at most half a sampling interval (or 20 ms) for stragglers.
-        let guard = 200_000.min(h / 4);
+        // Robots publish at s_k plus their wake-up latency. We start looking at s_k,
+        // spinning (with sched_yield, so a robot of equal SCHED_FIFO priority on our
+        // core still runs) for the first `spin` ns so that a sample's measured
+        // transport latency is the transport's, not our polling period's; after that
+        // we poll every 20 µs, at most half a sampling interval (or 20 ms) in all.
+        let guard = 0;
+        let spin = 2_000_000.min(h / 4);
         let patience = (h / 2).min(20_000_000);
         let robots = self.robots();
         let mut k: u64 = 0;
@@ -401,10 +405,15 @@ impl Scheduler {
                 let give_up = epoch + s_k + patience;
                 loop {
                     self.drain_samples()?;
-                    if (0..robots).all(|r| self.has_sample(r, k)) || now_ns() >= give_up {
+                    let now = now_ns();
+                    if (0..robots).all(|r| self.has_sample(r, k)) || now >= give_up {
                         break;
                     }
-                    sleep_for(20_000);
+                    if now < epoch + s_k + spin {
+                        std::thread::yield_now();
+                    } else {
+                        sleep_for(20_000);
+                    }
                 }
                 self.grant(k);
                 k += 1;
