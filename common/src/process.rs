@@ -223,6 +223,9 @@ pub struct RobotProcess {
     out: PathBuf,
     stop: Arc<AtomicBool>,
     last_control_seq: u64,
+    /// The scenario's fingerprint, computed once: it serialises the whole scenario,
+    /// which no loop should do per message.
+    fingerprint: u64,
     jitter: Option<JitterRecorder>,
     rt_request: RtRequest,
     dt_ns: i64,
@@ -294,6 +297,7 @@ impl RobotProcess {
             out: args.out.clone(),
             stop: stop_flag(),
             last_control_seq: 0,
+            fingerprint: scenario.fingerprint(),
             jitter: None,
             rt_request: args.rt_request(),
             dt_ns: scenario.dt_ns(),
@@ -350,7 +354,7 @@ impl RobotProcess {
         self.ports.status.send(StatusMsg {
             sender: self.sender,
             kind: kind as u32,
-            fingerprint: self.scenario.fingerprint(),
+            fingerprint: self.fingerprint,
             layout: PAYLOAD_LAYOUT,
             pid: std::process::id(),
             reserved: 0,
@@ -427,7 +431,7 @@ impl RobotProcess {
                 c.layout
             )));
         }
-        let ours = self.scenario.fingerprint();
+        let ours = self.fingerprint;
         if c.fingerprint != ours {
             return Err(ProcessError::Mismatch(format!(
                 "the scheduler runs scenario fingerprint {:016x}, we were started with {ours:016x} (different scenario file or overrides)",
