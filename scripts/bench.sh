@@ -56,7 +56,11 @@ for load in idle loaded; do
   testbed "udp-$load" udp 3
   stop_load
 done
-for n in 2 8 16 32; do testbed "iox-n$n" iceoryx2 "$n"; done
+for load in idle loaded; do
+  [ "$load" = loaded ] && start_load
+  for n in 2 8 16 32; do testbed "iox-n$n-$load" iceoryx2 "$n"; done
+  stop_load
+done
 
 python3 - "$work" "$out" "$duration" "$policy" <<'PY'
 import json, os, sys
@@ -115,15 +119,16 @@ for load in ['idle', 'loaded']:
     u50, u99 = (transport(udp, 'p50'), transport(udp, 'p99')) if udp else (float('nan'),) * 2
     lines.append(f"| {load} | {w50:.1f} | {w99:.1f} | {c50:.1f} | {c99:.1f} | {w50/c50:.2f}× | {w99/c99:.2f}× | "
                  f"{t50:.1f} | {t99:.1f} | {u50:.1f} | {u99:.1f} | {u50/t50:.2f}× | {overrun_pct(iox):.2f} |")
-lines += ["", "## Scaling with N (iceoryx2, idle)", "",
-          "| N | wake p50 | wake p99 | transport p50 | transport p99 | overruns % | missed steps |", "|---|---|---|---|---|---|---|"]
-for n in [2, 3, 8, 16, 32]:
-    s = run(f'iox-n{n}') if n != 3 else run('iox-idle')
-    if not s:
-        lines.append(f"| {n} | run failed | | | | | |"); continue
-    missed = sum(v.get('missed_steps', 0) for v in robots(s).values())
-    lines.append(f"| {n} | {pooled(s,'wake','p50'):.1f} | {pooled(s,'wake','p99'):.1f} | {transport(s,'p50'):.1f} | "
-                 f"{transport(s,'p99'):.1f} | {overrun_pct(s):.2f} | {missed} |")
+lines += ["", "## Scaling with N (iceoryx2)", "",
+          "| load | N | wake p50 | wake p99 | transport p50 | transport p99 | overruns % | missed steps |", "|---|---|---|---|---|---|---|---|"]
+for load in ['idle', 'loaded']:
+    for n in [2, 3, 8, 16, 32]:
+        s = run(f'iox-n{n}-{load}') if n != 3 else run(f'iox-{load}')
+        if not s:
+            lines.append(f"| {load} | {n} | run failed | | | | | |"); continue
+        missed = sum(v.get('missed_steps', 0) for v in robots(s).values())
+        lines.append(f"| {load} | {n} | {pooled(s,'wake','p50'):.1f} | {pooled(s,'wake','p99'):.1f} | {transport(s,'p50'):.1f} | "
+                     f"{transport(s,'p99'):.1f} | {overrun_pct(s):.2f} | {missed} |")
 lines += ["", "Targets (benchmark, never a test): wake p50 and p99 within 1.2× of cyclictest's; "
           "iceoryx2 transport p50 at least 2× lower than UDP's; N = 32 with overruns below 1 %."]
 open(out, 'w').write("\n".join(lines) + "\n")

@@ -19,7 +19,7 @@ pub struct ScenarioArgs {
     #[arg(long, value_name = "S", allow_negative_numbers = true)]
     pub duration: Option<f64>,
     /// Number of slaves N (≥ 2); formation offsets are spread on a circle.
-    #[arg(long, value_name = "N")]
+    #[arg(long, value_name = "N", allow_negative_numbers = true)]
     pub slaves: Option<usize>,
 }
 

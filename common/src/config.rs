@@ -53,13 +53,34 @@ impl FromStr for ProtocolKind {
 }
 
 /// A gain or weighting matrix: a scalar k meaning k·I, or a full n×n matrix.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize)]
 #[serde(untagged)]
 pub enum Gain {
     /// k·I.
     Scalar(f64),
     /// Row-major n×n matrix.
     Matrix(Vec<Vec<f64>>),
+}
+
+/// [`Gain`] as read, so that a value of neither form gets a message saying what is
+/// allowed rather than serde's "did not match any variant of untagged enum".
+#[derive(Deserialize)]
+#[serde(untagged)]
+enum GainRepr {
+    Scalar(f64),
+    Matrix(Vec<Vec<f64>>),
+}
+
+impl<'de> Deserialize<'de> for Gain {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        match GainRepr::deserialize(d) {
+            Ok(GainRepr::Scalar(k)) => Ok(Gain::Scalar(k)),
+            Ok(GainRepr::Matrix(m)) => Ok(Gain::Matrix(m)),
+            Err(_) => Err(serde::de::Error::custom(
+                "a gain must be a number k (meaning k·I) or an n×n matrix written as a list of n rows of n numbers",
+            )),
+        }
+    }
 }
 
 impl Gain {
@@ -384,7 +405,7 @@ impl Scenario {
     pub fn from_toml(text: &str, source: &str) -> Result<Scenario, ConfigError> {
         toml::from_str(text).map_err(|e| ConfigError::Parse {
             source: source.into(),
-            message: e.to_string(),
+            message: parse_message(text, &e),
         })
     }
 
@@ -581,11 +602,13 @@ impl Scenario {
             .map(|j| self.slaves.iter().map(|s| s.gamma[j]).sum())
             .collect();
         if sum.iter().any(|x| x.abs() > 1e-9) {
-            return Err(invalid(
-                "slaves[*].gamma",
-                &sum,
-                "offsets summing to zero (Σ_i γ_i = 0, so the formation centre tracks q_m)",
-            ));
+            return Err(ConfigError::Invalid {
+                field: "slaves[*].gamma".into(),
+                value: format!("{sum:?} (the sum Σ_i γ_i)"),
+                allowed:
+                    "offsets summing to zero (Σ_i γ_i = 0, so the formation centre tracks q_m)"
+                        .into(),
+            });
         }
         if let Some(order) = &self.rr_order {
             let mut sorted = order.clone();
@@ -639,6 +662,30 @@ impl Scenario {
         vector(&format!("{field}.q0"), q0, self.dof)?;
         vector(&format!("{field}.dq0"), dq0, self.dof)
     }
+}
+
+/// A TOML error as one line that says where and what ("line 3, column 7: invalid
+/// type: …"), then the offending line with a caret under the spot.
+fn parse_message(text: &str, e: &toml::de::Error) -> String {
+    let what = e.message().trim_end().replace('\n', " ");
+    let Some(span) = e.span() else {
+        return what;
+    };
+    let start = span.start.min(text.len());
+    let line_start = text[..start].rfind('\n').map_or(0, |i| i + 1);
+    let line_no = text[..line_start].matches('\n').count() + 1;
+    let column = text[line_start..start].chars().count() + 1;
+    let line = text[line_start..].lines().next().unwrap_or("");
+    let width = text[start..span.end.min(text.len()).max(start)]
+        .lines()
+        .next()
+        .map_or(1, |s| s.chars().count().max(1));
+    format!(
+        "line {line_no}, column {column}: {what}\n  {line_no} | {line}\n  {} | {}{}",
+        " ".repeat(line_no.to_string().len()),
+        " ".repeat(column - 1),
+        "^".repeat(width)
+    )
 }
 
 /// γ_i for slave i of n on the formation circle (see [`Scenario::set_slave_count`]).

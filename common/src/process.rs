@@ -145,7 +145,9 @@ impl ProcessError {
     /// The documented exit code: 2 for bad input or a mismatch, 1 otherwise.
     pub fn exit_code(&self) -> u8 {
         match self {
-            ProcessError::BadInput(_) | ProcessError::Mismatch(_) => 2,
+            ProcessError::BadInput(_)
+            | ProcessError::Mismatch(_)
+            | ProcessError::Ipc(IpcError::BadPrefix(_)) => 2,
             _ => 1,
         }
     }
@@ -264,6 +266,8 @@ impl RobotProcess {
                 format!("slave{sender}"),
             )
         };
+        // A bad prefix is bad input: refuse it before touching shared memory.
+        crate::ipc::ServiceNames::new(&args.prefix)?;
         cleanup_dead_nodes();
         let ports = RobotPorts::open(&args.prefix, n, sender, args.transport.transport())?;
         std::fs::create_dir_all(&args.out)

@@ -526,6 +526,8 @@ fn run(args: Args) -> Result<(), ProcessError> {
         )));
     }
     let network = build_network(&s).map_err(|e| ProcessError::BadInput(e.to_string()))?;
+    // A bad prefix is bad input: refuse it before touching shared memory.
+    teleop_common::ipc::ServiceNames::new(&a.prefix)?;
     cleanup_dead_nodes();
     let (rt, _rt_guard) = teleop_common::rt::apply("scheduler", a.rt_request());
     let ports = SchedulerPorts::open(&a.prefix, s.n_slaves(), a.transport.transport())?;
