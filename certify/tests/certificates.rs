@@ -1,29 +1,11 @@
 //! Certificates checked against the paper's matrices, rebuilt here from the printed
 //! formulas independently of the crate's assembly code.
 
+mod common;
+use common::{mixed_gains as gains, spd};
+
 use nalgebra::DMatrix;
 use teleop_certify::{Certificate, Gains, Problem, Protocol, TodReading, Verdict};
-
-fn spd(a: f64, b: f64, c: f64) -> DMatrix<f64> {
-    DMatrix::from_row_slice(2, 2, &[a, b, b, c])
-}
-
-/// Three slaves with different, non-diagonal gains.
-fn gains() -> Gains {
-    Gains::new(
-        vec![
-            spd(10.0, 2.0, 14.0),
-            spd(20.0, -3.0, 18.0),
-            spd(30.0, 1.0, 25.0),
-        ],
-        vec![
-            spd(20.0, 1.0, 22.0),
-            spd(18.0, 0.5, 20.0),
-            spd(24.0, -2.0, 21.0),
-        ],
-    )
-    .expect("gains")
-}
 
 /// A block matrix from n×n blocks, `blocks[r][c]`, None = 0.
 fn assemble(blocks: &[Vec<Option<DMatrix<f64>>>], n: usize) -> DMatrix<f64> {

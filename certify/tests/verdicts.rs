@@ -1,30 +1,13 @@
 //! Verdicts, invariances and input errors.
 
+mod common;
+use common::{mixed_gains, spd};
+
 use nalgebra::DMatrix;
 use teleop_certify::{
     BuildError, CertifyError, GainKind, Gains, GainsError, MaxMadError, MaxMatiError, Problem,
     Protocol, TodReading, Verdict,
 };
-
-fn spd(a: f64, b: f64, c: f64) -> DMatrix<f64> {
-    DMatrix::from_row_slice(2, 2, &[a, b, b, c])
-}
-
-fn mixed_gains() -> Gains {
-    Gains::new(
-        vec![
-            spd(10.0, 2.0, 14.0),
-            spd(20.0, -3.0, 18.0),
-            spd(30.0, 1.0, 25.0),
-        ],
-        vec![
-            spd(20.0, 1.0, 22.0),
-            spd(18.0, 0.5, 20.0),
-            spd(24.0, -2.0, 21.0),
-        ],
-    )
-    .expect("gains")
-}
 
 #[test]
 fn large_mad_is_reported_infeasible_by_the_solver() {
