@@ -85,7 +85,6 @@ pub struct JitterRecorder {
     full: Option<mpsc::Sender<(i64, Vec<Histogram<u64>>)>>,
     empty: mpsc::Receiver<Vec<Histogram<u64>>>,
     writer: Option<std::thread::JoinHandle<std::io::Result<Vec<LatencySummary>>>>,
-    clipped: u64,
 }
 
 /// Where a recorder writes: `<dir>/<role>.hlog`, `<dir>/<role>.<metric>.hgrm`, and
@@ -138,7 +137,6 @@ impl JitterRecorder {
             full: Some(full_tx),
             empty: empty_rx,
             writer: Some(writer),
-            clipped: 0,
         })
     }
 
@@ -151,9 +149,6 @@ impl JitterRecorder {
     /// [`MAX_NS`]).
     pub fn record(&mut self, metric: usize, value_ns: i64) {
         let v = value_ns.clamp(0, MAX_NS as i64) as u64;
-        if v as i64 != value_ns {
-            self.clipped += u64::from(value_ns > MAX_NS as i64);
-        }
         if let Some(h) = self.current.get_mut(metric) {
             // Within bounds by the clamp; a zero is recorded as the lowest bucket.
             let _ = h.record(v.max(1));
@@ -260,8 +255,6 @@ pub fn write_hgrm(path: &Path, h: &Histogram<u64>) -> std::io::Result<()> {
     if !h.is_empty() {
         for v in h.iter_quantiles(5) {
             let q = v.quantile_iterated_to();
-            let total = v.count_since_last_iteration();
-            let _ = total;
             let inverse = if q < 1.0 {
                 format!("{:14.2}", 1.0 / (1.0 - q))
             } else {

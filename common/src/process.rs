@@ -635,8 +635,6 @@ impl RobotProcess {
 
 /// Writes `value` as pretty JSON to `path`.
 pub fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), ProcessError> {
-    let text = serde_json::to_string_pretty(value)
-        .map_err(|e| ProcessError::Io(format!("{}: {e}", path.display())))?;
-    std::fs::write(path, text + "\n")
+    crate::record::write_pretty_json(path, value)
         .map_err(|e| ProcessError::Io(format!("cannot write {}: {e}", path.display())))
 }

@@ -171,7 +171,12 @@ impl RunSummary {
 
     /// Writes it as pretty JSON.
     pub fn write(&self, path: &Path) -> std::io::Result<()> {
-        let text = serde_json::to_string_pretty(self).map_err(std::io::Error::other)?;
-        std::fs::write(path, text + "\n")
+        write_pretty_json(path, self)
     }
+}
+
+/// Writes `value` as pretty JSON with a final newline: every JSON file of a run.
+pub fn write_pretty_json<T: Serialize>(path: &Path, value: &T) -> std::io::Result<()> {
+    let text = serde_json::to_string_pretty(value).map_err(std::io::Error::other)?;
+    std::fs::write(path, text + "\n")
 }

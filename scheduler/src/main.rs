@@ -352,7 +352,6 @@ impl Scheduler {
         // core still runs) for the first `spin` ns so that a sample's measured
         // transport latency is the transport's, not our polling period's; after that
         // we poll every 20 µs, at most half a sampling interval (or 20 ms) in all.
-        let guard = 0;
         let spin = 2_000_000.min(h / 4);
         let patience = (h / 2).min(20_000_000);
         let robots = self.robots();
@@ -376,7 +375,7 @@ impl Scheduler {
                 return Ok(());
             }
             let s_k = k as i64 * h;
-            let next_sample = (s_k <= end).then_some(s_k + guard);
+            let next_sample = (s_k <= end).then_some(s_k);
             // A packet landing after the robots' last step has no one to apply it.
             let next_arrival = self.network.next_arrival_ns().filter(|a| *a <= end);
             let (at, is_arrival) = match (next_sample, next_arrival) {
