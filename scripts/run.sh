@@ -8,6 +8,8 @@
 #                  [--prefix P] [--out DIR] [--uncertified] [--no-report]
 #                  [--transport iceoryx2|udp] [--fifo PRIO] [--cpu N] [--mlockall]
 #                  [--dma-latency] [--quiet] [--join-timeout S]
+#                  [--loss P] [--spike P:DELAY] [--outage I:FROM:TO] [--fault-seed S]
+#                  [--link-timeout N]
 #
 # Exit code: 0 when every process exited 0 and the merged run is complete and did
 # not diverge; 1 when a process failed, the watchdog fired or the merge found a
@@ -21,12 +23,9 @@ usage: scripts/run.sh [--scenario NAME|FILE] [--protocol rr|tod] [--sampling S]
                       [--prefix P] [--out DIR] [--uncertified] [--no-report]
                       [--transport iceoryx2|udp] [--fifo PRIO] [--cpu N] [--mlockall]
                       [--dma-latency] [--quiet] [--join-timeout S]
+                      [--loss P] [--spike P:DELAY] [--outage I:FROM:TO] [--fault-seed S]
+                      [--link-timeout N]
 EOF
-}
-
-die() { # exit code, message
-  echo "run.sh: $2" >&2
-  exit "$1"
 }
 
 # Relative paths on the command line mean the caller's directory; everything after
@@ -34,6 +33,8 @@ die() { # exit code, message
 caller=$PWD
 cd "$(dirname "$0")/.."
 root=$PWD
+# shellcheck source=scripts/lib.sh
+. scripts/lib.sh
 
 scenario=free-motion
 protocol='' sampling='' duration='' slaves='' clock=realtime prefix='' out=''
@@ -48,7 +49,9 @@ while [ $# -gt 0 ]; do
     --uncertified) uncertified=1; shift; continue ;;
     --no-report) no_report=1; shift; continue ;;
     --mlockall | --dma-latency | --quiet) passthrough+=("$opt"); shift; continue ;;
-    --transport | --fifo | --cpu | --join-timeout)
+    # Fault injection and link supervision change the scenario: every process gets
+    # them, so that the fingerprints agree.
+    --transport | --fifo | --cpu | --join-timeout | --loss | --spike | --outage | --fault-seed | --link-timeout)
       [ $# -ge 2 ] || die 2 "$opt needs a value"
       passthrough+=("$opt" "$2"); shift 2; continue ;;
     --scenario | --protocol | --sampling | --duration | --slaves | --clock | --prefix | --out)
@@ -129,12 +132,6 @@ flags=(--prefix "$prefix" --out "$out" --clock "$clock" --scenario "$scenario")
 flags+=("${passthrough[@]}")
 mkdir -p "$out"
 
-# Asynchronous commands of a script start with SIGINT ignored; give the processes
-# the default disposition so a forwarded Ctrl-C reaches even one without a handler.
-launch=()
-if env --default-signal=INT true 2>/dev/null; then
-  launch=(env '--default-signal=INT,TERM')
-fi
 
 roles=() pids=() status=()
 start() { # role, command…

@@ -82,7 +82,7 @@ fn cases() -> Vec<Case> {
             "wrong-type-gain",
             FILE,
             Some(|t| sub(t, "kd = 20.0", "kd = \"stiff\"")),
-            "teleop: cannot read scenario wrong-type-gain.toml: line 33, column 6: a gain must be a number k (meaning k·I) or an n×n matrix written as a list of n rows of n numbers",
+            "teleop: cannot read scenario wrong-type-gain.toml: line 37, column 6: a gain must be a number k (meaning k·I) or an n×n matrix written as a list of n rows of n numbers",
         ),
         sim(
             "syntax-error",
@@ -94,7 +94,7 @@ fn cases() -> Vec<Case> {
             "unknown-field",
             FILE,
             Some(|t| sub(t, "mad = 0.1\n", "mad = 0.1\nmda = 0.2\n")),
-            "teleop: cannot read scenario unknown-field.toml: line 7, column 1: unknown field `mda`, expected one of `name`, `description`, `dof`, `dt`, `sampling`, `mad`, `duration`, `protocol`, `rr_order`, `master_law`, `delay`, `wall`, `master`, `slaves`",
+            "teleop: cannot read scenario unknown-field.toml: line 7, column 1: unknown field `mda`, expected one of `name`, `description`, `dof`, `dt`, `sampling`, `mad`, `duration`, `protocol`, `rr_order`, `master_law`, `delay`, `wall`, `link`, `faults`, `master`, `slaves`",
         ),
         sim(
             "missing-field",
@@ -308,6 +308,61 @@ fn cases() -> Vec<Case> {
             Some(|t| sub(t, "m1 = 1.0", "m1 = 0.0")),
             "teleop: invalid scenario: `master.arm.m1` = 0.0: a finite value > 0",
         ),
+        // --- link supervision and fault injection ---
+        sim(
+            "link-timeout-zero",
+            FILE,
+            Some(|t| sub(t, "timeout = 3\n", "timeout = 0\n")),
+            "teleop: invalid scenario: `link.timeout` = 0: at least 1 sampling interval",
+        ),
+        sim(
+            "link-grace-negative",
+            FILE,
+            Some(|t| sub(t, "grace = 5.0\n", "grace = -1.0\n")),
+            "teleop: invalid scenario: `link.grace` = -1.0: a finite time ≥ 0 s",
+        ),
+        sim(
+            "fault-loss-above-one",
+            FILE,
+            Some(|t| sub(t, "[master]\n", "[faults]\nloss = 1.5\n\n[master]\n")),
+            "teleop: invalid scenario: `faults.loss` = 1.5: a probability in [0, 1)",
+        ),
+        sim(
+            "fault-unknown-field",
+            FILE,
+            Some(|t| sub(t, "[master]\n", "[faults]\nlos = 0.1\n\n[master]\n")),
+            "teleop: cannot read scenario fault-unknown-field.toml: line 21, column 1: unknown field `los`, expected one of `loss`, `spike_probability`, `spike_delay`, `seed`, `outage`",
+        ),
+        sim(
+            "fault-spike-without-delay",
+            &["sim", "--spike", "0.1:0", "--quiet"],
+            None,
+            "teleop: invalid scenario: `faults.spike_delay` = 0.0: a finite delay > 0 s (it may exceed MAD)",
+        ),
+        sim(
+            "fault-spike-malformed",
+            &["sim", "--spike", "0.1", "--quiet"],
+            None,
+            "error: invalid value '0.1' for '--spike <P:DELAY>': `0.1` is not PROBABILITY:DELAY (e.g. 0.05:0.5)",
+        ),
+        sim(
+            "fault-outage-slave-out-of-range",
+            &["sim", "--outage", "4:1:2", "--quiet"],
+            None,
+            "teleop: invalid scenario: `faults.outage.slave` = 4: a slave of 1..=3",
+        ),
+        sim(
+            "fault-outage-backwards",
+            &["sim", "--outage", "2:5:3", "--quiet"],
+            None,
+            "teleop: invalid scenario: `faults.outage` = from = 5.0, to = 3.0: a window 0 ≤ from < to (s)",
+        ),
+        sim(
+            "fault-outage-fractional-slave",
+            &["sim", "--outage", "1.5:1:2", "--quiet"],
+            None,
+            "error: invalid value '1.5:1:2' for '--outage <I:FROM:TO>': `1.5:1:2`: the slave must be a whole number ≥ 1",
+        ),
         // --- flags and files ---
         sim(
             "unknown-protocol-flag",
@@ -407,6 +462,14 @@ fn cases() -> Vec<Case> {
             edit: Some(|t| sub(t, "mad = 0.1\n", "mad = 0.05\n")),
             precreate: true,
             expect: "scheduler: invalid scenario: `delay` = Paper { offset: 0.04, amplitude: 0.06 }: the delay model produces delays in [0.04, 0.1] s, outside [0, MAD = 0.05] s",
+        },
+        Case {
+            name: "scheduler-too-many-slaves",
+            bin: "scheduler",
+            args: &["--slaves", "65"],
+            edit: None,
+            precreate: false,
+            expect: "scheduler: 65 slaves: the process testbed runs at most 64 (teleop sim runs any N)",
         },
         Case {
             name: "scheduler-bad-clock",

@@ -26,7 +26,7 @@ struct Rows {
 }
 
 impl Observer for Rows {
-    fn grant(&mut self, g: &Grant) {
+    fn grant(&mut self, g: &Grant, _lost: &[bool]) {
         self.grants.push(*g);
     }
     fn delivered(&mut self, g: &Grant, step: i64) {

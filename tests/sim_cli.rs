@@ -46,7 +46,12 @@ fn sim_writes_three_files_for_every_scenario_and_protocol() {
                 assert!((e - r[c("e2_1")]).abs() < 1e-12);
             }
             let (gh, grants) = read_csv(&out.join("grants.csv"));
-            assert_eq!(gh, ["k", "s_k", "slave", "T_k", "t_k", "applied"]);
+            assert_eq!(
+                gh,
+                [
+                    "k", "s_k", "slave", "T_k", "t_k", "applied", "fault", "lost"
+                ]
+            );
             assert_eq!(grants.len(), 21, "s_k = 0, 0.1, …, 2.0");
             for g in &grants {
                 assert!(g[4] >= g[1] + g[3] - 1e-12 && g[4] - g[1] <= 0.1 + 1e-12);

@@ -4,55 +4,21 @@
 //! parallel without meeting, and checks that nothing of its prefix is left after.
 
 use std::path::Path;
-use std::process::{Child, Command, Stdio};
 use teleop_common::ipc::services_of_run;
-use teleop_tests::{TempDir, bin, read_csv, run_in};
+use teleop_tests::{TempDir, Testbed, read_csv, run_in};
 
-/// Starts scheduler, master and slaves with the same flags; waits for all and
-/// returns each one's (role, exit code, stderr).
+/// Starts scheduler, master and slaves with the same flags; waits for all (a
+/// minute at most) and returns each one's (role, exit code, stderr).
 fn run_testbed(
     dir: &Path,
     prefix: &str,
     slaves: usize,
     flags: &[&str],
 ) -> Vec<(String, i32, String)> {
-    let mut common: Vec<String> = vec![
-        "--prefix".into(),
-        prefix.into(),
-        "--out".into(),
-        "run".into(),
-    ];
-    common.extend(flags.iter().map(|s| s.to_string()));
-    let spawn = |name: &str, extra: &[String]| -> Child {
-        Command::new(bin(name))
-            .args(extra)
-            .args(&common)
-            .current_dir(dir)
-            .env("IOX2_LOG_LEVEL", "Warn")
-            .stdout(Stdio::null())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap_or_else(|e| panic!("cannot start {name}: {e}"))
-    };
-    let mut children = vec![("scheduler".to_string(), spawn("scheduler", &[]))];
-    children.push(("master".to_string(), spawn("master", &[])));
-    for i in 1..=slaves {
-        children.push((
-            format!("slave{i}"),
-            spawn("slave", &["--id".into(), i.to_string()]),
-        ));
-    }
-    children
+    Testbed::start(dir, prefix, slaves, flags)
+        .wait(std::time::Duration::from_secs(60))
         .into_iter()
-        .map(|(role, c)| {
-            let out = c.wait_with_output().expect("wait");
-            let code = out.status.code().unwrap_or(-1);
-            (
-                role,
-                code,
-                String::from_utf8_lossy(&out.stderr).into_owned(),
-            )
-        })
+        .map(|(role, code, err, _)| (role, code, err))
         .collect()
 }
 

@@ -6,7 +6,9 @@
 
 use crate::control::MasterLaw;
 use crate::delay::DelayModel;
+use crate::fault::{Faults, Outage};
 use crate::force::{ForceProfile, Wall};
+use crate::link::LinkConfig;
 use crate::model::PlanarArm;
 use crate::network::secs_to_ns;
 use nalgebra::{DMatrix, DVector};
@@ -201,6 +203,12 @@ pub struct Scenario {
     /// A wall every slave may hit (Scenario 3), none when absent.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub wall: Option<Wall>,
+    /// Link supervision: when a robot counts as lost, how long a robot holds safely.
+    #[serde(default)]
+    pub link: LinkConfig,
+    /// Faults the network injects; none when absent.
+    #[serde(default, skip_serializing_if = "Faults::is_none")]
+    pub faults: Faults,
     /// The master.
     pub master: MasterConfig,
     /// The slaves, N ≥ 2 of them.
@@ -287,6 +295,16 @@ pub struct Overrides {
     pub duration: Option<f64>,
     /// `--slaves N`: N slaves with γ spread on a circle.
     pub slaves: Option<usize>,
+    /// `--loss P`: `faults.loss`.
+    pub loss: Option<f64>,
+    /// `--spike P:DELAY`: `faults.spike_probability` and `faults.spike_delay`.
+    pub spike: Option<(f64, f64)>,
+    /// `--outage I:FROM:TO`: `faults.outage`.
+    pub outage: Option<Outage>,
+    /// `--fault-seed S`: `faults.seed`.
+    pub fault_seed: Option<u64>,
+    /// `--link-timeout N`: `link.timeout`.
+    pub link_timeout: Option<u32>,
 }
 
 /// Radius (rad) of the circle `--slaves N` spreads formation offsets on: the size of
@@ -325,6 +343,8 @@ impl Scenario {
                 amplitude: 0.06,
             },
             wall: None,
+            link: LinkConfig::default(),
+            faults: Faults::default(),
             master: MasterConfig {
                 arm: ArmModel::default(),
                 q0: qm0.to_vec(),
@@ -428,6 +448,22 @@ impl Scenario {
         }
         if let Some(n) = o.slaves {
             self.set_slave_count(n)?;
+        }
+        if let Some(p) = o.loss {
+            self.faults.loss = p;
+        }
+        if let Some((p, d)) = o.spike {
+            self.faults.spike_probability = p;
+            self.faults.spike_delay = d;
+        }
+        if let Some(w) = o.outage {
+            self.faults.outage = Some(w);
+        }
+        if let Some(seed) = o.fault_seed {
+            self.faults.seed = seed;
+        }
+        if let Some(t) = o.link_timeout {
+            self.link.timeout = t;
         }
         self.validate()
     }
@@ -629,6 +665,27 @@ impl Scenario {
         self.delay
             .build(self.mad, &self.base_dir)
             .map_err(|e| invalid("delay", &self.delay, e.to_string()))?;
+        if self.link.timeout == 0 {
+            return Err(invalid(
+                "link.timeout",
+                self.link.timeout,
+                "at least 1 sampling interval",
+            ));
+        }
+        if !(self.link.grace.is_finite() && self.link.grace >= 0.0) {
+            return Err(invalid(
+                "link.grace",
+                self.link.grace,
+                "a finite time ≥ 0 s",
+            ));
+        }
+        self.faults
+            .check(ns)
+            .map_err(|(field, value, allowed)| ConfigError::Invalid {
+                field,
+                value,
+                allowed,
+            })?;
         Ok(())
     }
 

@@ -59,19 +59,30 @@ impl MasterController {
     }
 
     /// Writes τ_m into `out` from the master's state and its holds q̂_si. `holds`
-    /// yields one q̂_si per slave, in slave order; `weights[i]` is 1 for a slave
-    /// taking part in the average and 0 for one left out of it.
+    /// yields one q̂_si per slave, in slave order; `members[i]` says whether slave i
+    /// takes part in the average. A lost slave is dropped from it rather than held:
+    /// holding would pull the master towards where a dead slave last was, for ever,
+    /// while dropping leaves the paper's system with the live slaves, whose
+    /// certificate (Theorems 1 and 2 with N − 1) is, if anything, easier to meet. With
+    /// no member left the master holds safely ([`MasterController::safe_hold`]).
     pub fn torque<'a>(
         &mut self,
         arm: &dyn Manipulator,
         q: &DVector<f64>,
         dq: &DVector<f64>,
         holds: impl Iterator<Item = &'a DVector<f64>>,
+        members: &[bool],
         out: &mut DVector<f64>,
     ) {
         out.fill(0.0);
-        let n_pairs = self.pairs.len() as f64;
-        for (pair, q_hat) in self.pairs.iter().zip(holds) {
+        let mut count = 0_usize;
+        for ((pair, q_hat), _) in self
+            .pairs
+            .iter()
+            .zip(holds)
+            .zip(members)
+            .filter(|(_, m)| **m)
+        {
             // err = q_m − (q̂_si − γ_i)   (or q_m − q̂_si as printed)
             self.err.copy_from(q);
             self.err -= q_hat;
@@ -82,8 +93,31 @@ impl MasterController {
             *out += &self.tmp;
             pair.kd.mul_to(dq, &mut self.tmp);
             *out += &self.tmp;
+            count += 1;
         }
-        *out /= -n_pairs;
+        if count == 0 {
+            return self.safe_hold(arm, q, dq, out);
+        }
+        *out /= -(count as f64);
+        arm.gravity(q, &mut self.grav);
+        *out += &self.grav;
+    }
+
+    /// The master's safe hold: τ_m = −(1/N) Σ_i K_i^d q̇_m + G_m(q_m), `eq:taum` with
+    /// every position term removed.
+    pub fn safe_hold(
+        &mut self,
+        arm: &dyn Manipulator,
+        q: &DVector<f64>,
+        dq: &DVector<f64>,
+        out: &mut DVector<f64>,
+    ) {
+        out.fill(0.0);
+        for pair in &self.pairs {
+            pair.kd.mul_to(dq, &mut self.tmp);
+            *out += &self.tmp;
+        }
+        *out /= -(self.pairs.len().max(1) as f64);
         arm.gravity(q, &mut self.grav);
         *out += &self.grav;
     }
@@ -114,6 +148,17 @@ impl SlaveController {
     /// The pair's gains.
     pub fn gains(&self) -> &PairGains {
         &self.pair
+    }
+
+    /// The slave's safe hold, τ_si = −K_i^d q̇_si + G_si(q_si).
+    pub fn safe_hold(
+        &mut self,
+        arm: &dyn Manipulator,
+        q: &DVector<f64>,
+        dq: &DVector<f64>,
+        out: &mut DVector<f64>,
+    ) {
+        safe_hold_torque(arm, &self.pair.kd, q, dq, &mut self.grav, out);
     }
 
     /// Writes τ_si into `out`, given the slave's state and the held q̂_m.
@@ -166,29 +211,60 @@ mod tests {
         }
     }
 
-    /// At the formation (q̂_si = q_m + γ_i, at rest) the corrected law applies only
-    /// gravity compensation, and the printed one does not when gains differ.
-    #[test]
-    fn corrected_law_is_at_equilibrium_on_the_formation() {
-        let arm = PlanarArm::default();
+    /// The paper's arm and γ_i with K^p = 10/20/30 I, at q = (0.4, 0.2).
+    fn three_pairs() -> (PlanarArm, Vec<PairGains>, DVector<f64>) {
         let pairs = vec![
             pair(10.0, [0.1, -0.3]),
             pair(20.0, [-0.3, 0.15]),
             pair(30.0, [0.2, 0.15]),
         ];
-        let q = DVector::from_row_slice(&[0.4, 0.2]);
+        (
+            PlanarArm::default(),
+            pairs,
+            DVector::from_row_slice(&[0.4, 0.2]),
+        )
+    }
+
+    /// At the formation (q̂_si = q_m + γ_i, at rest) the corrected law applies only
+    /// gravity compensation, and the printed one does not when gains differ.
+    #[test]
+    fn corrected_law_is_at_equilibrium_on_the_formation() {
+        let (arm, pairs, q) = three_pairs();
         let dq = DVector::zeros(2);
         let holds: Vec<_> = pairs.iter().map(|p| &q + &p.gamma).collect();
         let mut g = DVector::zeros(2);
         arm.gravity(&q, &mut g);
         let mut tau = DVector::zeros(2);
         let mut c = MasterController::new(pairs.clone(), MasterLaw::FormationCorrected);
-        c.torque(&arm, &q, &dq, holds.iter(), &mut tau);
+        c.torque(&arm, &q, &dq, holds.iter(), &[true; 3], &mut tau);
         assert!((&tau - &g).amax() < 1e-12, "{tau} vs {g}");
         let mut p = MasterController::new(pairs, MasterLaw::AsPrinted);
-        p.torque(&arm, &q, &dq, holds.iter(), &mut tau);
+        p.torque(&arm, &q, &dq, holds.iter(), &[true; 3], &mut tau);
         // Σ K_i^p γ_i / N = (10·0.1 − 20·0.3 + 30·0.2, −10·0.3 + 20·0.15 + 30·0.15)/3
         let expect = DVector::from_row_slice(&[1.0 / 3.0, 1.5]) + &g;
+        assert!((&tau - &expect).amax() < 1e-12, "{tau} vs {expect}");
+    }
+
+    /// A slave left out of the average changes τ_m to the law of the others, and with
+    /// no member left the master only damps and compensates gravity.
+    #[test]
+    fn lost_slaves_leave_the_average() {
+        let (arm, pairs, q) = three_pairs();
+        let dq = DVector::from_row_slice(&[0.3, -0.2]);
+        let holds: Vec<_> = (0..3)
+            .map(|i| DVector::from_row_slice(&[0.1 * i as f64, -0.2]))
+            .collect();
+        let mut g = DVector::zeros(2);
+        arm.gravity(&q, &mut g);
+        let mut tau = DVector::zeros(2);
+        let mut c = MasterController::new(pairs.clone(), MasterLaw::FormationCorrected);
+        c.torque(&arm, &q, &dq, holds.iter(), &[true, false, true], &mut tau);
+        let term =
+            |i: usize| &pairs[i].kp * (&q - (&holds[i] - &pairs[i].gamma)) + &pairs[i].kd * &dq;
+        let expect = -(term(0) + term(2)) / 2.0 + &g;
+        assert!((&tau - &expect).amax() < 1e-12, "{tau} vs {expect}");
+        c.torque(&arm, &q, &dq, holds.iter(), &[false; 3], &mut tau);
+        let expect = -(&pairs[0].kd * &dq) + &g;
         assert!((&tau - &expect).amax() < 1e-12, "{tau} vs {expect}");
     }
 

@@ -17,6 +17,16 @@ use std::fmt;
 /// Joints a payload can carry.
 pub const MAX_DOF: usize = 8;
 
+/// Slaves the process testbed can run: [`DeliveryMsg::members`] is a 64-bit mask.
+pub const MAX_SLAVES: usize = 64;
+
+/// [`DeliveryMsg::flags`]: q_m(s_k) reached the network (the slaves' message carries
+/// a sample to apply).
+pub const MASTER_FRESH: u32 = 1;
+
+/// [`ControlMsg::target`] of a message for every robot.
+pub const TARGET_ALL: u32 = u32::MAX;
+
 /// `sender` of the master.
 pub const SENDER_MASTER: u32 = 0;
 /// `sender` of the scheduler.
@@ -71,11 +81,19 @@ pub struct DeliveryMsg {
     /// In lockstep, the step at which it takes effect; in real time, the step the
     /// scheduler expected (robots apply it when it arrives).
     pub apply_step: i64,
+    /// [`MASTER_FRESH`] or 0.
+    pub flags: u32,
+    /// Slave (1-based) an outage cuts off at s_k, which must ignore this message; 0
+    /// for none.
+    pub cut: u32,
+    /// Bit i − 1 set: slave i is not lost at s_k and takes part in the master's
+    /// average.
+    pub members: u64,
     /// The sample (rad), the first `dof` entries.
     pub q: [f64; MAX_DOF],
 }
 
-/// Run control, scheduler → robots (`control`, history 1 so late joiners see it).
+/// Run control, scheduler → robots (`control`).
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[repr(C)]
 pub struct ControlMsg {
@@ -95,6 +113,12 @@ pub struct ControlMsg {
     pub to_step: i64,
     /// Lockstep: apply deliveries up to this k first (−1: none yet).
     pub deliveries_through: i64,
+    /// The robot this message is for (0 master, i slave i), [`TARGET_ALL`] for all:
+    /// a robot that rejoins a running session gets its own Start.
+    pub target: u32,
+    /// Start: how many times this robot joined before (0 at the session start); its
+    /// files are named `<role>.r<incarnation>.*` after a restart.
+    pub incarnation: u32,
 }
 
 /// Status, robot → scheduler (`status`).
@@ -175,7 +199,7 @@ pub const PAYLOAD_LAYOUT: u64 = {
         std::mem::size_of::<ControlMsg>() as u64,
         std::mem::size_of::<StatusMsg>() as u64,
         MAX_DOF as u64,
-        1, // bump when a field changes meaning without changing a size
+        2, // bump when a field changes meaning without changing a size
     ];
     let mut h: u64 = 0xcbf2_9ce4_8422_2325;
     let mut i = 0;
@@ -535,12 +559,15 @@ fn run_qos(slaves: usize) -> RunQos {
             buffer: deliveries,
             history: 0,
         },
+        // No history: every robot subscribes before its first hello, and the
+        // scheduler only answers hellos, so nothing is missed; a robot restarted
+        // mid-run must not take the session's first Start for its own.
         control: Qos {
             nodes,
             publishers: 1,
             subscribers: robots,
             buffer: 16,
-            history: 1,
+            history: 0,
         },
         status: Qos {
             nodes,
@@ -669,4 +696,22 @@ pub fn services_of_run(prefix: &str) -> Vec<String> {
         CallbackProgression::Continue
     });
     found
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The sizes the README's payload table gives, and no padding: `bytes_of` relies
+    /// on every byte being a field.
+    #[test]
+    fn payload_sizes_match_the_documented_layout() {
+        use std::mem::size_of;
+        assert_eq!(size_of::<Header>(), 32);
+        assert_eq!(size_of::<SampleMsg>(), 32 + 8 + 8 + 8 * MAX_DOF);
+        assert_eq!(size_of::<DeliveryMsg>(), 32 + 8 + 16 + 16 + 8 * MAX_DOF);
+        assert_eq!(size_of::<DeliveryMsg>(), 136);
+        assert_eq!(size_of::<ControlMsg>(), 64);
+        assert_eq!(size_of::<StatusMsg>(), 48);
+    }
 }

@@ -10,12 +10,14 @@ pub mod cli;
 pub mod config;
 pub mod control;
 pub mod delay;
+pub mod fault;
 pub mod force;
 pub mod hold;
 #[cfg(feature = "ipc")]
 pub mod ipc;
 #[cfg(feature = "jitter")]
 pub mod jitter;
+pub mod link;
 pub mod model;
 pub mod network;
 #[cfg(feature = "process")]

@@ -13,6 +13,8 @@
 //! process testbed, on any machine, make the same decisions at the same instants.
 
 use crate::delay::DelaySource;
+use crate::fault::{Fault, FaultInjector};
+use crate::link::LinkMonitor;
 use crate::protocol::{GrantContext, Protocol};
 use nalgebra::DVector;
 use std::collections::VecDeque;
@@ -35,6 +37,8 @@ pub struct Grant {
     pub delay_ns: i64,
     /// Effective arrival t_k after the in-order rule (ns), ≥ s_k + T_k.
     pub arrival_ns: i64,
+    /// The injected fault, if any (a lost packet never arrives).
+    pub fault: Fault,
 }
 
 /// The samples of one instant in flight.
@@ -46,6 +50,12 @@ pub struct Packet {
     pub q_master: DVector<f64>,
     /// q_si(s_k) of the granted slave, for the master's hold q̂_si.
     pub q_slave: DVector<f64>,
+    /// Whether q_m(s_k) reached the network; a stale q_m is never delivered as new.
+    pub master_fresh: bool,
+    /// Which slaves take part in the master's average: those not lost at s_k.
+    pub members: Vec<bool>,
+    /// The slave cut off by an outage at s_k (0-based): it receives nothing.
+    pub cut: Option<usize>,
 }
 
 /// The scheduler's state. Both `teleop sim` and the `scheduler` process drive one.
@@ -56,6 +66,10 @@ pub struct Network {
     sampling_ns: i64,
     last_sent: Vec<DVector<f64>>,
     live: Vec<bool>,
+    /// Whether each robot's sample of the coming instant arrived (0 the master).
+    heard: Vec<bool>,
+    monitor: LinkMonitor,
+    faults: FaultInjector,
     in_flight: VecDeque<Packet>,
     pool: Vec<Packet>,
     last_arrival_ns: i64,
@@ -64,7 +78,9 @@ pub struct Network {
 
 impl Network {
     /// A network for `slaves` slaves of `dof` joints sampled every `sampling_ns`, with
-    /// room for `max_in_flight` packets before it must allocate.
+    /// room for `max_in_flight` packets before it must allocate. `link_timeout`
+    /// silent instants make a robot lost; `faults` are injected as drawn.
+    #[allow(clippy::too_many_arguments)]
     pub fn new(
         protocol: Box<dyn Protocol>,
         delay: DelaySource,
@@ -72,6 +88,8 @@ impl Network {
         dof: usize,
         sampling_ns: i64,
         max_in_flight: usize,
+        link_timeout: u32,
+        faults: FaultInjector,
     ) -> Self {
         let blank = || Packet {
             grant: Grant {
@@ -80,9 +98,13 @@ impl Network {
                 slave: None,
                 delay_ns: 0,
                 arrival_ns: 0,
+                fault: Fault::None,
             },
             q_master: DVector::zeros(dof),
             q_slave: DVector::zeros(dof),
+            master_fresh: true,
+            members: vec![true; slaves],
+            cut: None,
         };
         Network {
             protocol,
@@ -90,6 +112,9 @@ impl Network {
             sampling_ns,
             last_sent: vec![DVector::zeros(dof); slaves],
             live: vec![true; slaves],
+            heard: vec![true; slaves + 1],
+            monitor: LinkMonitor::new(slaves + 1, link_timeout),
+            faults,
             in_flight: VecDeque::with_capacity(max_in_flight),
             pool: (0..max_in_flight).map(|_| blank()).collect(),
             last_arrival_ns: i64::MIN,
@@ -107,24 +132,42 @@ impl Network {
         self.next_k as i64 * self.sampling_ns
     }
 
-    /// Marks a slave reachable or not; protocols never grant an unreachable slave.
-    pub fn set_live(&mut self, slave: usize, live: bool) {
-        if let Some(l) = self.live.get_mut(slave) {
-            *l = live;
+    /// Records whether robot `robot`'s sample of the coming instant reached the
+    /// network (0 the master, i slave i). Unheard robots are not granted at that
+    /// instant and are lost after the link timeout. Every robot counts as heard
+    /// again after each [`Network::sample`].
+    pub fn set_heard(&mut self, robot: usize, heard: bool) {
+        if let Some(h) = self.heard.get_mut(robot) {
+            *h = heard;
         }
     }
 
-    /// Which slaves are reachable.
+    /// Which slaves were grantable at the last instant.
     pub fn live(&self) -> &[bool] {
         &self.live
     }
 
+    /// Which robots are lost (0 the master, i slave i): see [`crate::link`].
+    pub fn lost(&self) -> &[bool] {
+        self.monitor.lost()
+    }
+
     /// Samples instant k = [`Network::next_k`]: grants a slave from the fresh samples
-    /// `slave_q` (q_si(s_k)), and puts the grant's packet in flight.
+    /// `slave_q` (q_si(s_k)), and puts the grant's packet in flight (unless the fault
+    /// injector loses it).
     pub fn sample(&mut self, q_master: &DVector<f64>, slave_q: &[DVector<f64>]) -> Grant {
         let k = self.next_k;
         self.next_k += 1;
         let s_k_ns = k as i64 * self.sampling_ns;
+        for (i, live) in self.live.iter_mut().enumerate() {
+            if self.faults.in_outage(i, s_k_ns) {
+                self.heard[i + 1] = false;
+            }
+            *live = self.heard[i + 1];
+        }
+        for (r, heard) in self.heard.iter().enumerate() {
+            self.monitor.observe(r, *heard);
+        }
         let ctx = GrantContext {
             k,
             samples: slave_q,
@@ -132,27 +175,44 @@ impl Network {
             live: &self.live,
         };
         let slave = self.protocol.select(&ctx);
-        let delay_ns = secs_to_ns(self.delay.next(k, s_k_ns as f64 * 1e-9));
-        let arrival_ns = (s_k_ns + delay_ns).max(self.last_arrival_ns);
-        self.last_arrival_ns = arrival_ns;
-        let grant = Grant {
+        let drawn = secs_to_ns(self.delay.next(k, s_k_ns as f64 * 1e-9));
+        let (fault, delay_ns) = self.faults.draw(drawn);
+        let mut grant = Grant {
             k,
             s_k_ns,
             slave,
             delay_ns,
-            arrival_ns,
+            arrival_ns: s_k_ns + delay_ns,
+            fault,
         };
+        if let Some(i) = slave {
+            // `eq:update_qsi`: q̂_si(s_k) = q_si(s_k) for the granted slave; TOD's η
+            // is measured from this value, sent, whether or not it lands.
+            self.last_sent[i].copy_from(&slave_q[i]);
+        }
+        let master_fresh = self.heard[0];
+        self.heard.fill(true);
+        if fault == Fault::Loss {
+            return grant;
+        }
+        grant.arrival_ns = grant.arrival_ns.max(self.last_arrival_ns);
+        self.last_arrival_ns = grant.arrival_ns;
         let mut packet = self.pool.pop().unwrap_or_else(|| Packet {
             grant,
             q_master: q_master.clone(),
             q_slave: q_master.clone(),
+            master_fresh,
+            members: vec![true; slave_q.len()],
+            cut: None,
         });
         packet.grant = grant;
+        packet.master_fresh = master_fresh;
+        packet.cut = self.faults.cut_at(s_k_ns);
+        for (m, lost) in packet.members.iter_mut().zip(&self.monitor.lost()[1..]) {
+            *m = !lost;
+        }
         packet.q_master.copy_from(q_master);
         if let Some(i) = slave {
-            // `eq:update_qsi`: q̂_si(s_k) = q_si(s_k) for the granted slave; TOD's η
-            // is measured from this value, sent, whether or not it has landed yet.
-            self.last_sent[i].copy_from(&slave_q[i]);
             packet.q_slave.copy_from(&slave_q[i]);
         }
         self.in_flight.push_back(packet);
@@ -211,6 +271,8 @@ mod tests {
             2,
             secs_to_ns(0.1),
             8,
+            3,
+            FaultInjector::new(&crate::fault::Faults::default()),
         );
         let qm = DVector::zeros(2);
         let qs = vec![DVector::zeros(2); 3];

@@ -9,10 +9,12 @@
 use crate::cli::ScenarioArgs;
 use crate::config::Scenario;
 use crate::ipc::{
-    ClockMode, Command, ControlMsg, DeliveryMsg, Header, IpcError, MAX_DOF, PAYLOAD_LAYOUT,
-    RobotPorts, SENDER_MASTER, SampleMsg, Status, StatusMsg, Transport, cleanup_dead_nodes,
+    ClockMode, Command, ControlMsg, DeliveryMsg, Header, IpcError, MASTER_FRESH, MAX_DOF,
+    MAX_SLAVES, PAYLOAD_LAYOUT, RobotPorts, SENDER_MASTER, SampleMsg, Status, StatusMsg,
+    TARGET_ALL, Transport, cleanup_dead_nodes,
 };
 use crate::jitter::{JitterFiles, JitterRecorder, LatencySummary};
+use crate::link::HoldSpan;
 use crate::rt::{RtReport, RtRequest};
 use crate::sim::{MasterNode, Robot, SlaveNode, step_time};
 use crate::timing::{now_ns, sleep_for, sleep_until};
@@ -79,6 +81,10 @@ pub struct ProcessArgs {
     /// iceoryx2 (shared memory) or udp (loopback datagrams, the baseline).
     #[arg(long, value_enum, default_value = "iceoryx2")]
     pub transport: TransportArg,
+    /// Robots write every K-th step to their trace (long soaks); `teleop merge` needs
+    /// every step.
+    #[arg(long, default_value_t = 1, value_name = "K", value_parser = clap::value_parser!(i64).range(1..))]
+    pub trace_every: i64,
 }
 
 /// `--transport`.
@@ -125,14 +131,17 @@ pub enum ProcessError {
     Timeout(String),
     /// The scheduler runs another scenario or payload layout (exit code 2).
     Mismatch(String),
+    /// The link stayed lost for the grace period; files were written (exit code 3).
+    LinkLost(String),
 }
 
 impl std::fmt::Display for ProcessError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
-            ProcessError::BadInput(m) | ProcessError::Io(m) | ProcessError::Timeout(m) => {
-                f.write_str(m)
-            }
+            ProcessError::BadInput(m)
+            | ProcessError::Io(m)
+            | ProcessError::Timeout(m)
+            | ProcessError::LinkLost(m) => f.write_str(m),
             ProcessError::Mismatch(m) => write!(f, "refusing to join: {m}"),
             ProcessError::Ipc(e) => write!(f, "{e}"),
         }
@@ -142,12 +151,14 @@ impl std::fmt::Display for ProcessError {
 impl std::error::Error for ProcessError {}
 
 impl ProcessError {
-    /// The documented exit code: 2 for bad input or a mismatch, 1 otherwise.
+    /// The documented exit code: 2 for bad input or a mismatch, 3 for a link lost
+    /// past the grace period (everything recorded is written), 1 otherwise.
     pub fn exit_code(&self) -> u8 {
         match self {
             ProcessError::BadInput(_)
             | ProcessError::Mismatch(_)
             | ProcessError::Ipc(IpcError::BadPrefix(_)) => 2,
+            ProcessError::LinkLost(_) => 3,
             _ => 1,
         }
     }
@@ -159,6 +170,24 @@ impl From<IpcError> for ProcessError {
     }
 }
 
+/// Refuses a scenario the payloads cannot carry: more joints than [`MAX_DOF`] or
+/// more slaves than [`MAX_SLAVES`] (bad input).
+pub fn check_testbed_limits(s: &Scenario) -> Result<(), ProcessError> {
+    if s.dof > MAX_DOF {
+        return Err(ProcessError::BadInput(format!(
+            "`dof` = {}: the process testbed carries at most {MAX_DOF} joints",
+            s.dof
+        )));
+    }
+    if s.n_slaves() > MAX_SLAVES {
+        return Err(ProcessError::BadInput(format!(
+            "{} slaves: the process testbed runs at most {MAX_SLAVES} (teleop sim runs any N)",
+            s.n_slaves()
+        )));
+    }
+    Ok(())
+}
+
 /// Installs a SIGINT/SIGTERM handler that raises the returned flag.
 pub fn stop_flag() -> Arc<AtomicBool> {
     let flag = Arc::new(AtomicBool::new(false));
@@ -168,15 +197,25 @@ pub fn stop_flag() -> Arc<AtomicBool> {
     flag
 }
 
-/// What a robot process reports in `<role>.stats.json`.
+/// What a robot process reports in `<role>.stats.json` (`<role>.r<n>.stats.json`
+/// after its n-th restart).
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct RobotStats {
     /// `master` or `slave<i>`.
     pub role: String,
     /// `realtime` or `lockstep`.
     pub clock: String,
-    /// Steps run.
+    /// Times this robot joined the session before this process (0: from the start).
+    pub incarnation: u32,
+    /// First step this process ran (0, or where it rejoined).
+    pub first_step: i64,
+    /// Steps run: the last step run + 1.
     pub steps: i64,
+    /// `finished`, `stopped` (signal or Stop) or `link-lost` (safe hold past the
+    /// grace period).
+    pub ended: String,
+    /// When this robot held safely because its link was lost (s).
+    pub safe_holds: Vec<HoldSpan>,
     /// Cycles that woke after the next cycle's deadline.
     pub overruns: u64,
     /// Steps integrated with the held torque because the loop was late.
@@ -221,6 +260,10 @@ pub struct RobotProcess {
     ports: RobotPorts,
     row: Vec<f64>,
     trace: Option<RowSink>,
+    /// Column tag of the trace header (`m`, `s<i>`).
+    tag: String,
+    /// File stem: the role, with `.r<n>` after a restart.
+    stem: String,
     stats: RobotStats,
     out: PathBuf,
     stop: Arc<AtomicBool>,
@@ -230,6 +273,7 @@ pub struct RobotProcess {
     fingerprint: u64,
     jitter: Option<JitterRecorder>,
     rt_request: RtRequest,
+    trace_every: i64,
     dt_ns: i64,
     steps_per_sample: i64,
     total_steps: i64,
@@ -248,12 +292,7 @@ impl RobotProcess {
                 "--id {sender} is out of range: the scenario has {n} slaves (allowed: 1..={n})"
             )));
         }
-        if scenario.dof > MAX_DOF {
-            return Err(ProcessError::BadInput(format!(
-                "`dof` = {}: the process testbed carries at most {MAX_DOF} joints",
-                scenario.dof
-            )));
-        }
+        check_testbed_limits(&scenario)?;
         let (node, role) = if sender == SENDER_MASTER {
             (
                 NodeKind::Master(Box::new(MasterNode::new(&scenario))),
@@ -282,9 +321,6 @@ impl RobotProcess {
         } else {
             format!("s{sender}")
         };
-        let path = args.out.join(format!("{role}.trace.csv"));
-        let trace = RowSink::create(&path, &layout.robot_header(&tag))
-            .map_err(|e| ProcessError::Io(format!("cannot write {}: {e}", path.display())))?;
         Ok(RobotProcess {
             node,
             sender,
@@ -297,13 +333,16 @@ impl RobotProcess {
             row: vec![0.0; layout.robot_row_width()],
             layout,
             ports,
-            trace: Some(trace),
+            trace: None,
+            tag,
+            stem: String::new(),
             out: args.out.clone(),
             stop: stop_flag(),
             last_control_seq: 0,
             fingerprint: scenario.fingerprint(),
             jitter: None,
             rt_request: args.rt_request(),
+            trace_every: args.trace_every,
             dt_ns: scenario.dt_ns(),
             steps_per_sample: scenario.steps_per_sample(),
             total_steps: scenario.total_steps(),
@@ -325,14 +364,26 @@ impl RobotProcess {
         }
     }
 
-    fn apply(&mut self, d: &DeliveryMsg) {
+    /// Applies a delivery that takes effect at step `step`, as the simulator's step
+    /// does with a packet.
+    fn apply(&mut self, d: &DeliveryMsg, step: i64) {
         let n = self.scenario.dof;
         let fresh = match &mut self.node {
             NodeKind::Master(m) => {
+                m.delivered(
+                    step,
+                    (0..m.in_average().len()).map(|i| d.members >> i & 1 == 1),
+                );
                 // slave = 0: no slave was live at s_k; nothing for the master.
                 d.slave == 0 || m.receive(d.slave as usize - 1, d.header.k, &d.q[..n])
             }
-            NodeKind::Slave(s) => s.receive(d.header.k, &d.q[..n]),
+            NodeKind::Slave(s) => {
+                let cut = (d.cut as usize).checked_sub(1);
+                if !s.is_for_me(d.flags & MASTER_FRESH != 0, cut) {
+                    return;
+                }
+                s.receive(step, d.header.k, &d.q[..n])
+            }
         };
         if fresh {
             self.stats.deliveries += 1;
@@ -341,17 +392,32 @@ impl RobotProcess {
         }
     }
 
-    /// Applies every delivery received so far; returns the largest k seen.
-    fn drain_deliveries(&mut self) -> Result<Option<u64>, ProcessError> {
+    /// Applies every delivery received so far at step `step`; returns the largest k
+    /// seen.
+    fn drain_deliveries(&mut self, step: i64) -> Result<Option<u64>, ProcessError> {
         let mut last = None;
         while let Some(d) = self.ports.deliveries.try_recv()? {
             if let Some(j) = self.jitter.as_mut() {
                 j.record(TRANSPORT, now_ns() - d.header.send_ns);
             }
-            self.apply(&d);
+            self.apply(&d, step);
             last = Some(d.header.k);
         }
         Ok(last)
+    }
+
+    fn link_up(&mut self, step: i64) -> bool {
+        match &mut self.node {
+            NodeKind::Master(m) => m.link.check(step),
+            NodeKind::Slave(s) => s.link.check(step),
+        }
+    }
+
+    fn link(&self) -> &crate::link::LinkWatch {
+        match &self.node {
+            NodeKind::Master(m) => &m.link,
+            NodeKind::Slave(s) => &s.link,
+        }
     }
 
     fn status(&self, kind: Status, step: i64) -> Result<(), ProcessError> {
@@ -391,15 +457,16 @@ impl RobotProcess {
     }
 
     /// One integration step j with a fresh control tick (or, when `hold_torque`, with
-    /// the torque held from the last tick: a late loop's arm keeps moving).
+    /// the torque held from the last tick: a late loop's arm keeps moving, as a drive
+    /// holds its last command, until the link timeout makes the drive hold safely).
     fn run_step(&mut self, j: i64, hold_torque: bool) {
         let t = step_time(j, self.dt_ns);
-        if hold_torque {
+        if hold_torque && self.link_up(j) {
             self.robot_mut().sense(t);
         } else {
             match &mut self.node {
-                NodeKind::Master(m) => m.control(t),
-                NodeKind::Slave(s) => s.control(t),
+                NodeKind::Master(m) => m.control(j, t),
+                NodeKind::Slave(s) => s.control(j, t),
             }
         }
         self.row[0] = t;
@@ -408,7 +475,9 @@ impl RobotProcess {
             NodeKind::Master(m) => m.robot.record(&layout, 1, row),
             NodeKind::Slave(s) => s.robot.record(&layout, 1, row),
         }
-        if let Some(sink) = self.trace.as_mut() {
+        if let Some(sink) = self.trace.as_mut()
+            && j % self.trace_every == 0
+        {
             sink.push(&self.row);
         }
         if j < self.total_steps {
@@ -457,6 +526,7 @@ impl RobotProcess {
             }
             if let Some(c) = self.next_control()?
                 && Command::from_u32(c.command) == Some(Command::Start)
+                && (c.target == TARGET_ALL || c.target == self.sender)
             {
                 self.check_peer(&c)?;
                 return Ok(c);
@@ -476,15 +546,45 @@ impl RobotProcess {
         }
     }
 
+    /// Opens the trace once the session is joined: a restarted robot must not
+    /// overwrite what its previous incarnation recorded.
+    fn open_trace(&mut self, incarnation: u32) -> Result<(), ProcessError> {
+        self.stem = match incarnation {
+            0 => self.role.clone(),
+            n => format!("{}.r{n}", self.role),
+        };
+        self.stats.incarnation = incarnation;
+        let path = self.out.join(format!("{}.trace.csv", self.stem));
+        let trace = RowSink::create(&path, &self.layout.robot_header(&self.tag))
+            .map_err(|e| ProcessError::Io(format!("cannot write {}: {e}", path.display())))?;
+        self.trace = Some(trace);
+        Ok(())
+    }
+
     /// Runs the whole session and writes this process's files.
     pub fn run(mut self, join_timeout: f64) -> Result<(), ProcessError> {
         let (rt, _guard) = crate::rt::apply(&self.role, self.rt_request);
         self.stats.rt = rt;
         let start = self.join(join_timeout)?;
-        let result = match ClockMode::Lockstep as u32 == start.mode {
+        let lockstep = ClockMode::Lockstep as u32 == start.mode;
+        if lockstep && start.incarnation > 0 {
+            return Err(ProcessError::Mismatch(
+                "a lockstep session cannot be rejoined: it runs event by event with every robot"
+                    .into(),
+            ));
+        }
+        self.open_trace(start.incarnation)?;
+        let result = match lockstep {
             true => self.run_lockstep(join_timeout),
-            false => self.run_realtime(start.epoch_ns),
+            false => self.run_realtime(start.epoch_ns, start.incarnation > 0),
         };
+        self.stats.ended = match &result {
+            Err(ProcessError::LinkLost(_)) => "link-lost",
+            _ if self.stats.stopped_early => "stopped",
+            _ => "finished",
+        }
+        .into();
+        self.stats.safe_holds = self.link().spans().to_vec();
         let finished = self.finish();
         result.and(finished)
     }
@@ -524,7 +624,7 @@ impl RobotProcess {
             // Every delivery that takes effect at `current` must be applied first.
             let waited_from = now_ns();
             while applied_through < c.deliveries_through {
-                if let Some(k) = self.drain_deliveries()? {
+                if let Some(k) = self.drain_deliveries(current)? {
                     applied_through = applied_through.max(k as i64);
                     continue;
                 }
@@ -553,16 +653,28 @@ impl RobotProcess {
         }
     }
 
-    fn run_realtime(&mut self, epoch_ns: i64) -> Result<(), ProcessError> {
+    /// The fixed-rate loop from step 0, or, for a robot that `rejoins` a running
+    /// session, from the next step, holding safely until its first delivery.
+    fn run_realtime(&mut self, epoch_ns: i64, rejoins: bool) -> Result<(), ProcessError> {
         let files = JitterFiles {
             dir: self.out.clone(),
-            role: self.role.clone(),
+            role: self.stem.clone(),
         };
         self.jitter = Some(
             JitterRecorder::new(&ROBOT_METRICS, epoch_ns, files)
-                .map_err(|e| ProcessError::Io(format!("{}: latency log: {e}", self.role)))?,
+                .map_err(|e| ProcessError::Io(format!("{}: latency log: {e}", self.stem)))?,
         );
         let mut j = 0;
+        if rejoins {
+            j = crate::sim::step_at_or_after(now_ns() - epoch_ns + 1_000_000, self.dt_ns)
+                .clamp(0, self.total_steps + 1);
+            match &mut self.node {
+                NodeKind::Master(m) => m.rejoin(j),
+                NodeKind::Slave(s) => s.rejoin(j),
+            }
+        }
+        self.stats.first_step = j;
+        let grace_steps = (self.scenario.link.grace * 1e9) as i64 / self.dt_ns;
         let mut last_wake = None;
         while j <= self.total_steps {
             let deadline = epoch_ns + j * self.dt_ns;
@@ -590,11 +702,20 @@ impl RobotProcess {
                     j += 1;
                 }
             }
-            self.drain_deliveries()?;
+            self.drain_deliveries(j)?;
             if j % self.steps_per_sample == 0 {
                 self.publish_sample(j)?;
             }
             self.run_step(j, false);
+            if self.link().lost_for(j) >= grace_steps {
+                self.status(Status::Done, j + 1)?;
+                return Err(ProcessError::LinkLost(format!(
+                    "{}: no link for {} s (the grace period) at t = {} s: held safely, files written",
+                    self.stem,
+                    self.scenario.link.grace,
+                    step_time(j, self.dt_ns)
+                )));
+            }
             j += 1;
             if let Some(rec) = self.jitter.as_mut() {
                 let now = now_ns();
@@ -621,14 +742,14 @@ impl RobotProcess {
         if let Some(rec) = self.jitter.take() {
             let summaries = rec
                 .finish(now_ns())
-                .map_err(|e| ProcessError::Io(format!("{}: latency files: {e}", self.role)))?;
+                .map_err(|e| ProcessError::Io(format!("{}: latency files: {e}", self.stem)))?;
             for (name, s) in summaries {
                 self.stats.latency.insert(name.to_string(), s);
             }
         }
-        let path = self.out.join(format!("{}.stats.json", self.role));
+        let path = self.out.join(format!("{}.stats.json", self.stem));
         write_json(&path, &self.stats)?;
-        trace.map_err(|e| ProcessError::Io(format!("{}: trace: {e}", self.role)))?;
+        trace.map_err(|e| ProcessError::Io(format!("{}: trace: {e}", self.stem)))?;
         Ok(())
     }
 }

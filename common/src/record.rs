@@ -2,6 +2,8 @@
 //! `summary.json`, written the same way by `teleop sim` and the process testbed.
 
 use crate::config::Scenario;
+use crate::fault::Fault;
+use crate::link::HoldSpan;
 use crate::network::Grant;
 use crate::trace::Summary;
 use serde::Serialize;
@@ -18,10 +20,22 @@ pub struct GrantRecord {
     pub applied_ns: Option<i64>,
 }
 
-/// All grants of a run, in order of k.
+/// All grants of a run, in order of k, and which robots the network counted as lost.
 #[derive(Debug, Clone, Default)]
 pub struct GrantLog {
     records: Vec<GrantRecord>,
+    /// (k, lost from s_k on: index 0 the master, i slave i), one entry per change:
+    /// a run without faults stores none.
+    lost_changes: Vec<(u64, Vec<bool>)>,
+}
+
+/// The robot name of link index `r` (0 the master, i slave i).
+pub fn robot_name(r: usize) -> String {
+    if r == 0 {
+        "master".into()
+    } else {
+        format!("slave{r}")
+    }
 }
 
 impl GrantLog {
@@ -29,15 +43,70 @@ impl GrantLog {
     pub fn with_capacity(capacity: usize) -> Self {
         GrantLog {
             records: Vec::with_capacity(capacity),
+            lost_changes: Vec::new(),
         }
     }
 
-    /// Logs a new grant.
-    pub fn granted(&mut self, grant: Grant) {
+    /// Logs a new grant, with the robots lost at its s_k ([`crate::network::Network::lost`]).
+    pub fn granted(&mut self, grant: Grant, lost: &[bool]) {
+        let last = self.lost_changes.last().map(|(_, l)| l.as_slice());
+        let changed = match last {
+            Some(l) => l != lost,
+            None => lost.iter().any(|x| *x),
+        };
+        if changed {
+            self.lost_changes.push((grant.k, lost.to_vec()));
+        }
         self.records.push(GrantRecord {
             grant,
             applied_ns: None,
         });
+    }
+
+    /// The robots lost at instant k (empty slice when none is).
+    pub fn lost_at(&self, k: u64) -> &[bool] {
+        let i = self.lost_changes.partition_point(|(kk, _)| *kk <= k);
+        match i {
+            0 => &[],
+            _ => &self.lost_changes[i - 1].1,
+        }
+    }
+
+    /// Every span of instants a robot was lost, in order of start.
+    pub fn outages(&self, sampling_ns: i64) -> Vec<OutageSpan> {
+        let mut open: Vec<Option<u64>> = Vec::new();
+        let mut spans = Vec::new();
+        let secs = |k: u64| (k as i64 * sampling_ns) as f64 * 1e-9;
+        let close = |r: usize, from: u64, to: Option<u64>, spans: &mut Vec<OutageSpan>| {
+            spans.push(OutageSpan {
+                robot: robot_name(r),
+                from_k: from,
+                to_k: to,
+                from: secs(from),
+                to: to.map(secs),
+            })
+        };
+        for (k, lost) in &self.lost_changes {
+            // Lines parsed without N carry only as many flags as they name.
+            open.resize(open.len().max(lost.len()), None);
+            for (r, l) in lost.iter().enumerate() {
+                match (open[r], *l) {
+                    (None, true) => open[r] = Some(*k),
+                    (Some(from), false) => {
+                        close(r, from, Some(*k), &mut spans);
+                        open[r] = None;
+                    }
+                    _ => {}
+                }
+            }
+        }
+        for (r, from) in open.iter().enumerate() {
+            if let Some(from) = from {
+                close(r, *from, None, &mut spans);
+            }
+        }
+        spans.sort_by_key(|s| s.from_k);
+        spans
     }
 
     /// Marks grant k as applied at `at_ns`.
@@ -65,29 +134,199 @@ impl GrantLog {
         c
     }
 
-    /// Writes `grants.csv`: `k,s_k,slave,T_k,t_k,applied` (s; slave 1-based, empty
-    /// when none was live; t_k is the effective in-order arrival, `applied` empty when
-    /// the run ended first).
+    /// Writes `grants.csv`: `k,s_k,slave,T_k,t_k,applied,fault,lost` (s; slave
+    /// 1-based, empty when none was live; t_k is the effective in-order arrival,
+    /// `applied` empty when the run ended first or the packet was lost; `fault` is
+    /// `loss`, `spike` or empty; `lost` names the robots lost at s_k, `m` for the
+    /// master and i for slave i, separated by `;`).
     pub fn write_csv(&self, path: &Path) -> std::io::Result<()> {
         let mut w = std::io::BufWriter::new(std::fs::File::create(path)?);
-        writeln!(w, "k,s_k,slave,T_k,t_k,applied")?;
+        writeln!(w, "{GRANTS_HEADER}")?;
         let s = |ns: i64| ns as f64 * 1e-9;
+        let mut lost = String::new();
         for r in &self.records {
             let g = r.grant;
             let slave = g.slave.map(|i| (i + 1).to_string()).unwrap_or_default();
             let applied = r.applied_ns.map(|a| s(a).to_string()).unwrap_or_default();
+            lost.clear();
+            for (i, _) in self.lost_at(g.k).iter().enumerate().filter(|(_, l)| **l) {
+                if !lost.is_empty() {
+                    lost.push(';');
+                }
+                match i {
+                    0 => lost.push('m'),
+                    _ => lost.push_str(&i.to_string()),
+                }
+            }
             writeln!(
                 w,
-                "{},{},{},{},{},{}",
+                "{},{},{},{},{},{},{},{}",
                 g.k,
                 s(g.s_k_ns),
                 slave,
                 s(g.delay_ns),
                 s(g.arrival_ns),
-                applied
+                applied,
+                g.fault.as_str(),
+                lost
             )?;
         }
         w.flush()
+    }
+}
+
+/// The header of `grants.csv`.
+pub const GRANTS_HEADER: &str = "k,s_k,slave,T_k,t_k,applied,fault,lost";
+
+/// One line of `grants.csv`, parsed back.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GrantLine {
+    /// The grant, times in integer ns.
+    pub grant: Grant,
+    /// When it took effect (ns), if it did.
+    pub applied_ns: Option<i64>,
+    /// Robots lost at s_k (0 the master); as long as the largest index named + 1, or
+    /// N + 1 when N is known.
+    pub lost: Vec<bool>,
+}
+
+/// Parses one line of `grants.csv`. Times go back to integer ns with
+/// [`crate::network::secs_to_ns`], which inverts the `ns as f64 · 1e-9` of
+/// [`GrantLog::write_csv`] exactly for runs of days (f64 keeps ns well below half a
+/// unit there). With `slaves`, slave numbers are checked against 1..=N; with
+/// `expected_k`, k must be the line's index (the log is indexed by k, and a gap means
+/// lost lines). Errors name the field, the value and what is allowed.
+pub fn parse_grant_line(
+    line: &str,
+    slaves: Option<usize>,
+    expected_k: Option<u64>,
+) -> Result<GrantLine, String> {
+    let f: Vec<&str> = line.trim_end().split(',').collect();
+    if f.len() != 8 {
+        return Err(format!("{} fields, expected 8 ({GRANTS_HEADER})", f.len()));
+    }
+    let secs = |i: usize, name: &str| -> Result<i64, String> {
+        f[i].parse::<f64>()
+            .ok()
+            .filter(|v| v.is_finite())
+            .map(crate::network::secs_to_ns)
+            .ok_or_else(|| format!("{name} = `{}` is not a time in seconds", f[i]))
+    };
+    let k: u64 = f[0]
+        .parse()
+        .map_err(|_| format!("k = `{}` is not a sampling index", f[0]))?;
+    if let Some(e) = expected_k
+        && k != e
+    {
+        return Err(format!("k = {k} where {e} was expected"));
+    }
+    let in_range = |i: usize| i >= 1 && slaves.is_none_or(|n| i <= n);
+    let range = || slaves.map_or("≥ 1".to_string(), |n| format!("in 1..={n}"));
+    let slave = match f[2] {
+        "" => None,
+        s => match s.parse::<usize>() {
+            Ok(i) if in_range(i) => Some(i - 1),
+            _ => return Err(format!("slave = `{s}` is not {}", range())),
+        },
+    };
+    let applied_ns = match f[5] {
+        "" => None,
+        _ => Some(secs(5, "applied")?),
+    };
+    let fault = Fault::parse(f[6])
+        .ok_or_else(|| format!("fault = `{}` is not loss, spike or empty", f[6]))?;
+    let mut lost = vec![false; slaves.map_or(0, |n| n + 1)];
+    for part in f[7].split(';').filter(|p| !p.is_empty()) {
+        let r = match part {
+            "m" => 0,
+            _ => part
+                .parse::<usize>()
+                .ok()
+                .filter(|i| in_range(*i))
+                .ok_or_else(|| {
+                    format!(
+                        "lost = `{}`: `{part}` is neither m nor a slave {}",
+                        f[7],
+                        range()
+                    )
+                })?,
+        };
+        if lost.len() <= r {
+            lost.resize(r + 1, false);
+        }
+        lost[r] = true;
+    }
+    Ok(GrantLine {
+        grant: Grant {
+            k,
+            s_k_ns: secs(1, "s_k")?,
+            slave,
+            delay_ns: secs(3, "T_k")?,
+            arrival_ns: secs(4, "t_k")?,
+            fault,
+        },
+        applied_ns,
+        lost,
+    })
+}
+
+/// A span of sampling instants in which the network counted a robot as lost.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct OutageSpan {
+    /// `master` or `slave<i>`.
+    pub robot: String,
+    /// First instant lost.
+    pub from_k: u64,
+    /// First instant heard again (`None`: lost to the end).
+    pub to_k: Option<u64>,
+    /// s of `from_k`.
+    pub from: f64,
+    /// s of `to_k`.
+    pub to: Option<f64>,
+}
+
+/// One robot's safe-hold spans, as `summary.json` lists them.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RobotHolds {
+    /// `master`, `slave<i>`, or `slave<i>.r<n>` for a restarted process.
+    pub robot: String,
+    /// The spans.
+    pub spans: Vec<HoldSpan>,
+}
+
+/// The faults of a run in `summary.json`: what was injected and what the links did.
+#[derive(Debug, Clone, PartialEq, Serialize, Default)]
+pub struct FaultReport {
+    /// Packets lost by injection.
+    pub lost_packets: usize,
+    /// Delays replaced by a spike.
+    pub delay_spikes: usize,
+    /// Whether some effective delay exceeded MAD (a spike, or the queue behind one):
+    /// the run left the assumptions the stability certificate rests on.
+    pub outside_certified: bool,
+    /// When the network counted a robot as lost.
+    pub outages: Vec<OutageSpan>,
+    /// When robots were in safe hold.
+    pub safe_holds: Vec<RobotHolds>,
+}
+
+impl FaultReport {
+    /// The report of a grant log and the robots' safe-hold spans.
+    pub fn new(s: &Scenario, log: &GrantLog, safe_holds: Vec<RobotHolds>) -> Self {
+        let r = log.records();
+        let mad_ns = crate::network::secs_to_ns(s.mad);
+        FaultReport {
+            lost_packets: r.iter().filter(|x| x.grant.fault == Fault::Loss).count(),
+            delay_spikes: r.iter().filter(|x| x.grant.fault == Fault::Spike).count(),
+            outside_certified: r.iter().any(|x| {
+                x.grant.fault != Fault::Loss && x.grant.arrival_ns - x.grant.s_k_ns > mad_ns
+            }),
+            outages: log.outages(s.sampling_ns()),
+            safe_holds: safe_holds
+                .into_iter()
+                .filter(|h| !h.spans.is_empty())
+                .collect(),
+        }
     }
 }
 
@@ -100,8 +339,10 @@ pub struct GrantStats {
     pub per_slave: Vec<u64>,
     /// Packets held back by the in-order rule (t_k > s_k + T_k).
     pub held_back: usize,
-    /// Largest effective delay t_k − s_k (s).
+    /// Largest effective delay t_k − s_k of a delivered packet (s).
     pub max_effective_delay: f64,
+    /// Instants at which no slave was grantable.
+    pub ungranted: usize,
 }
 
 impl GrantStats {
@@ -117,8 +358,10 @@ impl GrantStats {
                 .count(),
             max_effective_delay: r
                 .iter()
+                .filter(|x| x.grant.fault != Fault::Loss)
                 .map(|x| (x.grant.arrival_ns - x.grant.s_k_ns) as f64 * 1e-9)
                 .fold(0.0, f64::max),
+            ungranted: r.iter().filter(|x| x.grant.slave.is_none()).count(),
         }
     }
 }
@@ -149,11 +392,13 @@ pub struct RunSummary {
     pub summary: Summary,
     /// Grant statistics.
     pub grants: GrantStats,
+    /// Injected faults, lost links and safe holds.
+    pub faults: FaultReport,
 }
 
 impl RunSummary {
     /// Assembles the summary of a run of `s`.
-    pub fn new(s: &Scenario, summary: Summary, grants: GrantStats) -> Self {
+    pub fn new(s: &Scenario, summary: Summary, grants: GrantStats, faults: FaultReport) -> Self {
         RunSummary {
             scenario: s.name.clone(),
             protocol: s.protocol.to_string(),
@@ -166,6 +411,7 @@ impl RunSummary {
             fingerprint: format!("{:016x}", s.fingerprint()),
             summary,
             grants,
+            faults,
         }
     }
 
@@ -179,4 +425,121 @@ impl RunSummary {
 pub fn write_pretty_json<T: Serialize>(path: &Path, value: &T) -> std::io::Result<()> {
     let text = serde_json::to_string_pretty(value).map_err(std::io::Error::other)?;
     std::fs::write(path, text + "\n")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn grant_line_parses_back_to_ns() {
+        let g = parse_grant_line(
+            "3,0.30000000000000004,2,0.05,0.35,0.351,,",
+            Some(3),
+            Some(3),
+        )
+        .expect("parses");
+        assert_eq!(
+            (g.grant.k, g.grant.s_k_ns, g.grant.slave, g.grant.delay_ns),
+            (3, 300_000_000, Some(1), 50_000_000)
+        );
+        assert_eq!(
+            (g.grant.arrival_ns, g.grant.fault),
+            (350_000_000, Fault::None)
+        );
+        assert_eq!(g.applied_ns, Some(351_000_000));
+        assert_eq!(g.lost, vec![false; 4]);
+        let g = parse_grant_line("0,0,,0.04,0.04,,loss,m;3", Some(3), Some(0)).expect("parses");
+        assert_eq!((g.grant.slave, g.applied_ns), (None, None));
+        assert_eq!(
+            (g.grant.fault, g.lost),
+            (Fault::Loss, vec![true, false, false, true])
+        );
+        let g = parse_grant_line("0,0,,0.04,0.04,,spike,2", None, None).expect("parses");
+        assert_eq!(
+            (g.grant.fault, g.lost),
+            (Fault::Spike, vec![false, false, true])
+        );
+        let bad = |l: &str| parse_grant_line(l, Some(3), Some(0)).expect_err(l);
+        assert_eq!(bad("1,0,1,0,0,,,"), "k = 1 where 0 was expected");
+        assert_eq!(bad("0,0,4,0,0,,,"), "slave = `4` is not in 1..=3");
+        assert_eq!(
+            bad("0,0,1,0,0,,"),
+            "7 fields, expected 8 (k,s_k,slave,T_k,t_k,applied,fault,lost)"
+        );
+        assert_eq!(
+            bad("0,0,1,0,0,,drop,"),
+            "fault = `drop` is not loss, spike or empty"
+        );
+        assert_eq!(
+            bad("0,0,1,0,0,,,4"),
+            "lost = `4`: `4` is neither m nor a slave in 1..=3"
+        );
+        assert_eq!(bad("0,x,1,0,0,,,"), "s_k = `x` is not a time in seconds");
+    }
+
+    fn grant(k: u64) -> Grant {
+        Grant {
+            k,
+            s_k_ns: k as i64 * 100_000_000,
+            slave: Some(0),
+            delay_ns: 0,
+            arrival_ns: k as i64 * 100_000_000,
+            fault: Fault::None,
+        }
+    }
+
+    /// Only changes are stored, and outages come back as spans per robot.
+    #[test]
+    fn lost_robots_become_outage_spans_and_csv_columns() {
+        let mut log = GrantLog::default();
+        let none = [false; 3];
+        let s2 = [false, false, true];
+        let m_s2 = [true, false, true];
+        for k in 0..10 {
+            let lost: &[bool] = match k {
+                3..=4 => &s2,
+                5 => &m_s2,
+                6 => &s2,
+                8.. => &s2,
+                _ => &none,
+            };
+            log.granted(grant(k), lost);
+        }
+        assert_eq!(log.lost_changes.len(), 5, "{:?}", log.lost_changes);
+        assert_eq!(log.lost_at(0), &[] as &[bool]);
+        assert_eq!(log.lost_at(5), &m_s2);
+        let spans = log.outages(100_000_000);
+        let brief: Vec<_> = spans
+            .iter()
+            .map(|s| (s.robot.as_str(), s.from_k, s.to_k))
+            .collect();
+        assert_eq!(
+            brief,
+            vec![
+                ("slave2", 3, Some(7)),
+                ("master", 5, Some(6)),
+                ("slave2", 8, None)
+            ]
+        );
+        assert_eq!(spans[0].from, 0.30000000000000004);
+        let dir = std::env::temp_dir().join(format!("teleop-grants-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("dir");
+        let path = dir.join("grants.csv");
+        log.write_csv(&path).expect("write");
+        let text = std::fs::read_to_string(&path).expect("read");
+        std::fs::remove_dir_all(&dir).expect("clean");
+        let lost: Vec<&str> = text
+            .lines()
+            .skip(1)
+            .map(|l| l.rsplit(',').next().unwrap_or("?"))
+            .collect();
+        assert_eq!(lost, ["", "", "", "2", "2", "m;2", "2", "", "2", "2"]);
+        let back = text
+            .lines()
+            .skip(1)
+            .map(|l| parse_grant_line(l, Some(2), None).expect("parses").lost)
+            .collect::<Vec<_>>();
+        assert_eq!(back[5], m_s2);
+    }
 }

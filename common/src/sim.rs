@@ -17,6 +17,7 @@ use crate::config::{ProtocolKind, Scenario, dvec};
 use crate::control::{MasterController, PairGains, SlaveController};
 use crate::force::RobotEnvironment;
 use crate::hold::SampleHold;
+use crate::link::{HoldSpan, LinkWatch};
 use crate::model::Plant;
 use crate::network::{Grant, Network};
 use crate::protocol::{Protocol, RoundRobin, TryOnceDiscard};
@@ -31,6 +32,15 @@ pub fn step_time(step: i64, dt_ns: i64) -> f64 {
 /// First step at or after `t_ns`: where a sample arriving at t_ns takes effect.
 pub fn step_at_or_after(t_ns: i64, dt_ns: i64) -> i64 {
     t_ns.div_euclid(dt_ns) + i64::from(t_ns.rem_euclid(dt_ns) != 0)
+}
+
+fn link_watch(s: &Scenario) -> LinkWatch {
+    LinkWatch::new(
+        &s.link,
+        s.steps_per_sample(),
+        crate::network::secs_to_ns(s.mad),
+        s.dt_ns(),
+    )
 }
 
 fn pair_gains(s: &Scenario, i: usize) -> PairGains {
@@ -96,6 +106,15 @@ pub struct MasterNode {
     pub robot: Robot,
     controller: MasterController,
     holds: Vec<SampleHold>,
+    /// Slaves in the average: not lost, as the last delivery said, and heard since.
+    members: Vec<bool>,
+    /// Slaves back from being lost whose first new sample has not landed yet: their
+    /// hold is from before the outage, so they stay out of the average until it does.
+    awaiting: Vec<bool>,
+    /// members ∧ ¬awaiting: who the average is taken over.
+    in_average: Vec<bool>,
+    /// Whether the network is heard.
+    pub link: LinkWatch,
 }
 
 impl MasterNode {
@@ -112,12 +131,54 @@ impl MasterNode {
             robot: Robot::new(plant),
             controller: MasterController::new(pairs, s.master_law),
             holds: vec![SampleHold::zero(s.dof); s.n_slaves()],
+            members: vec![true; s.n_slaves()],
+            awaiting: vec![false; s.n_slaves()],
+            in_average: vec![true; s.n_slaves()],
+            link: link_watch(s),
         }
+    }
+
+    /// Joins a running session at step `step` (a restarted process): safe hold until
+    /// the network is heard, and no slave in the average until its first sample
+    /// lands, since every hold is still the paper's initial q̂ = 0.
+    pub fn rejoin(&mut self, step: i64) {
+        self.link.start_lost(step);
+        self.awaiting.fill(true);
+        self.in_average.fill(false);
     }
 
     /// A slave sample q_si(s_k) lands (`eq:update_qsi`); false if it was not newer.
     pub fn receive(&mut self, slave: usize, k: u64, q: &[f64]) -> bool {
-        self.holds.get_mut(slave).is_some_and(|h| h.update(k, q))
+        let fresh = self.holds.get_mut(slave).is_some_and(|h| h.update(k, q));
+        if fresh && let Some(a) = self.awaiting.get_mut(slave) {
+            *a = false;
+            self.in_average[slave] = self.members[slave];
+        }
+        fresh
+    }
+
+    /// A delivery of step `step` landed: the network is heard, and `members` (one flag
+    /// per slave, false for a lost one) is who the average is taken over.
+    pub fn delivered(&mut self, step: i64, members: impl Iterator<Item = bool>) {
+        self.link.heard(step);
+        for (((m, a), avg), now) in self
+            .members
+            .iter_mut()
+            .zip(&mut self.awaiting)
+            .zip(&mut self.in_average)
+            .zip(members)
+        {
+            if now && !*m {
+                *a = true;
+            }
+            *m = now;
+            *avg = now && !*a;
+        }
+    }
+
+    /// The slaves in the master's average.
+    pub fn in_average(&self) -> &[bool] {
+        &self.in_average
     }
 
     /// The holds q̂_si.
@@ -125,18 +186,30 @@ impl MasterNode {
         &self.holds
     }
 
-    /// The control tick at time t: τ_m from the state and the holds, f_m, position.
-    pub fn control(&mut self, t: f64) {
+    /// The control tick of step `step` at time t: τ_m from the state and the holds
+    /// (the safe hold while the network is not heard), f_m, position.
+    pub fn control(&mut self, step: i64, t: f64) {
         let r = &mut self.robot;
         let st = &r.plant.state;
-        self.controller.torque(
-            r.plant.arm(),
-            &st.q,
-            &st.dq,
-            self.holds.iter().map(SampleHold::value),
-            &mut r.tau,
-        );
+        if self.link.check(step) {
+            self.controller.torque(
+                r.plant.arm(),
+                &st.q,
+                &st.dq,
+                self.holds.iter().map(SampleHold::value),
+                &self.in_average,
+                &mut r.tau,
+            );
+        } else {
+            self.controller
+                .safe_hold(r.plant.arm(), &st.q, &st.dq, &mut r.tau);
+        }
         r.sense(t);
+    }
+
+    /// The spans the master spent in safe hold.
+    pub fn safe_holds(&self) -> &[HoldSpan] {
+        self.link.spans()
     }
 
     /// Writes the master's columns of a trace row.
@@ -154,6 +227,8 @@ pub struct SlaveNode {
     hold: SampleHold,
     /// 0-based index i − 1.
     pub index: usize,
+    /// Whether the master is heard.
+    pub link: LinkWatch,
 }
 
 impl SlaveNode {
@@ -170,11 +245,25 @@ impl SlaveNode {
             controller: SlaveController::new(pair_gains(s, index)),
             hold: SampleHold::zero(s.dof),
             index,
+            link: link_watch(s),
         }
     }
 
-    /// The master's sample q_m(s_k) lands; false if it was not newer.
-    pub fn receive(&mut self, k: u64, q: &[f64]) -> bool {
+    /// Joins a running session at step `step` (a restarted process): safe hold until
+    /// the first q_m lands, rather than chase the initial q̂_m = 0.
+    pub fn rejoin(&mut self, step: i64) {
+        self.link.start_lost(step);
+    }
+
+    /// Whether a delivery reaches this slave: not while an outage cuts it off, and
+    /// only with a q_m that reached the network at s_k (a stale one is not news).
+    pub fn is_for_me(&self, master_fresh: bool, cut: Option<usize>) -> bool {
+        master_fresh && cut != Some(self.index)
+    }
+
+    /// The master's sample q_m(s_k) lands at step `step`; false if it was not newer.
+    pub fn receive(&mut self, step: i64, k: u64, q: &[f64]) -> bool {
+        self.link.heard(step);
         self.hold.update(k, q)
     }
 
@@ -183,13 +272,24 @@ impl SlaveNode {
         &self.hold
     }
 
-    /// The control tick at time t: τ_si from the state and q̂_m, f_si, position.
-    pub fn control(&mut self, t: f64) {
+    /// The control tick of step `step` at time t: τ_si from the state and q̂_m (the
+    /// safe hold while the master is not heard), f_si, position.
+    pub fn control(&mut self, step: i64, t: f64) {
         let r = &mut self.robot;
         let st = &r.plant.state;
-        self.controller
-            .torque(r.plant.arm(), &st.q, &st.dq, self.hold.value(), &mut r.tau);
+        if self.link.check(step) {
+            self.controller
+                .torque(r.plant.arm(), &st.q, &st.dq, self.hold.value(), &mut r.tau);
+        } else {
+            self.controller
+                .safe_hold(r.plant.arm(), &st.q, &st.dq, &mut r.tau);
+        }
         r.sense(t);
+    }
+
+    /// The spans this slave spent in safe hold.
+    pub fn safe_holds(&self) -> &[HoldSpan] {
+        self.link.spans()
     }
 
     /// Writes slave i's columns of a trace row, e_i = q_m − (q_si − γ_i) included
@@ -234,8 +334,8 @@ pub fn build_protocol(s: &Scenario) -> Box<dyn Protocol> {
 /// The network a validated scenario describes.
 pub fn build_network(s: &Scenario) -> Result<Network, crate::delay::DelayError> {
     let delay = s.delay.build(s.mad, &s.base_dir)?;
-    // FIFO keeps at most ⌈MAD/h⌉ + 1 packets in flight.
-    let room = (s.mad / s.sampling).ceil() as usize + 2;
+    // FIFO keeps at most ⌈max delay/h⌉ + 1 packets in flight.
+    let room = (s.faults.max_delay(s.mad) / s.sampling).ceil() as usize + 2;
     Ok(Network::new(
         build_protocol(s),
         delay,
@@ -243,13 +343,15 @@ pub fn build_network(s: &Scenario) -> Result<Network, crate::delay::DelayError> 
         s.dof,
         s.sampling_ns(),
         room,
+        s.link.timeout,
+        crate::fault::FaultInjector::new(&s.faults),
     ))
 }
 
 /// Receives what a simulation produces, as it produces it.
 pub trait Observer {
-    /// A sampling instant's grant.
-    fn grant(&mut self, _grant: &Grant) {}
+    /// A sampling instant's grant, with the robots lost at its s_k (0 the master).
+    fn grant(&mut self, _grant: &Grant, _lost: &[bool]) {}
     /// A packet took effect at step `step`.
     fn delivered(&mut self, _grant: &Grant, _step: i64) {}
     /// A trace row (every step).
@@ -343,6 +445,21 @@ impl Simulation {
         self.summary.finish()
     }
 
+    /// Every robot's safe-hold spans so far, the master first.
+    pub fn safe_holds(&self) -> Vec<crate::record::RobotHolds> {
+        let hold = |robot: String, spans: &[HoldSpan]| crate::record::RobotHolds {
+            robot,
+            spans: spans.to_vec(),
+        };
+        std::iter::once(hold("master".into(), self.master.safe_holds()))
+            .chain(
+                self.slaves
+                    .iter()
+                    .map(|s| hold(format!("slave{}", s.index + 1), s.safe_holds())),
+            )
+            .collect()
+    }
+
     /// Runs one integration step (sampling, arrivals, control, record, integrate);
     /// false once the run is over (its end, or divergence).
     pub fn step(&mut self, obs: &mut dyn Observer) -> bool {
@@ -358,22 +475,25 @@ impl Simulation {
             let g = self
                 .network
                 .sample(&self.master.robot.plant.state.q, &self.slave_q);
-            obs.grant(&g);
+            obs.grant(&g, self.network.lost());
         }
         while let Some(p) = self.network.pop_arrived(step * self.dt_ns) {
             let g = p.grant;
+            self.master.delivered(step, p.members.iter().copied());
             if let Some(i) = g.slave {
                 self.master.receive(i, g.k, p.q_slave.as_slice());
             }
             for s in &mut self.slaves {
-                s.receive(g.k, p.q_master.as_slice());
+                if s.is_for_me(p.master_fresh, p.cut) {
+                    s.receive(step, g.k, p.q_master.as_slice());
+                }
             }
             obs.delivered(&g, step);
             self.network.recycle(p);
         }
-        self.master.control(t);
+        self.master.control(step, t);
         for s in &mut self.slaves {
-            s.control(t);
+            s.control(step, t);
         }
         self.row[0] = t;
         self.master.record(&self.layout, &mut self.row);

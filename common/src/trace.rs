@@ -159,6 +159,11 @@ impl<W: Write> TraceWriter<W> {
         self.out.write_all(self.line.as_bytes())
     }
 
+    /// Pushes what is buffered to the sink.
+    pub fn flush(&mut self) -> std::io::Result<()> {
+        self.out.flush()
+    }
+
     /// Flushes and returns the sink.
     pub fn finish(mut self) -> std::io::Result<W> {
         self.out.flush()?;
@@ -182,7 +187,9 @@ impl RowSink {
     /// Starts a writer thread writing `header` and then the rows to `path`.
     pub fn create(path: &std::path::Path, header: &[String]) -> std::io::Result<Self> {
         let width = header.len();
-        let rows_per_block = 1024;
+        // A block is a quarter of a second at 1 kHz, written and flushed as a whole:
+        // a process killed by SIGKILL loses at most its last half second or so.
+        let rows_per_block = 256;
         let file = std::fs::File::create(path)?;
         let mut w =
             TraceWriter::with_header(std::io::BufWriter::with_capacity(1 << 20, file), header)?;
@@ -198,6 +205,7 @@ impl RowSink {
                     for row in block.chunks(width) {
                         w.row(row)?;
                     }
+                    w.flush()?;
                     block.clear();
                     // The loop may have finished; a dropped receiver is fine.
                     let _ = empty_tx.send(block);

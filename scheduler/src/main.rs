@@ -17,13 +17,16 @@ use std::process::ExitCode;
 use std::sync::atomic::Ordering;
 use teleop_common::config::Scenario;
 use teleop_common::ipc::{
-    ClockMode, Command, ControlMsg, DeliveryMsg, Header, MAX_DOF, PAYLOAD_LAYOUT, SENDER_SCHEDULER,
-    SchedulerPorts, Status, StatusMsg, alive_nodes, cleanup_dead_nodes, services_of_run,
+    ClockMode, Command, ControlMsg, DeliveryMsg, Header, MASTER_FRESH, MAX_DOF, PAYLOAD_LAYOUT,
+    SENDER_SCHEDULER, SchedulerPorts, Status, StatusMsg, TARGET_ALL, alive_nodes,
+    cleanup_dead_nodes, services_of_run,
 };
 use teleop_common::jitter::{JitterFiles, JitterRecorder, LatencySummary};
 use teleop_common::network::{Network, Packet};
-use teleop_common::process::{Clock, ProcessArgs, ProcessError, stop_flag, write_json};
-use teleop_common::record::GrantLog;
+use teleop_common::process::{
+    Clock, ProcessArgs, ProcessError, check_testbed_limits, stop_flag, write_json,
+};
+use teleop_common::record::{GrantLog, robot_name};
 use teleop_common::rt::RtReport;
 use teleop_common::sim::{build_network, step_at_or_after};
 use teleop_common::timing::{now_ns, sleep_for, sleep_until};
@@ -64,14 +67,29 @@ struct SchedulerStats {
     max_delivery_lateness_ns: i64,
     /// Sampling instants at which some robot's sample was missing (real time).
     missing_samples: u64,
-    /// Robots that did not report Done before the scheduler gave up.
+    /// Robots that did not report Done before the scheduler gave up (robots lost at
+    /// the end are not waited for, and listed in `lost_at_end`).
     unfinished: Vec<String>,
+    /// Robots the network counted as lost when the session ended.
+    lost_at_end: Vec<String>,
+    /// Robots that rejoined the running session (a restarted process each).
+    rejoins: Vec<Rejoin>,
     stopped_early: bool,
     /// Real-time set-up in effect.
     rt: RtReport,
     /// Latency percentiles (ns), real time only: `lateness` (actual − intended
     /// delivery time t_k) and `transport` (a robot's send to our receive of a sample).
     latency: BTreeMap<String, LatencySummary>,
+}
+
+/// A robot process that joined the running session.
+#[derive(Debug, Serialize)]
+struct Rejoin {
+    robot: String,
+    pid: u32,
+    incarnation: u32,
+    /// Sampling instant k at which its hello was answered.
+    k: u64,
 }
 
 /// Metrics the scheduler records, in [`JitterRecorder`] order.
@@ -94,22 +112,50 @@ struct Scheduler {
     timeout_ns: i64,
     stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
     done: Vec<bool>,
+    /// pid of each robot's current process, from its hello.
+    pids: Vec<u32>,
+    /// Processes each robot has had.
+    joins: Vec<u32>,
+    /// Session epoch (real time), for the Start a rejoining robot gets.
+    epoch: i64,
+    /// Whether the session has started: a hello from a new process is then a rejoin.
+    running: bool,
     jitter: Option<JitterRecorder>,
     quiet: bool,
     out: std::path::PathBuf,
 }
 
 fn role_name(sender: u32) -> String {
-    if sender == 0 {
-        "master".into()
-    } else {
-        format!("slave{sender}")
-    }
+    robot_name(sender as usize)
 }
 
 impl Scheduler {
     fn robots(&self) -> usize {
         self.s.n_slaves() + 1
+    }
+
+    /// The next control message, for every robot.
+    fn message(
+        &mut self,
+        command: Command,
+        mode: ClockMode,
+        epoch_ns: i64,
+        to_step: i64,
+        through: i64,
+    ) -> ControlMsg {
+        self.seq += 1;
+        ControlMsg {
+            seq: self.seq,
+            command: command as u32,
+            mode: mode as u32,
+            epoch_ns,
+            fingerprint: self.fingerprint,
+            layout: PAYLOAD_LAYOUT,
+            to_step,
+            deliveries_through: through,
+            target: TARGET_ALL,
+            incarnation: 0,
+        }
     }
 
     fn control(
@@ -120,17 +166,42 @@ impl Scheduler {
         to_step: i64,
         through: i64,
     ) -> Result<(), ProcessError> {
-        self.seq += 1;
-        self.ports.control.send(ControlMsg {
-            seq: self.seq,
-            command: command as u32,
-            mode: mode as u32,
-            epoch_ns,
-            fingerprint: self.fingerprint,
-            layout: PAYLOAD_LAYOUT,
-            to_step,
-            deliveries_through: through,
-        })?;
+        let msg = self.message(command, mode, epoch_ns, to_step, through);
+        self.ports.control.send(msg)?;
+        Ok(())
+    }
+
+    /// A hello during the session: a process we have not seen for this robot is a
+    /// restart, and gets its own Start with the session's epoch.
+    fn rejoin(&mut self, m: &StatusMsg) -> Result<(), ProcessError> {
+        let r = m.sender as usize;
+        if self.pids[r] == m.pid {
+            // A hello of the current process sent before it saw its Start.
+            return Ok(());
+        }
+        let incarnation = self.joins[r];
+        self.joins[r] += 1;
+        self.pids[r] = m.pid;
+        self.done[r] = false;
+        self.stats.rejoins.push(Rejoin {
+            robot: role_name(m.sender),
+            pid: m.pid,
+            incarnation,
+            k: self.network.next_k(),
+        });
+        if !self.quiet {
+            eprintln!(
+                "scheduler: {} rejoined (pid {}, incarnation {incarnation})",
+                role_name(m.sender),
+                m.pid
+            );
+        }
+        let msg = ControlMsg {
+            target: m.sender,
+            incarnation,
+            ..self.message(Command::Start, ClockMode::Realtime, self.epoch, 0, -1)
+        };
+        self.ports.control.send(msg)?;
         Ok(())
     }
 
@@ -165,6 +236,7 @@ impl Scheduler {
             match m.kind {
                 k if k == Status::Ack as u32 => acks[i] = acks[i].max(m.step),
                 k if k == Status::Done as u32 => self.done[i] = true,
+                k if k == Status::Hello as u32 && self.running => self.rejoin(&m)?,
                 _ => {}
             }
         }
@@ -202,6 +274,8 @@ impl Scheduler {
             while let Some(m) = self.ports.status.try_recv()? {
                 self.check_robot(&m)?;
                 seen[m.sender as usize] = true;
+                self.pids[m.sender as usize] = m.pid;
+                self.joins[m.sender as usize] = 1;
             }
             if now_ns() > deadline {
                 let missing: Vec<String> = (0..self.robots())
@@ -209,7 +283,7 @@ impl Scheduler {
                     .map(|i| role_name(i as u32))
                     .collect();
                 return Err(ProcessError::Timeout(format!(
-                    "robots never joined within {} s: {}",
+                    "robots never joined within {:.1} s: {}",
                     self.timeout_ns as f64 * 1e-9,
                     missing.join(", ")
                 )));
@@ -220,29 +294,35 @@ impl Scheduler {
     }
 
     /// Builds the sample vectors for instant k and grants it. Robots whose sample
-    /// of k is missing are not live for this instant.
+    /// of k is missing are not heard at this instant (see [`teleop_common::link`]).
     fn grant(&mut self, k: u64) {
         let n = self.s.dof;
-        if let Some((_, q)) = self.latest[0] {
-            self.master_q.copy_from_slice(&q[..n]);
-        }
-        let mut missing = !self.has_sample(0, k);
-        for i in 0..self.s.n_slaves() {
-            let fresh = self.has_sample(i + 1, k);
-            if let Some((_, q)) = self.latest[i + 1] {
-                self.slave_q[i].copy_from_slice(&q[..n]);
+        let mut missing = false;
+        for r in 0..self.robots() {
+            let fresh = self.has_sample(r, k);
+            if let Some((_, q)) = self.latest[r] {
+                let dst = if r == 0 {
+                    &mut self.master_q
+                } else {
+                    &mut self.slave_q[r - 1]
+                };
+                dst.copy_from_slice(&q[..n]);
             }
             missing |= !fresh;
-            self.network.set_live(i, fresh);
+            self.network.set_heard(r, fresh);
         }
         if missing {
             self.stats.missing_samples += 1;
         }
         let g = self.network.sample(&self.master_q, &self.slave_q);
-        self.log.granted(g);
-        for i in 0..self.s.n_slaves() {
-            self.network.set_live(i, true);
-        }
+        self.log.granted(g, self.network.lost());
+    }
+
+    /// Whether every robot the network still counts as present has sent its sample
+    /// of k: a lost robot is not waited for.
+    fn samples_in(&self, k: u64) -> bool {
+        let lost = self.network.lost();
+        (0..self.robots()).all(|r| lost[r] || self.has_sample(r, k))
     }
 
     fn deliver(&mut self, p: &Packet, apply_step: i64) -> Result<(), ProcessError> {
@@ -254,12 +334,21 @@ impl Scheduler {
             sender: SENDER_SCHEDULER,
             reserved: 0,
         };
+        let members = p
+            .members
+            .iter()
+            .enumerate()
+            .filter(|(_, m)| **m)
+            .fold(0_u64, |acc, (i, _)| acc | 1 << i);
         let mut msg = DeliveryMsg {
             header,
             slave: g.slave.map_or(0, |i| i as u32 + 1),
             dof: self.s.dof as u32,
             intended_ns: g.arrival_ns,
             apply_step,
+            flags: if p.master_fresh { MASTER_FRESH } else { 0 },
+            cut: p.cut.map_or(0, |i| i as u32 + 1),
+            members,
             q: [0.0; MAX_DOF],
         };
         msg.q[..self.s.dof].copy_from_slice(p.q_slave.as_slice());
@@ -323,7 +412,7 @@ impl Scheduler {
                         .map(|r| role_name(r as u32))
                         .collect();
                     return Err(ProcessError::Timeout(format!(
-                        "lockstep: step {event}: no answer from {} within {} s",
+                        "lockstep: step {event}: no answer from {} within {:.1} s",
                         late.join(", "),
                         self.timeout_ns as f64 * 1e-9
                     )));
@@ -357,6 +446,10 @@ impl Scheduler {
         let robots = self.robots();
         let mut k: u64 = 0;
         let mut acks = vec![-1_i64; robots];
+        let grace_instants = (self.s.link.grace * 1e9) as i64 / h;
+        let mut all_lost = 0_i64;
+        self.epoch = epoch;
+        self.running = true;
         let files = JitterFiles {
             dir: self.out.clone(),
             role: "scheduler".into(),
@@ -405,7 +498,7 @@ impl Scheduler {
                 loop {
                     self.drain_samples()?;
                     let now = now_ns();
-                    if (0..robots).all(|r| self.has_sample(r, k)) || now >= give_up {
+                    if self.samples_in(k) || now >= give_up {
                         break;
                     }
                     if now < epoch + s_k + spin {
@@ -416,6 +509,18 @@ impl Scheduler {
                 }
                 self.grant(k);
                 k += 1;
+                all_lost = if self.network.lost().iter().all(|l| *l) {
+                    all_lost + 1
+                } else {
+                    0
+                };
+                if all_lost > grace_instants {
+                    return Err(ProcessError::LinkLost(format!(
+                        "every robot lost for the grace period ({} s) at s_k = {} s",
+                        self.s.link.grace,
+                        (k as i64 * h) as f64 * 1e-9
+                    )));
+                }
             }
             self.drain_status(&mut acks)?;
             let now = now_ns();
@@ -448,7 +553,9 @@ impl Scheduler {
     fn wait_done(&mut self) -> Result<(), ProcessError> {
         let mut acks = vec![-1_i64; self.robots()];
         let deadline = now_ns() + self.timeout_ns.min(10_000_000_000);
-        while !self.done.iter().all(|d| *d) && now_ns() < deadline {
+        let lost = self.network.lost().to_vec();
+        let waited = |done: &[bool]| done.iter().zip(&lost).all(|(d, l)| *d || *l);
+        while !waited(&self.done) && now_ns() < deadline {
             if self.stop.load(Ordering::SeqCst) {
                 break;
             }
@@ -456,7 +563,11 @@ impl Scheduler {
             sleep_for(1_000_000);
         }
         self.stats.unfinished = (0..self.robots())
-            .filter(|r| !self.done[*r])
+            .filter(|r| !self.done[*r] && !lost[*r])
+            .map(|r| role_name(r as u32))
+            .collect();
+        self.stats.lost_at_end = (0..self.robots())
+            .filter(|r| lost[*r])
             .map(|r| role_name(r as u32))
             .collect();
         Ok(())
@@ -518,12 +629,7 @@ fn run(args: Args) -> Result<(), ProcessError> {
         .scenario
         .load()
         .map_err(|e| ProcessError::BadInput(e.to_string()))?;
-    if s.dof > MAX_DOF {
-        return Err(ProcessError::BadInput(format!(
-            "`dof` = {}: the process testbed carries at most {MAX_DOF} joints",
-            s.dof
-        )));
-    }
+    check_testbed_limits(&s)?;
     let network = build_network(&s).map_err(|e| ProcessError::BadInput(e.to_string()))?;
     // A bad prefix is bad input: refuse it before touching shared memory.
     teleop_common::ipc::ServiceNames::new(&a.prefix)?;
@@ -567,6 +673,10 @@ fn run(args: Args) -> Result<(), ProcessError> {
         timeout_ns: (a.join_timeout * 1e9) as i64,
         stop: stop_flag(),
         done: vec![false; n + 1],
+        pids: vec![0; n + 1],
+        joins: vec![0; n + 1],
+        epoch: 0,
+        running: false,
         s,
     };
     let result = sch.join().and_then(|()| match a.clock {

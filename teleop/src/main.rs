@@ -5,6 +5,7 @@
 
 mod baseline_cmd;
 mod certify_cmd;
+mod check_cmd;
 mod error;
 mod merge_cmd;
 mod report_cmd;
@@ -36,6 +37,9 @@ enum Command {
     CyclictestHgrm(baseline_cmd::CyclictestArgs),
     /// Plot a run (or two, compared) as SVG and PNG, with tables in report.md.
     Report(report_cmd::ReportArgs),
+    /// Check a testbed run's invariants: every grant accounted for, in order, none to
+    /// a lost slave, no stale delivery, rejoins granted within one RR cycle.
+    Check(check_cmd::CheckArgs),
 }
 
 fn run(cli: Cli) -> Result<(), CliError> {
@@ -46,6 +50,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
         Command::Merge(a) => merge_cmd::run(a),
         Command::CyclictestHgrm(a) => baseline_cmd::run(a),
         Command::Report(a) => report_cmd::run(a),
+        Command::Check(a) => check_cmd::run(a),
     }
 }
 

@@ -25,8 +25,11 @@ use std::fs;
 use std::io::{BufRead, BufReader, BufWriter};
 use std::path::{Path, PathBuf};
 use teleop_common::config::Scenario;
-use teleop_common::network::{Grant, secs_to_ns};
-use teleop_common::record::{GrantLog, GrantStats, RunSummary};
+use teleop_common::link::HoldSpan;
+use teleop_common::record::{
+    FaultReport, GRANTS_HEADER, GrantLine, GrantLog, GrantStats, RobotHolds, RunSummary,
+    parse_grant_line,
+};
 use teleop_common::sim::{step_time, write_error};
 use teleop_common::trace::{SummaryBuilder, TraceLayout, TraceWriter};
 
@@ -38,9 +41,6 @@ pub struct MergeArgs {
     #[arg(value_name = "RUN_DIR")]
     run_dir: PathBuf,
 }
-
-/// The header `grants.csv` must have (the one [`GrantLog::write_csv`] writes).
-const GRANTS_HEADER: &str = "k,s_k,slave,T_k,t_k,applied";
 
 /// One robot process's trace, read line by line in step with the others so that a
 /// long run is merged without holding any trace in memory.
@@ -222,17 +222,15 @@ fn header_mismatch(expected: &[String], found: &[&str]) -> String {
 }
 
 /// `grants.csv` parsed back into a [`GrantLog`], with what was wrong with it.
-struct Grants {
-    log: GrantLog,
-    problem: Option<String>,
+pub(crate) struct Grants {
+    pub(crate) log: GrantLog,
+    pub(crate) problem: Option<String>,
 }
 
-/// Parses `grants.csv`. Times go back to integer ns with [`secs_to_ns`], which inverts
-/// the `ns as f64 · 1e-9` of [`GrantLog::write_csv`] exactly for runs of days (f64
-/// keeps ns well below half a unit there), so the grant statistics equal the
-/// simulator's. A missing, cut-off or malformed file yields the grants before the
-/// problem.
-fn read_grants(dir: &Path, slaves: usize) -> Result<Grants, CliError> {
+/// Parses `grants.csv` line by line with [`parse_grant_line`], whose times come back
+/// to the simulator's integer ns, so the grant statistics equal the simulator's. A
+/// missing, cut-off or malformed file yields the grants before the problem.
+pub(crate) fn read_grants(dir: &Path, slaves: usize) -> Result<Grants, CliError> {
     let path = dir.join("grants.csv");
     let mut out = Grants {
         log: GrantLog::default(),
@@ -273,10 +271,14 @@ fn read_grants(dir: &Path, slaves: usize) -> Result<Grants, CliError> {
                 break;
             }
             let expected_k = out.log.records().len() as u64;
-            match parse_grant(&line, slaves, expected_k) {
-                Ok((grant, applied)) => {
-                    out.log.granted(grant);
-                    if let Some(a) = applied {
+            match parse_grant_line(&line, Some(slaves), Some(expected_k)) {
+                Ok(GrantLine {
+                    grant,
+                    applied_ns,
+                    lost,
+                }) => {
+                    out.log.granted(grant, &lost);
+                    if let Some(a) = applied_ns {
                         out.log.applied(grant.k, a);
                     }
                 }
@@ -288,49 +290,6 @@ fn read_grants(dir: &Path, slaves: usize) -> Result<Grants, CliError> {
         },
     }
     Ok(out)
-}
-
-/// One line of `grants.csv`: the grant and when it was applied (ns). k must be the
-/// line's index: the log is indexed by k, and a gap means lost lines.
-fn parse_grant(line: &str, slaves: usize, expected_k: u64) -> Result<(Grant, Option<i64>), String> {
-    let f: Vec<&str> = line.split(',').collect();
-    if f.len() != 6 {
-        return Err(format!("{} fields, expected 6 ({GRANTS_HEADER})", f.len()));
-    }
-    let secs = |i: usize, name: &str| -> Result<i64, String> {
-        f[i].parse::<f64>()
-            .ok()
-            .filter(|v| v.is_finite())
-            .map(secs_to_ns)
-            .ok_or_else(|| format!("{name} = `{}` is not a time in seconds", f[i]))
-    };
-    let k: u64 = f[0]
-        .parse()
-        .map_err(|_| format!("k = `{}` is not a sampling index", f[0]))?;
-    if k != expected_k {
-        return Err(format!("k = {k} where {expected_k} was expected"));
-    }
-    let slave = match f[2] {
-        "" => None,
-        s => match s.parse::<usize>() {
-            Ok(i) if (1..=slaves).contains(&i) => Some(i - 1),
-            _ => return Err(format!("slave = `{s}` is not in 1..={slaves}")),
-        },
-    };
-    let applied = match f[5] {
-        "" => None,
-        _ => Some(secs(5, "applied")?),
-    };
-    Ok((
-        Grant {
-            k,
-            s_k_ns: secs(1, "s_k")?,
-            slave,
-            delay_ns: secs(3, "T_k")?,
-            arrival_ns: secs(4, "t_k")?,
-        },
-        applied,
-    ))
 }
 
 /// The per-process statistics, in role order (master, slave1…slaveN, scheduler);
@@ -348,7 +307,48 @@ impl Serialize for Processes {
     }
 }
 
+/// `<role>.r<n>` of every restarted robot process found in `dir`, in role order
+/// and then by n.
+fn restarted_roles(dir: &Path, roles: &[String]) -> Vec<String> {
+    let names: Vec<String> = fs::read_dir(dir)
+        .map(|rd| {
+            rd.filter_map(|e| e.ok())
+                .filter_map(|e| e.file_name().into_string().ok())
+                .collect()
+        })
+        .unwrap_or_default();
+    let mut found = Vec::new();
+    for role in roles {
+        let mut ns: Vec<u32> = names
+            .iter()
+            .filter_map(|f| {
+                f.strip_prefix(&format!("{role}.r"))?
+                    .strip_suffix(".stats.json")
+            })
+            .filter_map(|n| n.parse().ok())
+            .collect();
+        ns.sort_unstable();
+        found.extend(ns.into_iter().map(|n| format!("{role}.r{n}")));
+    }
+    found
+}
+
 impl Processes {
+    /// Every robot process's safe-hold spans from its stats.
+    fn safe_holds(&self) -> Vec<RobotHolds> {
+        self.0
+            .iter()
+            .filter_map(|(role, v)| {
+                let spans = v.as_ref()?.get("safe_holds")?.clone();
+                let spans: Vec<HoldSpan> = serde_json::from_value(spans).ok()?;
+                Some(RobotHolds {
+                    robot: role.clone(),
+                    spans,
+                })
+            })
+            .collect()
+    }
+
     /// An integer field of a role's stats, for the table.
     fn count(&self, role: &str, key: &str) -> Option<u64> {
         self.0
@@ -380,8 +380,9 @@ fn read_stats(dir: &Path, roles: &[String], incomplete: &mut Vec<(String, String
             });
         match parsed {
             Ok(v) => {
+                let base = role.split_once(".r").map_or(role.as_str(), |(b, _)| b);
                 if let Some(r) = v.get("role").and_then(serde_json::Value::as_str)
-                    && r != role
+                    && r != base
                 {
                     eprintln!("teleop merge: warning: {name} says role `{r}`");
                 }
@@ -415,7 +416,7 @@ fn io_failed(path: &Path, e: impl std::fmt::Display) -> CliError {
 
 /// Reads the effective scenario the processes wrote; relative paths in it (a CSV
 /// delay file) resolve against the run directory.
-fn read_scenario(dir: &Path) -> Result<Scenario, CliError> {
+pub(crate) fn read_scenario(dir: &Path) -> Result<Scenario, CliError> {
     if !dir.is_dir() {
         return Err(CliError::BadInput(format!(
             "RUN_DIR {}: not a directory",
@@ -584,7 +585,7 @@ pub fn run(a: MergeArgs) -> Result<(), CliError> {
     let mut log = GrantLog::default();
     for r in grants.log.records() {
         if merged_steps > 0 && r.grant.s_k_ns <= last_ns {
-            log.granted(r.grant);
+            log.granted(r.grant, grants.log.lost_at(r.grant.k));
             if let Some(a) = r.applied_ns {
                 log.applied(r.grant.k, a);
             }
@@ -611,9 +612,18 @@ pub fn run(a: MergeArgs) -> Result<(), CliError> {
         .chain((1..=n).map(|i| format!("slave{i}")))
         .collect();
     roles.push("scheduler".into());
-    let processes = read_stats(dir, &roles, &mut incomplete);
-
-    let run = RunSummary::new(&s, summary.finish(), GrantStats::of(&log, n));
+    // Restarted robots wrote `<role>.r<n>.*`: their stats join the processes, after
+    // the first incarnation's, but are never required.
+    let restarts = restarted_roles(dir, &roles);
+    let mut processes = read_stats(dir, &roles, &mut incomplete);
+    processes
+        .0
+        .extend(read_stats(dir, &restarts, &mut Vec::new()).0);
+    let holds = processes.safe_holds();
+    // Faults are the whole run's, not only the merged span's: a run cut short by a
+    // dead robot is exactly the one whose outages matter.
+    let faults = FaultReport::new(&s, &grants.log, holds);
+    let run = RunSummary::new(&s, summary.finish(), GrantStats::of(&log, n), faults);
     let merged = MergedSummary {
         run: &run,
         complete: incomplete.is_empty(),
@@ -714,25 +724,6 @@ mod tests {
         assert!(parse_fields("1", 2, 5, |_, _| {}).is_err());
         assert!(parse_fields("1,x", 2, 5, |_, _| {}).is_err());
         assert!(parse_fields("1,2", 2, 5, |_, _| {}).is_ok());
-    }
-
-    #[test]
-    fn grant_line_parses_back_to_ns() {
-        let (g, applied) =
-            parse_grant("3,0.30000000000000004,2,0.05,0.35,0.351", 3, 3).expect("parses");
-        assert_eq!(
-            (g.k, g.s_k_ns, g.slave, g.delay_ns, g.arrival_ns),
-            (3, 300_000_000, Some(1), 50_000_000, 350_000_000)
-        );
-        assert_eq!(applied, Some(351_000_000));
-        let (g, applied) = parse_grant("0,0,,0.04,0.04,", 3, 0).expect("parses");
-        assert_eq!((g.slave, applied), (None, None));
-        assert!(parse_grant("1,0,1,0,0,", 3, 0).is_err(), "k gap");
-        assert!(
-            parse_grant("0,0,4,0,0,", 3, 0).is_err(),
-            "slave out of range"
-        );
-        assert!(parse_grant("0,0,1,0,0", 3, 0).is_err(), "five fields");
     }
 
     #[test]

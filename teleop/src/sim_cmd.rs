@@ -7,7 +7,7 @@ use std::time::Instant;
 use teleop_common::cli::ScenarioArgs;
 use teleop_common::config::{BUILTIN_NAMES, Scenario};
 use teleop_common::network::Grant;
-use teleop_common::record::{GrantLog, GrantStats, RunSummary};
+use teleop_common::record::{FaultReport, GrantLog, GrantStats, RunSummary};
 use teleop_common::sim::{Observer, Simulation};
 use teleop_common::trace::{TraceLayout, TraceWriter};
 
@@ -52,8 +52,8 @@ struct Recorder<W: std::io::Write> {
 }
 
 impl<W: std::io::Write> Observer for Recorder<W> {
-    fn grant(&mut self, g: &Grant) {
-        self.grants.granted(*g);
+    fn grant(&mut self, g: &Grant, lost: &[bool]) {
+        self.grants.granted(*g, lost);
     }
     fn delivered(&mut self, g: &Grant, step: i64) {
         self.grants.applied(g.k, step * self.dt_ns);
@@ -107,7 +107,13 @@ pub fn run_sim(a: SimArgs) -> Result<(), CliError> {
     rec.grants
         .write_csv(&grants_path)
         .map_err(|e| io_failed(&grants_path, e))?;
-    let run = RunSummary::new(&s, summary, GrantStats::of(&rec.grants, s.n_slaves()));
+    let faults = FaultReport::new(&s, &rec.grants, sim.safe_holds());
+    let run = RunSummary::new(
+        &s,
+        summary,
+        GrantStats::of(&rec.grants, s.n_slaves()),
+        faults,
+    );
     let summary_path = out.join("summary.json");
     run.write(&summary_path)
         .map_err(|e| io_failed(&summary_path, e))?;

@@ -12,6 +12,8 @@ use crate::error::CliError;
 use std::fs;
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
+use teleop_common::fault::Fault;
+use teleop_common::record::{GRANTS_HEADER, parse_grant_line};
 
 /// At most this many buckets per series (two points each) are kept from the trace:
 /// more than a 1200 px wide plot can show.
@@ -347,10 +349,9 @@ pub struct GrantRow {
     pub t_k: f64,
     /// When the packet took effect (s); `None` if it never did.
     pub applied: Option<f64>,
+    /// The injected fault, if any.
+    pub fault: Fault,
 }
-
-/// The header [`read_grants`] accepts (the one `teleop sim` and the scheduler write).
-const GRANTS_HEADER: &str = "k,s_k,slave,T_k,t_k,applied";
 
 /// Reads `grants.csv`. Errors name the file, the line and the field.
 pub fn read_grants(path: &Path) -> Result<Vec<GrantRow>, CliError> {
@@ -359,7 +360,8 @@ pub fn read_grants(path: &Path) -> Result<Vec<GrantRow>, CliError> {
     parse_grants(&text, &path.display().to_string())
 }
 
-/// Parses the text of a `grants.csv`; `what` names it in errors.
+/// Parses the text of a `grants.csv` with the parser `teleop merge` uses; `what`
+/// names it in errors.
 pub fn parse_grants(text: &str, what: &str) -> Result<Vec<GrantRow>, CliError> {
     let bad = |m: String| CliError::BadInput(format!("{what}: {m}"));
     let mut lines = text.lines();
@@ -372,55 +374,21 @@ pub fn parse_grants(text: &str, what: &str) -> Result<Vec<GrantRow>, CliError> {
             )));
         }
     }
+    let secs = |ns: i64| ns as f64 * 1e-9;
     let mut out = Vec::new();
     for (i, l) in lines.enumerate() {
-        let line_no = i + 2;
         if l.trim().is_empty() {
             continue;
         }
-        let f: Vec<&str> = l.trim_end().split(',').collect();
-        if f.len() != 6 {
-            return Err(bad(format!(
-                "line {line_no} has {} fields, expected 6",
-                f.len()
-            )));
-        }
-        let num = |k: usize| -> Result<f64, CliError> {
-            f[k].parse::<f64>().map_err(|_| {
-                bad(format!(
-                    "line {line_no}, field {}: `{}` is not a number",
-                    k + 1,
-                    f[k]
-                ))
-            })
-        };
-        let opt = |k: usize| -> Result<Option<f64>, CliError> {
-            if f[k].is_empty() {
-                Ok(None)
-            } else {
-                num(k).map(Some)
-            }
-        };
-        let k = f[0]
-            .parse::<u64>()
-            .map_err(|_| bad(format!("line {line_no}: k `{}` is not an index", f[0])))?;
-        let slave = if f[2].is_empty() {
-            None
-        } else {
-            Some(
-                f[2].parse::<usize>()
-                    .ok()
-                    .filter(|&s| s >= 1)
-                    .ok_or_else(|| bad(format!("line {line_no}: slave `{}` is not ≥ 1", f[2])))?,
-            )
-        };
+        let g = parse_grant_line(l, None, None).map_err(|e| bad(format!("line {}: {e}", i + 2)))?;
         out.push(GrantRow {
-            k,
-            s_k: num(1)?,
-            slave,
-            delay: num(3)?,
-            t_k: num(4)?,
-            applied: opt(5)?,
+            k: g.grant.k,
+            s_k: secs(g.grant.s_k_ns),
+            slave: g.grant.slave.map(|s| s + 1),
+            delay: secs(g.grant.delay_ns),
+            t_k: secs(g.grant.arrival_ns),
+            applied: g.applied_ns.map(secs),
+            fault: g.grant.fault,
         });
     }
     Ok(out)
@@ -787,13 +755,19 @@ mod tests {
 
     #[test]
     fn grants_parse_with_missing_slave_and_applied() {
-        let text = "k,s_k,slave,T_k,t_k,applied\n0,0,1,0.04,0.04,0.04\n1,0.1,,0.05,0.15,\n";
+        let text = "k,s_k,slave,T_k,t_k,applied,fault,lost\n0,0,1,0.04,0.04,0.04,,\n1,0.1,,0.05,0.15,,loss,2\n";
         let g = parse_grants(text, "g").expect("parses");
         assert_eq!(g[0].slave, Some(1));
         assert_eq!(g[1].slave, None);
         assert_eq!(g[1].applied, None);
         assert!(parse_grants("k,s_k\n", "g").is_err());
-        assert!(parse_grants("k,s_k,slave,T_k,t_k,applied\n0,0,0,1,1,1\n", "g").is_err());
+        assert!(
+            parse_grants(
+                "k,s_k,slave,T_k,t_k,applied,fault,lost\n0,0,0,1,1,1,,\n",
+                "g"
+            )
+            .is_err()
+        );
     }
 
     #[test]

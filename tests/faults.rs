@@ -1,0 +1,596 @@
+//! Faults: links lost and regained, processes killed, stalled and restarted, and
+//! the faults the network injects. Each process test uses its own prefix and checks
+//! that nothing of it is left; every wait is bounded by [`Testbed::wait`].
+
+use std::path::Path;
+use std::time::{Duration, Instant};
+use teleop_common::ipc::services_of_run;
+use teleop_tests::{TempDir, Testbed, read_csv, read_json, run_in};
+
+/// A 20 s real-time run of free-motion with 2 slaves whose robots give up after
+/// 1 s of safe hold.
+fn start_with_short_grace(dir: &Path, prefix: &str) -> Testbed {
+    let shown = run_in(dir, "teleop", &["scenarios", "show", "free-motion"]).expect_code(0);
+    let text = shown.stdout().replace("grace = 5.0\n", "grace = 1.0\n");
+    assert!(text.contains("grace = 1.0"), "{text}");
+    std::fs::write(dir.join("grace.toml"), text).expect("write scenario");
+    let flags = [
+        "--scenario",
+        "grace.toml",
+        "--slaves",
+        "2",
+        "--duration",
+        "20",
+        "--quiet",
+    ];
+    Testbed::start(dir, prefix, 2, &flags)
+}
+
+fn assert_no_leftovers(prefix: &str) {
+    let left = services_of_run(prefix);
+    assert!(left.is_empty(), "services of {prefix} left: {left:?}");
+}
+
+/// `grants.csv` as (k, granted slave or 0, lost robots field, fault field).
+fn grants(dir: &Path) -> Vec<(u64, usize, String, String)> {
+    let text = std::fs::read_to_string(dir.join("run/grants.csv")).expect("grants.csv");
+    text.lines()
+        .skip(1)
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            assert_eq!(f.len(), 8, "{l}");
+            (
+                f[0].parse().expect("k"),
+                f[2].parse().unwrap_or(0),
+                f[7].to_string(),
+                f[6].to_string(),
+            )
+        })
+        .collect()
+}
+
+fn names(field: &str, who: &str) -> bool {
+    field.split(';').any(|x| x == who)
+}
+
+/// The instants k at which `who` (`m` or the slave's number) was lost.
+fn lost_instants(g: &[(u64, usize, String, String)], who: &str) -> Vec<u64> {
+    g.iter().filter(|x| names(&x.2, who)).map(|x| x.0).collect()
+}
+
+fn expect_exit(results: &[(String, i32, String, bool)], role: &str, nth: usize, code: i32) {
+    let (r, c, err, hung) = results
+        .iter()
+        .filter(|r| r.0 == role)
+        .nth(nth)
+        .unwrap_or_else(|| panic!("no process {role} #{nth}"));
+    assert!(!hung, "{r} hung:\n{err}");
+    assert_eq!(*c, code, "{r} #{nth} exited {c}:\n{err}");
+}
+
+/// A slave killed mid-run is lost within the timeout, never granted while lost,
+/// and a restarted `slave --id 2` rejoins and is granted again within one RR cycle;
+/// the others and the run finish normally, and `teleop check` holds.
+#[test]
+fn killed_slave_is_lost_then_rejoins_within_one_cycle() {
+    let tmp = TempDir::new("fault-kill");
+    let dir = tmp.path();
+    let prefix = format!("t{}-kill", std::process::id());
+    let mut tb = Testbed::start(dir, &prefix, 3, &["--duration", "8", "--quiet"]);
+    std::thread::sleep(Duration::from_millis(2500));
+    tb.signal("slave2", "KILL");
+    std::thread::sleep(Duration::from_millis(1500));
+    tb.spawn_slave(2);
+    let results = tb.wait(Duration::from_secs(40));
+    for role in ["scheduler", "master", "slave1", "slave3"] {
+        expect_exit(&results, role, 0, 0);
+    }
+    expect_exit(&results, "slave2", 0, -1);
+    expect_exit(&results, "slave2", 1, 0);
+    assert_no_leftovers(&prefix);
+
+    let g = grants(dir);
+    let lost = lost_instants(&g, "2");
+    assert!(lost.len() >= 5, "slave 2 lost at {lost:?}");
+    let (first, last) = (lost[0], lost[lost.len() - 1]);
+    assert_eq!(
+        lost,
+        (first..=last).collect::<Vec<_>>(),
+        "one outage, without holes"
+    );
+    // Lost after `timeout` = 3 silent instants: the last grant before is at most 3
+    // instants before the outage (plus one for the instant the kill fell in).
+    let last_grant = g
+        .iter()
+        .filter(|x| x.1 == 2 && x.0 < first)
+        .map(|x| x.0)
+        .max()
+        .expect("granted before the kill");
+    assert!(first - last_grant <= 3 + 3 + 1, "{last_grant} → {first}");
+    assert!(
+        g.iter()
+            .all(|x| !(x.1 == 2 && (first..=last).contains(&x.0))),
+        "granted while lost"
+    );
+    // RR gives the slot to the next live slave: 1 and 3 alternate meanwhile.
+    let during: Vec<usize> = g
+        .iter()
+        .filter(|x| (first..=last).contains(&x.0))
+        .map(|x| x.1)
+        .collect();
+    assert!(
+        during.windows(2).all(|w| w[0] != w[1] && w[0] != 0),
+        "{during:?}"
+    );
+    let stats = read_json(&dir.join("run/scheduler.stats.json"));
+    let rejoin = &stats["rejoins"][0];
+    assert_eq!(rejoin["robot"], "slave2");
+    assert_eq!(rejoin["incarnation"], 1);
+    let k = rejoin["k"].as_u64().expect("k");
+    let next = g
+        .iter()
+        .find(|x| x.1 == 2 && x.0 >= k)
+        .expect("granted after it rejoined");
+    assert!(next.0 <= k + 4, "rejoined at {k}, granted at {}", next.0);
+    // The restart wrote its own files; the first incarnation's trace is kept.
+    let restarted = read_json(&dir.join("run/slave2.r1.stats.json"));
+    assert_eq!(restarted["incarnation"], 1);
+    assert_eq!(restarted["ended"], "finished");
+    assert!(restarted["first_step"].as_i64().is_some_and(|s| s > 3000));
+    let (_, rows) = read_csv(&dir.join("run/slave2.trace.csv"));
+    assert!(
+        rows.len() >= 1500,
+        "the killed slave's trace keeps what it had written: {} rows",
+        rows.len()
+    );
+    let check = run_in(dir, "teleop", &["check", "run"]);
+    assert_eq!(check.code(), 0, "{}", check.describe());
+    // summary.json names the outage (the merge itself is incomplete: exit 1).
+    run_in(dir, "teleop", &["merge", "run"]).expect_code(1);
+    let outages = read_json(&dir.join("run/summary.json"))["faults"]["outages"].clone();
+    assert_eq!(outages[0]["robot"], "slave2", "{outages}");
+    assert_eq!(outages[0]["from_k"], first);
+    assert_eq!(outages[0]["to_k"], last + 1);
+}
+
+/// A slave stalled by SIGSTOP for 2 s is lost while stalled and heard again after
+/// SIGCONT; while its loop was stopped its drive held safely (recorded), and the run
+/// finishes with every process exiting 0.
+#[test]
+fn stalled_slave_is_lost_while_stopped_and_back_after() {
+    let tmp = TempDir::new("fault-stop");
+    let dir = tmp.path();
+    let prefix = format!("t{}-stop", std::process::id());
+    let tb = Testbed::start(dir, &prefix, 3, &["--duration", "7", "--quiet"]);
+    std::thread::sleep(Duration::from_millis(2500));
+    tb.signal("slave3", "STOP");
+    std::thread::sleep(Duration::from_millis(2000));
+    tb.signal("slave3", "CONT");
+    let results = tb.wait(Duration::from_secs(40));
+    for role in ["scheduler", "master", "slave1", "slave2", "slave3"] {
+        expect_exit(&results, role, 0, 0);
+    }
+    assert_no_leftovers(&prefix);
+    let g = grants(dir);
+    let lost = lost_instants(&g, "3");
+    assert!(
+        (10..=22).contains(&lost.len()),
+        "a 2 s stall is about 17 lost instants: {lost:?}"
+    );
+    let after = g.iter().filter(|x| x.1 == 3 && x.0 > lost[lost.len() - 1]);
+    assert!(after.count() >= 3, "granted again after SIGCONT");
+    let stats = read_json(&dir.join("run/slave3.stats.json"));
+    let holds = stats["safe_holds"].as_array().expect("safe_holds");
+    assert_eq!(holds.len(), 1, "{holds:?}");
+    let (from, to) = (holds[0]["from"].as_f64(), holds[0]["to"].as_f64());
+    assert!(
+        from.zip(to)
+            .is_some_and(|(f, t)| t - f > 1.0 && t - f < 2.5),
+        "{holds:?}"
+    );
+    let (_, rows) = read_csv(&dir.join("run/slave3.trace.csv"));
+    assert_eq!(
+        rows.len(),
+        7001,
+        "the stalled steps are integrated, not skipped"
+    );
+    let check = run_in(dir, "teleop", &["check", "run"]);
+    assert_eq!(check.code(), 0, "{}", check.describe());
+}
+
+/// The scheduler killed: every robot holds safely after the link timeout, records
+/// when, and exits with code 3 once the 1 s grace period is over, long before the
+/// run's end; its trace and stats are written.
+#[test]
+fn killed_scheduler_sends_robots_to_safe_hold_then_exit() {
+    let tmp = TempDir::new("fault-scheduler");
+    let dir = tmp.path();
+    let prefix = format!("t{}-sched", std::process::id());
+    let started = Instant::now();
+    let tb = start_with_short_grace(dir, &prefix);
+    std::thread::sleep(Duration::from_millis(2500));
+    tb.signal("scheduler", "KILL");
+    let results = tb.wait(Duration::from_secs(40));
+    assert!(
+        started.elapsed() < Duration::from_secs(10),
+        "robots left after {:?}",
+        started.elapsed()
+    );
+    expect_exit(&results, "scheduler", 0, -1);
+    for role in ["master", "slave1", "slave2"] {
+        expect_exit(&results, role, 0, 3);
+        let stats = read_json(&dir.join(format!("run/{role}.stats.json")));
+        assert_eq!(stats["ended"], "link-lost");
+        let holds = stats["safe_holds"].as_array().expect("safe_holds");
+        assert_eq!(holds.len(), 1, "{role}: {holds:?}");
+        assert!(holds[0]["to"].is_null(), "{role}: never came back");
+        let from = holds[0]["from"].as_f64().expect("from");
+        let steps = stats["steps"].as_i64().expect("steps");
+        // Held for the grace period (1 s) and then left.
+        assert!(
+            (steps as f64 * 1e-3 - from - 1.0).abs() < 0.01,
+            "{role}: held from {from} s, left at step {steps}"
+        );
+        let (h, rows) = read_csv(&dir.join(format!("run/{role}.trace.csv")));
+        assert_eq!(
+            rows.len() as i64,
+            steps,
+            "{role}: every step run is written"
+        );
+        // Safe hold: damping and gravity compensation bring the arm to rest.
+        let dq = h
+            .iter()
+            .position(|c| c.starts_with("dq"))
+            .expect("dq column");
+        let last = &rows[rows.len() - 1];
+        assert!(
+            last[dq].abs() < 0.05 && last[dq + 1].abs() < 0.05,
+            "{role}: still moving at the end of its safe hold: {last:?}"
+        );
+    }
+    run_in(dir, "scheduler", &["cleanup", "--prefix", &prefix]).expect_code(0);
+    assert_no_leftovers(&prefix);
+}
+
+/// The master killed: the slaves hold safely and leave after the grace period, and
+/// the scheduler, with every robot lost for the grace period, stops too (exit 3)
+/// and still writes grants.csv.
+#[test]
+fn killed_master_sends_slaves_to_safe_hold_and_scheduler_gives_up() {
+    let tmp = TempDir::new("fault-master");
+    let dir = tmp.path();
+    let prefix = format!("t{}-master", std::process::id());
+    let tb = start_with_short_grace(dir, &prefix);
+    std::thread::sleep(Duration::from_millis(2500));
+    tb.signal("master", "KILL");
+    let results = tb.wait(Duration::from_secs(40));
+    expect_exit(&results, "master", 0, -1);
+    expect_exit(&results, "slave1", 0, 3);
+    expect_exit(&results, "slave2", 0, 3);
+    expect_exit(&results, "scheduler", 0, 3);
+    let g = grants(dir);
+    let lost_m = lost_instants(&g, "m");
+    assert!(!lost_m.is_empty(), "the master is marked lost");
+    assert!(
+        g.len() < 100,
+        "the scheduler stopped early: {} instants",
+        g.len()
+    );
+    let stats = read_json(&dir.join("run/slave1.stats.json"));
+    assert_eq!(stats["ended"], "link-lost");
+    assert_no_leftovers(&prefix);
+}
+
+/// With faults injected (an outage of slave 2, 5 % loss, 2 % delay spikes past MAD)
+/// the lockstep testbed still equals `teleop sim` bit for bit: the faults are drawn
+/// and applied identically.
+#[test]
+fn lockstep_with_faults_equals_sim() {
+    let tmp = TempDir::new("fault-lockstep");
+    let dir = tmp.path();
+    let prefix = format!("t{}-flock", std::process::id());
+    let faults = [
+        "--outage",
+        "2:1:2.5",
+        "--loss",
+        "0.05",
+        "--spike",
+        "0.02:0.35",
+        "--fault-seed",
+        "4",
+        "--duration",
+        "4",
+    ];
+    let mut flags = vec!["--clock", "lockstep", "--quiet"];
+    flags.extend(faults);
+    let results = Testbed::start(dir, &prefix, 3, &flags).wait(Duration::from_secs(60));
+    for (role, code, err, _) in &results {
+        assert_eq!(*code, 0, "{role}:\n{err}");
+    }
+    assert_no_leftovers(&prefix);
+    let mut sim = vec!["sim", "--out", "sim", "--quiet"];
+    sim.extend(faults);
+    run_in(dir, "teleop", &sim).expect_code(0);
+    run_in(dir, "teleop", &["merge", "run"]).expect_code(0);
+    for file in ["trace.csv", "grants.csv"] {
+        let a = std::fs::read(dir.join("sim").join(file)).expect("sim");
+        let b = std::fs::read(dir.join("run").join(file)).expect("run");
+        assert!(a == b, "{file} differs from teleop sim's");
+    }
+    let a = read_json(&dir.join("sim/summary.json"));
+    let b = read_json(&dir.join("run/summary.json"));
+    assert_eq!(a["faults"], b["faults"]);
+    assert!(a["faults"]["lost_packets"].as_u64().is_some_and(|n| n > 0));
+    assert!(
+        a["faults"]["safe_holds"][0]["robot"] == "slave2",
+        "{}",
+        a["faults"]
+    );
+}
+
+/// The simulator with an outage of slave 2 on [5, 8) s: slave 2 is lost three
+/// instants in and never granted while lost, holds safely from the link timeout on
+/// until the link is back, and the formation converges again afterwards.
+#[test]
+fn sim_outage_drops_the_slave_and_the_team_reconverges() {
+    let tmp = TempDir::new("fault-sim-outage");
+    let dir = tmp.path();
+    run_in(
+        dir,
+        "teleop",
+        &["sim", "--outage", "2:5:8", "--out", "run", "--quiet"],
+    )
+    .expect_code(0);
+    let g = grants(dir);
+    let lost = lost_instants(&g, "2");
+    assert_eq!(lost, (52..80).collect::<Vec<_>>(), "s_k in [5.2, 8.0)");
+    assert!(g.iter().all(|x| !(x.1 == 2 && (50..80).contains(&x.0))));
+    let s = read_json(&dir.join("run/summary.json"));
+    let holds = &s["faults"]["safe_holds"];
+    assert_eq!(holds.as_array().map(Vec::len), Some(1), "{holds}");
+    assert_eq!(holds[0]["robot"], "slave2");
+    let (from, to) = (
+        holds[0]["spans"][0]["from"].as_f64().expect("from"),
+        holds[0]["spans"][0]["to"].as_f64().expect("to"),
+    );
+    // Last delivery before the outage lands by 4.9 + MAD; the hold starts
+    // timeout·h + MAD = 0.4 s of silence later, and ends with the first delivery.
+    assert!(
+        (5.3..5.5).contains(&from) && (8.0..8.11).contains(&to),
+        "{from}..{to}"
+    );
+    assert_eq!(s["faults"]["outside_certified"], false);
+    let max_err = s["max_error_last_second"].as_array().expect("errors");
+    assert!(
+        max_err.iter().all(|e| e.as_f64().is_some_and(|e| e < 1e-3)),
+        "{max_err:?}"
+    );
+}
+
+/// Loss and spikes in the simulator: a lost packet is never applied, a spike past
+/// MAD flags the run as outside the certified assumptions, and arrivals still keep
+/// their order.
+#[test]
+fn sim_loss_and_spikes_are_counted_and_keep_order() {
+    let tmp = TempDir::new("fault-sim-loss");
+    let dir = tmp.path();
+    run_in(
+        dir,
+        "teleop",
+        &[
+            "sim", "--loss", "0.1", "--spike", "0.05:0.3", "--out", "run", "--quiet",
+        ],
+    )
+    .expect_code(0);
+    let (h, rows) = read_csv(&dir.join("run/grants.csv"));
+    let col = |n: &str| h.iter().position(|c| c == n).expect(n);
+    let text = std::fs::read_to_string(dir.join("run/grants.csv")).expect("grants");
+    let faults: Vec<String> = text
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').nth(6).unwrap_or("?").to_string())
+        .collect();
+    let mut last_t = f64::NEG_INFINITY;
+    let (mut lost, mut spikes) = (0, 0);
+    for (r, f) in rows.iter().zip(&faults) {
+        match f.as_str() {
+            "loss" => {
+                lost += 1;
+                assert!(r[col("applied")].is_nan(), "lost yet applied: {r:?}");
+                continue;
+            }
+            "spike" => {
+                spikes += 1;
+                assert!((r[col("T_k")] - 0.3).abs() < 1e-12, "{r:?}");
+            }
+            "" => {}
+            other => panic!("fault `{other}`"),
+        }
+        assert!(r[col("t_k")] >= last_t, "reordered: {r:?}");
+        last_t = r[col("t_k")];
+    }
+    let s = read_json(&dir.join("run/summary.json"));
+    assert_eq!(s["faults"]["lost_packets"], lost);
+    assert_eq!(s["faults"]["delay_spikes"], spikes);
+    assert!(lost > 5 && spikes > 3, "{lost} lost, {spikes} spikes");
+    assert_eq!(s["faults"]["outside_certified"], true);
+    assert!(
+        s["grants"]["max_effective_delay"]
+            .as_f64()
+            .is_some_and(|d| d >= 0.3)
+    );
+}
+
+/// Every process of a run SIGKILLed mid-run: a new run on the same prefix starts
+/// cleanly (dead-node cleanup) and leaves nothing behind.
+#[test]
+fn a_new_run_starts_cleanly_after_every_process_was_killed() {
+    let tmp = TempDir::new("fault-crash-restart");
+    let dir = tmp.path();
+    let prefix = format!("t{}-crash", std::process::id());
+    let mut tb = Testbed::start(
+        dir,
+        &prefix,
+        2,
+        &["--slaves", "2", "--duration", "20", "--quiet"],
+    );
+    std::thread::sleep(Duration::from_millis(1500));
+    for p in &mut tb.procs {
+        let _ = p.child.kill();
+    }
+    let killed = tb.wait(Duration::from_secs(10));
+    assert!(killed.iter().all(|r| r.1 == -1), "{killed:?}");
+    assert!(
+        !services_of_run(&prefix).is_empty(),
+        "SIGKILL leaves the run's services for the next run to clean"
+    );
+    std::fs::remove_dir_all(dir.join("run")).expect("clear the run directory");
+    let flags = [
+        "--slaves",
+        "2",
+        "--clock",
+        "lockstep",
+        "--duration",
+        "1",
+        "--quiet",
+    ];
+    let results = Testbed::start(dir, &prefix, 2, &flags).wait(Duration::from_secs(60));
+    for (role, code, err, _) in &results {
+        assert_eq!(*code, 0, "{role} after the crash:\n{err}");
+    }
+    assert_no_leftovers(&prefix);
+}
+
+fn repo_root() -> std::path::PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("the tests crate sits in the workspace")
+        .to_path_buf()
+}
+
+/// Starts `scripts/run.sh` with `args`; returns the child and its run directory.
+fn run_sh(dir: &Path, prefix: &str, args: &[&str]) -> (std::process::Child, std::path::PathBuf) {
+    let out = dir.join("run");
+    let child = std::process::Command::new("bash")
+        .arg(repo_root().join("scripts/run.sh"))
+        .args(["--prefix", prefix, "--out"])
+        .arg(&out)
+        .args(["--no-report", "--quiet"])
+        .args(args)
+        .env("IOX2_LOG_LEVEL", "Warn")
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("start run.sh");
+    (child, out)
+}
+
+/// Waits (bounded) for `child`; returns its exit code and stderr.
+fn finish(mut child: std::process::Child, limit: Duration) -> (i32, String) {
+    let deadline = Instant::now() + limit;
+    while child.try_wait().ok().flatten().is_none() {
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let out = child.wait_with_output().expect("wait run.sh");
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+/// Until every process of run `prefix` is up (each has its iceoryx2 node).
+fn wait_for_pids(prefix: &str, count: usize) -> Vec<(String, u32)> {
+    let deadline = Instant::now() + Duration::from_secs(60);
+    loop {
+        let out = std::process::Command::new("pgrep")
+            .args(["-a", "-f", &format!("prefix {prefix} ")])
+            .output()
+            .expect("pgrep");
+        let found: Vec<(String, u32)> = String::from_utf8_lossy(&out.stdout)
+            .lines()
+            .filter(|l| !l.contains("run.sh"))
+            .filter_map(|l| {
+                let (pid, cmd) = l.split_once(' ')?;
+                Some((cmd.to_string(), pid.parse().ok()?))
+            })
+            .collect();
+        if found.len() >= count {
+            return found;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "processes of {prefix}: {found:?}"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+/// Ctrl-C on `scripts/run.sh`: every process flushes and leaves, the script exits
+/// 130, the run directory holds what they recorded, and nothing of the run is left
+/// in shared memory or /tmp/iceoryx2.
+#[test]
+fn run_sh_interrupted_leaves_nothing_behind() {
+    let tmp = TempDir::new("fault-run-sh-int");
+    let prefix = format!("t{}-runsh-int", std::process::id());
+    let (child, out) = run_sh(tmp.path(), &prefix, &["--duration", "30"]);
+    wait_for_pids(&prefix, 5);
+    std::thread::sleep(Duration::from_millis(2000));
+    let ok = std::process::Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .is_ok_and(|s| s.success());
+    assert!(ok, "kill -INT run.sh");
+    let (code, err) = finish(child, Duration::from_secs(60));
+    assert_eq!(code, 130, "{err}");
+    assert_no_leftovers(&prefix);
+    let tmp_left: Vec<String> = std::fs::read_dir("/tmp/iceoryx2")
+        .map(|rd| {
+            rd.filter_map(|e| e.ok()?.file_name().into_string().ok())
+                .filter(|n| n.contains(&prefix))
+                .collect()
+        })
+        .unwrap_or_default();
+    assert!(tmp_left.is_empty(), "{tmp_left:?}");
+    let stats = read_json(&out.join("master.stats.json"));
+    assert_eq!(stats["ended"], "stopped");
+    let summary = read_json(&out.join("summary.json"));
+    assert!(summary["processes"]["scheduler"].is_object(), "{summary}");
+}
+
+/// A slave SIGKILLed under `scripts/run.sh`: the run goes on without it, run.sh
+/// names the dead process, exits 1, and still merges what the others recorded.
+#[test]
+fn run_sh_names_a_dead_slave_and_gathers_the_rest() {
+    let tmp = TempDir::new("fault-run-sh-kill");
+    let prefix = format!("t{}-runsh-kill", std::process::id());
+    let (child, out) = run_sh(tmp.path(), &prefix, &["--duration", "5"]);
+    let pids = wait_for_pids(&prefix, 5);
+    std::thread::sleep(Duration::from_millis(1500));
+    let (_, pid) = pids
+        .iter()
+        .find(|(cmd, _)| cmd.contains("slave --id 2 "))
+        .expect("slave 2");
+    let ok = std::process::Command::new("kill")
+        .args(["-KILL", &pid.to_string()])
+        .status()
+        .is_ok_and(|s| s.success());
+    assert!(ok);
+    let (code, err) = finish(child, Duration::from_secs(60));
+    assert_eq!(code, 1, "{err}");
+    assert!(err.contains("slave2 died by signal SIGKILL"), "{err}");
+    for role in ["master", "slave1", "slave3", "scheduler"] {
+        let stats = read_json(&out.join(format!("{role}.stats.json")));
+        assert!(stats.is_object(), "{role}");
+    }
+    let summary = read_json(&out.join("summary.json"));
+    assert_eq!(summary["complete"], false);
+    assert_eq!(
+        summary["faults"]["outages"][0]["robot"], "slave2",
+        "{summary}"
+    );
+    assert_no_leftovers(&prefix);
+}
