@@ -40,7 +40,7 @@ scenario=free-motion
 protocol='' sampling='' duration='' slaves='' clock=realtime prefix='' out=''
 uncertified=0 no_report=0
 # Process flags passed through to every process unchanged (see `scheduler --help`).
-passthrough=()
+passthrough=() faults=()
 while [ $# -gt 0 ]; do
   opt=$1
   case $opt in
@@ -49,11 +49,14 @@ while [ $# -gt 0 ]; do
     --uncertified) uncertified=1; shift; continue ;;
     --no-report) no_report=1; shift; continue ;;
     --mlockall | --dma-latency | --quiet) passthrough+=("$opt"); shift; continue ;;
-    # Fault injection and link supervision change the scenario: every process gets
-    # them, so that the fingerprints agree.
-    --transport | --fifo | --cpu | --join-timeout | --loss | --spike | --outage | --fault-seed | --link-timeout)
+    --transport | --fifo | --cpu | --join-timeout)
       [ $# -ge 2 ] || die 2 "$opt needs a value"
       passthrough+=("$opt" "$2"); shift 2; continue ;;
+    # Fault injection and link supervision change the scenario: every process and the
+    # certification pre-flight get them, so that the fingerprints agree.
+    --loss | --spike | --outage | --fault-seed | --link-timeout)
+      [ $# -ge 2 ] || die 2 "$opt needs a value"
+      faults+=("$opt" "$2"); shift 2; continue ;;
     --scenario | --protocol | --sampling | --duration | --slaves | --clock | --prefix | --out)
       [ $# -ge 2 ] || die 2 "$opt needs a value"
       val=$2
@@ -108,6 +111,7 @@ preflight() {
   [ -z "$protocol" ] || check+=(--protocol "$protocol")
   [ -z "$sampling" ] || check+=(--sampling "$sampling")
   [ -z "$slaves" ] || check+=(--slaves "$slaves")
+  check+=("${faults[@]}")
   local rc=0
   "$bin/teleop" certify check "${check[@]}" || rc=$?
   case $rc in
@@ -129,7 +133,7 @@ flags=(--prefix "$prefix" --out "$out" --clock "$clock" --scenario "$scenario")
 [ -z "$sampling" ] || flags+=(--sampling "$sampling")
 [ -z "$duration" ] || flags+=(--duration "$duration")
 [ -z "$slaves" ] || flags+=(--slaves "$slaves")
-flags+=("${passthrough[@]}")
+flags+=("${passthrough[@]}" "${faults[@]}")
 mkdir -p "$out"
 
 

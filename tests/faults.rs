@@ -145,8 +145,34 @@ fn killed_slave_is_lost_then_rejoins_within_one_cycle() {
     );
     let check = run_in(dir, "teleop", &["check", "run"]);
     assert_eq!(check.code(), 0, "{}", check.describe());
-    // summary.json names the outage (the merge itself is incomplete: exit 1).
+    // The merge goes on through the gap (slave 2's columns NaN while no process of it
+    // ran) into the restart's rows; it reports the run incomplete (exit 1), and
+    // summary.json names the outage.
     run_in(dir, "teleop", &["merge", "run"]).expect_code(1);
+    let (h, merged) = read_csv(&dir.join("run/trace.csv"));
+    assert_eq!(merged.len(), 8001, "every step is merged");
+    let col = |n: &str| h.iter().position(|c| c == n).expect(n);
+    let gap: Vec<usize> = (0..merged.len())
+        .filter(|r| merged[*r][col("qs2_1")].is_nan())
+        .collect();
+    assert!(!gap.is_empty(), "a gap while slave 2 was dead");
+    assert_eq!(
+        gap,
+        (gap[0]..=gap[gap.len() - 1]).collect::<Vec<_>>(),
+        "one gap"
+    );
+    let first_step = restarted["first_step"].as_i64().unwrap_or(0) as usize;
+    assert_eq!(
+        gap[gap.len() - 1] + 1,
+        first_step,
+        "the restart fills the rest"
+    );
+    assert!(
+        merged
+            .iter()
+            .all(|r| r[col("qm_1")].is_finite() && r[col("qs1_1")].is_finite())
+    );
+    assert!(merged[8000][col("e2_1")].is_finite());
     let outages = read_json(&dir.join("run/summary.json"))["faults"]["outages"].clone();
     assert_eq!(outages[0]["robot"], "slave2", "{outages}");
     assert_eq!(outages[0]["from_k"], first);
@@ -360,6 +386,14 @@ fn sim_outage_drops_the_slave_and_the_team_reconverges() {
         "{from}..{to}"
     );
     assert_eq!(s["faults"]["outside_certified"], false);
+    // The report lists the outage and the hold.
+    run_in(dir, "teleop", &["report", "run"]).expect_code(0);
+    let md = std::fs::read_to_string(dir.join("run/report.md")).expect("report.md");
+    assert!(
+        md.contains("| slave2 lost (instants 52 to 80) | 5.2 s to 8 s |")
+            && md.contains("| slave2 in safe hold |"),
+        "{md}"
+    );
     let max_err = s["max_error_last_second"].as_array().expect("errors");
     assert!(
         max_err.iter().all(|e| e.as_f64().is_some_and(|e| e < 1e-3)),

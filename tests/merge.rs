@@ -153,7 +153,8 @@ fn merged_trace_is_byte_identical_to_teleop_sim() {
 }
 
 /// A slave that died mid-run: its trace is short and its last line cut off. The
-/// rows every trace has are merged (and equal the simulator's), the run is marked
+/// rows every trace has are merged (and equal the simulator's), the rest with the
+/// dead slave's columns NaN and left out of the summary; the run is marked
 /// incomplete, and the exit code is 1.
 #[test]
 fn truncated_slave_trace_is_merged_as_incomplete() {
@@ -183,10 +184,19 @@ fn truncated_slave_trace_is_merged_as_incomplete() {
     let sims = fs::read_to_string(dir.join("sim/trace.csv")).expect("sim trace");
     let ours: Vec<&str> = ours.lines().collect();
     let sims: Vec<&str> = sims.lines().collect();
-    assert_eq!(ours.len(), 401, "header and the 400 rows every trace has");
-    assert_eq!(ours[..], sims[..401]);
-    // Only the sampling instants of the merged span count: s_k ≤ 0.399 s.
-    assert_eq!(summary["grants"]["count"], 4);
+    assert_eq!(ours.len(), 1002, "header and every step");
+    assert_eq!(ours[..401], sims[..401], "the rows every trace has");
+    let qs2 = ours[0]
+        .split(',')
+        .position(|c| c == "qs2_1")
+        .expect("qs2_1");
+    let qm = ours[0].split(',').position(|c| c == "qm_1").expect("qm_1");
+    for (mine, sim) in ours[401..].iter().zip(&sims[401..]) {
+        let (a, b): (Vec<&str>, Vec<&str>) = (mine.split(',').collect(), sim.split(',').collect());
+        assert_eq!(a[qs2], "NaN", "{mine}");
+        assert_eq!(a[qm], b[qm], "the master's columns go on");
+    }
+    assert_eq!(summary["grants"]["count"], 11);
     assert!(
         merged.stderr().contains("slave2.trace.csv"),
         "{}",

@@ -163,6 +163,67 @@ impl TraceSource {
     }
 }
 
+/// One robot's traces: its first process's, then each restart's (`<role>.r<n>`), in
+/// order. A restart begins at a later step than its predecessor ended, so between the
+/// two the robot has no row: a gap.
+struct RobotTraces {
+    parts: Vec<TraceSource>,
+    current: usize,
+    /// A row read ahead of its step (the first row after a gap), held in `scratch`.
+    pending: Option<f64>,
+    scratch: Vec<f64>,
+}
+
+impl RobotTraces {
+    /// Copies this robot's block for time `t` into `row`; false when it has none (a
+    /// gap, or every part has ended).
+    fn take(&mut self, t: f64, row: &mut [f64]) -> bool {
+        loop {
+            let Some(part) = self.parts.get_mut(self.current) else {
+                return false;
+            };
+            if self.pending.is_none() {
+                let mut tt = 0.0;
+                match part.next(&mut self.scratch, &mut tt) {
+                    Next::Row => self.pending = Some(tt),
+                    Next::End => {
+                        self.current += 1;
+                        continue;
+                    }
+                }
+            }
+            let Some(tt) = self.pending else {
+                continue;
+            };
+            if tt.to_bits() == t.to_bits() {
+                let (off, width) = (part.offset, part.width - 1);
+                row[off..off + width].copy_from_slice(&self.scratch[off..off + width]);
+                self.pending = None;
+                return true;
+            }
+            if tt > t {
+                return false;
+            }
+            // Earlier than the step we are at: the row is out of place.
+            part.rows -= 1;
+            let why = format!("line {}: t = {tt} where step is at t = {t}", part.rows + 2);
+            part.fail(why);
+            self.pending = None;
+            self.current += 1;
+        }
+    }
+
+    /// Whether every part has ended.
+    fn exhausted(&self) -> bool {
+        self.current >= self.parts.len()
+    }
+
+    /// Rows read from every part.
+    fn rows(&self) -> usize {
+        self.parts.iter().map(|p| p.rows).sum()
+    }
+}
+
 /// Reads one line without its end of line; true if it was complete. A crashed writer
 /// can leave a last line cut anywhere, even inside a number that still parses, so
 /// only a line ending in `\n` is trusted.
@@ -444,13 +505,15 @@ struct Merged {
     short: bool,
 }
 
-/// Writes the full rows, step by step as the simulator does, until the last step,
+/// Writes the full rows, step by step as the simulator does, until the last step or
 /// the first row that shows divergence (the simulator writes that row and stops
-/// there), or the first step some trace lacks.
+/// there). A step at which some robot has no row (its process was dead, or had not
+/// rejoined yet) is written with that robot's columns NaN and left out of the
+/// summary; the merge stops early only once every trace has ended.
 fn merge_rows<W: std::io::Write>(
     s: &Scenario,
     layout: &TraceLayout,
-    sources: &mut [TraceSource],
+    robots: &mut [RobotTraces],
     trace: &mut TraceWriter<W>,
     summary: &mut SummaryBuilder,
 ) -> std::io::Result<Merged> {
@@ -458,7 +521,6 @@ fn merge_rows<W: std::io::Write>(
     let gammas: Vec<&[f64]> = s.slaves.iter().map(|c| c.gamma.as_slice()).collect();
     let mut row = vec![0.0; layout.width()];
     let mut q_master = vec![0.0; layout.dof];
-    let mut times = vec![0.0; sources.len()];
     let mut merged = Merged {
         steps: 0,
         diverged: false,
@@ -467,24 +529,18 @@ fn merge_rows<W: std::io::Write>(
     for step in 0..=total_steps {
         let t = step_time(step, dt_ns);
         let mut all = true;
-        for (src, time) in sources.iter_mut().zip(times.iter_mut()) {
-            match src.next(&mut row, time) {
-                Next::Row if time.to_bits() == t.to_bits() => {}
-                Next::Row => {
-                    // The row is unusable: it does not count as read.
-                    src.rows -= 1;
-                    src.fail(format!(
-                        "line {}: t = {time} where step {step} is at t = {t}",
-                        src.rows + 2
-                    ));
-                    all = false;
-                }
-                Next::End => all = false,
+        for r in robots.iter_mut() {
+            if !r.take(t, &mut row) {
+                all = false;
+                let (off, width) = (r.parts[0].offset, r.parts[0].width - 1);
+                row[off..off + width].fill(f64::NAN);
             }
         }
         if !all {
             merged.short = true;
-            break;
+            if robots.iter().all(RobotTraces::exhausted) {
+                break;
+            }
         }
         row[0] = t;
         q_master.copy_from_slice(&row[layout.master()..][..layout.dof]);
@@ -493,7 +549,7 @@ fn merge_rows<W: std::io::Write>(
         }
         trace.row(&row)?;
         merged.steps = step + 1;
-        if summary.push(&row) {
+        if all && summary.push(&row) {
             merged.diverged = true;
             break;
         }
@@ -519,19 +575,42 @@ pub fn run(a: MergeArgs) -> Result<(), CliError> {
             .chain(header[off..off + block].iter().cloned())
             .collect()
     };
-    let mut sources = vec![TraceSource::open(
-        dir,
-        "master.trace.csv".into(),
-        &expected(layout.master()),
-        layout.master(),
-    )?];
-    for i in 0..n {
-        sources.push(TraceSource::open(
+    let mut roles: Vec<String> = std::iter::once("master".to_string())
+        .chain((1..=n).map(|i| format!("slave{i}")))
+        .collect();
+    // Restarted robots wrote `<role>.r<n>.*`: their traces continue the robot's, and
+    // their stats join the processes, but are never required.
+    let restarts = restarted_roles(dir, &roles);
+    let mut robots = Vec::with_capacity(n + 1);
+    for (r, role) in roles.iter().enumerate() {
+        let offset = if r == 0 {
+            layout.master()
+        } else {
+            layout.slave(r - 1)
+        };
+        let mut parts = vec![TraceSource::open(
             dir,
-            format!("slave{}.trace.csv", i + 1),
-            &expected(layout.slave(i)),
-            layout.slave(i),
-        )?);
+            format!("{role}.trace.csv"),
+            &expected(offset),
+            offset,
+        )?];
+        for again in restarts
+            .iter()
+            .filter(|x| x.starts_with(&format!("{role}.r")))
+        {
+            parts.push(TraceSource::open(
+                dir,
+                format!("{again}.trace.csv"),
+                &expected(offset),
+                offset,
+            )?);
+        }
+        robots.push(RobotTraces {
+            parts,
+            current: 0,
+            pending: None,
+            scratch: vec![0.0; layout.width()],
+        });
     }
     let grants = read_grants(dir, n)?;
 
@@ -545,7 +624,7 @@ pub fn run(a: MergeArgs) -> Result<(), CliError> {
         steps: merged_steps,
         diverged,
         short,
-    } = merge_rows(&s, &layout, &mut sources, &mut trace, &mut summary)
+    } = merge_rows(&s, &layout, &mut robots, &mut trace, &mut summary)
         .map_err(|e| io_failed(&trace_path, e))?;
     trace.finish().map_err(|e| io_failed(&trace_path, e))?;
 
@@ -558,22 +637,26 @@ pub fn run(a: MergeArgs) -> Result<(), CliError> {
     .unwrap_or(0);
     let mut incomplete: Vec<(String, String)> = Vec::new();
     let mut scratch = vec![0.0; layout.width()];
-    for src in &mut sources {
+    for robot in &mut robots {
         if short {
-            src.count_rest(&mut scratch);
+            for part in &mut robot.parts {
+                part.count_rest(&mut scratch);
+            }
         }
-        if src.rows < needed_rows {
-            let why = src.problem.take().unwrap_or_else(|| "ends early".into());
+        let rows = robot.rows();
+        let first = &mut robot.parts[0];
+        if rows < needed_rows {
+            let why = first.problem.take().unwrap_or_else(|| "ends early".into());
             incomplete.push((
-                src.name.clone(),
-                format!("{} of {needed_rows} rows; {why}", src.rows),
+                first.name.clone(),
+                format!("{rows} of {needed_rows} rows (restarts included); {why}"),
             ));
-        } else if !short && !diverged && src.reader.is_some() {
+        } else if !short && !diverged && first.reader.is_some() {
             let mut t = 0.0;
-            if let Next::Row = src.next(&mut scratch, &mut t) {
+            if let Next::Row = first.next(&mut scratch, &mut t) {
                 eprintln!(
                     "teleop merge: warning: {} has rows after t = {} s (the scenario's end); ignored",
-                    src.name, s.duration
+                    first.name, s.duration
                 );
             }
         }
@@ -608,13 +691,7 @@ pub fn run(a: MergeArgs) -> Result<(), CliError> {
         ));
     }
 
-    let mut roles: Vec<String> = std::iter::once("master".to_string())
-        .chain((1..=n).map(|i| format!("slave{i}")))
-        .collect();
     roles.push("scheduler".into());
-    // Restarted robots wrote `<role>.r<n>.*`: their stats join the processes, after
-    // the first incarnation's, but are never required.
-    let restarts = restarted_roles(dir, &roles);
     let mut processes = read_stats(dir, &roles, &mut incomplete);
     processes
         .0

@@ -185,6 +185,12 @@ pub(super) fn run(a: CheckArgs) -> Result<(), CliError> {
     } else {
         print_text(&report);
     }
+    if s.faults.max_delay(mad) > mad {
+        eprintln!(
+            "teleop certify check: warning: faults.spike_delay = {} s exceeds MAD = {mad} s: the delay spikes it injects are outside what this certificate covers",
+            s.faults.spike_delay
+        );
+    }
     if certified {
         return Ok(());
     }

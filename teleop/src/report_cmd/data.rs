@@ -47,12 +47,17 @@ impl Bucket {
 /// Min/max decimation of many series that share one time axis, in one pass and
 /// without knowing the length in advance: rows are merged `stride` at a time into a
 /// bucket per series; when a series reaches twice [`MAX_BUCKETS`] buckets, adjacent
-/// pairs merge and the stride doubles. Non-finite values (a diverged run's last row)
-/// are left out, so they never stretch an axis to infinity.
+/// pairs merge and the stride doubles. Non-finite values (a diverged run's last row,
+/// or the NaN of a robot whose process was down in a merged run) are left out, so
+/// they never stretch an axis to infinity; a run of them between finite values breaks
+/// the line rather than bridge the gap.
 #[derive(Debug)]
 pub struct Decimator {
     series: Vec<Vec<Bucket>>,
     partial: Vec<Option<Bucket>>,
+    /// Per series, the times at which a run of non-finite values began.
+    gaps: Vec<Vec<f64>>,
+    in_gap: Vec<bool>,
     stride: usize,
     in_partial: usize,
     limit: usize,
@@ -64,6 +69,8 @@ impl Decimator {
         Decimator {
             series: vec![Vec::new(); width],
             partial: vec![None; width],
+            gaps: vec![Vec::new(); width],
+            in_gap: vec![false; width],
             stride: 1,
             in_partial: 0,
             limit: limit.max(1),
@@ -72,10 +79,15 @@ impl Decimator {
 
     /// Adds one row: the time and one value per series.
     pub fn push(&mut self, t: f64, values: &[f64]) {
-        for (p, &v) in self.partial.iter_mut().zip(values) {
+        for (i, (p, &v)) in self.partial.iter_mut().zip(values).enumerate() {
             if !v.is_finite() || !t.is_finite() {
+                if !self.in_gap[i] && t.is_finite() {
+                    self.gaps[i].push(t);
+                }
+                self.in_gap[i] = true;
                 continue;
             }
+            self.in_gap[i] = false;
             let b = Bucket::of(t, v);
             match p {
                 Some(p) => p.absorb(&b),
@@ -120,14 +132,24 @@ impl Decimator {
         }
         self.series
             .into_iter()
-            .map(|s| {
-                let mut pts = Vec::with_capacity(2 * s.len());
+            .zip(self.gaps)
+            .map(|(s, gaps)| {
+                let mut pts = Vec::with_capacity(2 * s.len() + gaps.len());
+                let mut gaps = gaps.into_iter().peekable();
                 for b in s {
                     let (a, c) = if b.min.0 <= b.max.0 {
                         (b.min, b.max)
                     } else {
                         (b.max, b.min)
                     };
+                    // A point past the start of a gap: the line breaks there.
+                    let mut broke = false;
+                    while gaps.next_if(|g| *g < a.0).is_some() {
+                        broke = true;
+                    }
+                    if broke && !pts.is_empty() {
+                        pts.push((f64::NAN, f64::NAN));
+                    }
                     pts.push(a);
                     if c.0 != a.0 {
                         pts.push(c);
@@ -532,7 +554,8 @@ pub fn read_latencies(dir: &Path) -> Result<Latencies, CliError> {
     names.sort();
     for name in names {
         let stem = &name[..name.len() - ".hgrm".len()];
-        let (role, metric) = match stem.split_once('.') {
+        // A restarted process is `<role>.r<n>`; metrics have no dot.
+        let (role, metric) = match stem.rsplit_once('.') {
             Some((r, m)) if !r.is_empty() && !m.is_empty() => (r.to_string(), m.to_string()),
             None if stem == "cyclictest" => (stem.to_string(), String::new()),
             _ => {
@@ -721,6 +744,26 @@ mod tests {
         d.push(1.0, &[f64::NAN]);
         d.push(2.0, &[f64::INFINITY]);
         assert_eq!(d.finish()[0], vec![(0.0, 1.0)]);
+    }
+
+    /// NaN between finite values (a robot that was down) breaks the line once.
+    #[test]
+    fn decimator_breaks_lines_at_gaps() {
+        let mut d = Decimator::new(2, 1000);
+        for k in 0..10 {
+            let v = if (3..6).contains(&k) {
+                f64::NAN
+            } else {
+                k as f64
+            };
+            d.push(k as f64, &[v, 1.0]);
+        }
+        let s = d.finish();
+        let breaks = s[0].iter().filter(|p| p.0.is_nan()).count();
+        assert_eq!(breaks, 1, "{:?}", s[0]);
+        assert_eq!(s[0].len(), 8);
+        assert!(s[0][3].0.is_nan() && s[0][2] == (2.0, 2.0) && s[0][4] == (6.0, 6.0));
+        assert!(s[1].iter().all(|p| p.0.is_finite()));
     }
 
     #[test]

@@ -131,6 +131,81 @@ fn summary_table(out: &mut String, run: &Run) {
     out.push('\n');
 }
 
+/// What faults the run had, if any: injected ones, lost links and safe holds.
+fn faults_table(out: &mut String, run: &Run) {
+    let Some(f) = get(run, &["faults"]) else {
+        return;
+    };
+    let count = |k: &str| f.get(k).and_then(Value::as_u64).unwrap_or(0);
+    let list = |k: &str| {
+        f.get(k)
+            .and_then(Value::as_array)
+            .cloned()
+            .unwrap_or_default()
+    };
+    let (outages, holds) = (list("outages"), list("safe_holds"));
+    let outside = f.get("outside_certified").and_then(Value::as_bool) == Some(true);
+    if count("lost_packets") == 0
+        && count("delay_spikes") == 0
+        && outages.is_empty()
+        && holds.is_empty()
+    {
+        return;
+    }
+    out.push_str(
+        "### Faults
+
+| fault | when |
+|---|---|
+",
+    );
+    let _ = writeln!(
+        out,
+        "| injected: lost packets, delay spikes | {}, {} |",
+        count("lost_packets"),
+        count("delay_spikes")
+    );
+    if outside {
+        out.push_str(
+            "| **outside the certified assumptions** | some effective delay exceeded MAD |
+",
+        );
+    }
+    let span = |from: Option<&Value>, to: Option<&Value>| {
+        let end = match to {
+            None | Some(Value::Null) => "the end".to_string(),
+            t => format!("{} s", cell(t)),
+        };
+        format!("{} s to {end}", cell(from))
+    };
+    for o in &outages {
+        let _ = writeln!(
+            out,
+            "| {} lost (instants {} to {}) | {} |",
+            cell(o.get("robot")),
+            cell(o.get("from_k")),
+            cell(o.get("to_k")),
+            span(o.get("from"), o.get("to"))
+        );
+    }
+    for h in &holds {
+        for sp in h
+            .get("spans")
+            .and_then(Value::as_array)
+            .into_iter()
+            .flatten()
+        {
+            let _ = writeln!(
+                out,
+                "| {} in safe hold | {} |",
+                cell(h.get("robot")),
+                span(sp.get("from"), sp.get("to"))
+            );
+        }
+    }
+    out.push('\n');
+}
+
 /// Per-slave rows: the error over the last second, the grants and the final speed.
 fn slave_table(out: &mut String, run: &Run) {
     let errors = get(run, &["max_error_last_second"]).and_then(Value::as_array);
@@ -319,6 +394,7 @@ pub fn run_section(
     let _ = writeln!(out, "Run directory: `{}`\n", run.dir.display());
     if run.summary.is_some() {
         summary_table(out, run);
+        faults_table(out, run);
         slave_table(out, run);
         process_tables(out, run);
     }
