@@ -179,15 +179,16 @@ fn killed_slave_is_lost_then_rejoins_within_one_cycle() {
     assert_eq!(outages[0]["to_k"], last + 1);
 }
 
-/// A slave stalled by SIGSTOP for 2 s is lost while stalled and heard again after
-/// SIGCONT; while its loop was stopped its drive held safely (recorded), and the run
-/// finishes with every process exiting 0.
+/// Under TOD, a slave stalled by SIGSTOP for 2 s is lost while stalled (TOD leaves
+/// it out) and granted again after SIGCONT; while its loop was stopped its drive held
+/// safely (recorded), and the run finishes with every process exiting 0.
 #[test]
 fn stalled_slave_is_lost_while_stopped_and_back_after() {
     let tmp = TempDir::new("fault-stop");
     let dir = tmp.path();
     let prefix = format!("t{}-stop", std::process::id());
-    let tb = Testbed::start(dir, &prefix, 3, &["--duration", "7", "--quiet"]);
+    let flags = ["--protocol", "tod", "--duration", "7", "--quiet"];
+    let tb = Testbed::start(dir, &prefix, 3, &flags);
     std::thread::sleep(Duration::from_millis(2500));
     tb.signal("slave3", "STOP");
     std::thread::sleep(Duration::from_millis(2000));
@@ -627,4 +628,68 @@ fn run_sh_names_a_dead_slave_and_gathers_the_rest() {
         "{summary}"
     );
     assert_no_leftovers(&prefix);
+}
+
+/// `teleop check` passes on a simulator run and fails, naming the check and the
+/// line, on each kind of tampering.
+#[test]
+fn check_catches_unaccounted_reordered_and_lost_grants() {
+    let tmp = TempDir::new("fault-check");
+    let dir = tmp.path();
+    run_in(
+        dir,
+        "teleop",
+        &["sim", "--out", "run", "--duration", "2", "--quiet"],
+    )
+    .expect_code(0);
+    // teleop sim writes no scenario.toml; the process testbed's scheduler does.
+    let shown = run_in(dir, "teleop", &["scenarios", "show", "free-motion"]).expect_code(0);
+    let toml = shown.stdout().replace("duration = 20.0", "duration = 2.0");
+    std::fs::write(dir.join("run/scenario.toml"), toml).expect("scenario.toml");
+    let ok = run_in(dir, "teleop", &["check", "run"]);
+    assert_eq!(ok.code(), 0, "{}", ok.describe());
+    assert!(
+        ok.stdout().contains("21 instants: 20 delivered"),
+        "{}",
+        ok.describe()
+    );
+    let grants = std::fs::read_to_string(dir.join("run/grants.csv")).expect("grants");
+    let lines: Vec<&str> = grants.lines().collect();
+    let tamper = |what: &str, edit: &dyn Fn(&mut Vec<String>), expect: &str| {
+        let mut l: Vec<String> = lines.iter().map(|s| s.to_string()).collect();
+        edit(&mut l);
+        std::fs::write(dir.join("run/grants.csv"), l.join("\n") + "\n").expect("write");
+        let r = run_in(dir, "teleop", &["check", "run"]);
+        assert_eq!(r.code(), 1, "{what}: {}", r.describe());
+        assert!(r.stdout().contains(expect), "{what}: {}", r.describe());
+    };
+    // Line 6 is k = 5, granted to slave 3 (RR 1, 2, 3, …).
+    tamper(
+        "granted while lost",
+        &|l| l[6].push('3'),
+        "FAIL  never a lost slave: k = 5: granted slave 3 while it was lost",
+    );
+    tamper(
+        "applied before an older one",
+        &|l| {
+            let f: Vec<String> = l[6].split(',').map(str::to_string).collect();
+            l[6] = format!("{},{},{},{},{},0.01,,", f[0], f[1], f[2], f[3], f[4]);
+        },
+        "FAIL  in order: k = 5: applied before k = 4",
+    );
+    tamper(
+        "a missing instant",
+        &|l| {
+            l.remove(8);
+        },
+        "FAIL  accounted: line 9: k = 8 where 7 was expected",
+    );
+    tamper(
+        "never applied",
+        &|l| {
+            let f: Vec<String> = l[6].split(',').map(str::to_string).collect();
+            l[6] = format!("{},{},{},{},{},,,", f[0], f[1], f[2], f[3], f[4]);
+        },
+        "FAIL  accounted: k = 5: granted, due at t_k",
+    );
 }
