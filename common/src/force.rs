@@ -4,7 +4,7 @@
 //! f_m = J_mᵀ [0, 1]ᵀ F(t); a stiff wall at y = y_w pushes a slave back,
 //! f_si = −J_siᵀ [0, 1]ᵀ k_w (y − y_w) while y > y_w.
 
-use crate::model::{Environment, Manipulator, TaskScratch};
+use crate::model::{Environment, Manipulator, PlanarArm, PlanarPose, TaskScratch};
 use nalgebra::DVector;
 use serde::{Deserialize, Serialize};
 
@@ -111,7 +111,7 @@ impl Environment for RobotEnvironment {
         s: &mut TaskScratch,
         out: &mut DVector<f64>,
     ) {
-        if self.push == ForceProfile::None && self.wall.is_none() {
+        if self.is_free() {
             out.fill(0.0);
             return;
         }
@@ -122,6 +122,21 @@ impl Environment for RobotEnvironment {
         for j in 0..out.len() {
             out[j] = s.jac[(1, j)] * fy;
         }
+    }
+
+    fn is_free(&self) -> bool {
+        self.push == ForceProfile::None && self.wall.is_none()
+    }
+
+    /// The same f as [`RobotEnvironment::torque`], from the pose the integrator has
+    /// already computed rather than from fresh kinematics.
+    fn planar_torque(&self, arm: &PlanarArm, t: f64, p: &PlanarPose) -> Option<[f64; 2]> {
+        if self.is_free() {
+            return Some([0.0; 2]);
+        }
+        let fy = self.force_y(t, arm.end_effector_at(p)[1]);
+        let jac = arm.jacobian_at(p);
+        Some([jac[1][0] * fy, jac[1][1] * fy])
     }
 }
 

@@ -52,6 +52,13 @@ pub trait Manipulator: Send + Sync + std::fmt::Debug {
         }
         solve_spd_in_place(&mut scratch.mass, out);
     }
+
+    /// The arm as a [`PlanarArm`], whose closed form lets [`Plant::integrate`] run the
+    /// RK4 stages on plain numbers instead of through this trait's buffers; `None`
+    /// (the default) keeps any other arm on the generic path.
+    fn as_planar(&self) -> Option<&PlanarArm> {
+        None
+    }
 }
 
 /// Parameters of the paper's 2-link planar arm (Section IV): point masses at the
@@ -84,28 +91,266 @@ impl Default for PlanarArm {
     }
 }
 
-impl PlanarArm {
-    /// (M11, M12, M22) for cos q2 = `c2`.
-    fn mass_terms(&self, c2: f64) -> (f64, f64, f64) {
-        let PlanarArm { m1, m2, l1, l2, .. } = *self;
+/// sin and cos of q1, q2 and q1 + q2: all of q that the 2-link arm's terms depend on,
+/// computed once per evaluation instead of once per term.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlanarPose {
+    /// sin q1.
+    pub s1: f64,
+    /// cos q1.
+    pub c1: f64,
+    /// sin q2.
+    pub s2: f64,
+    /// cos q2.
+    pub c2: f64,
+    /// sin(q1 + q2).
+    pub s12: f64,
+    /// cos(q1 + q2).
+    pub c12: f64,
+}
+
+impl PlanarPose {
+    /// The pose at joint angles (q1, q2).
+    #[inline]
+    pub fn new(q1: f64, q2: f64) -> Self {
+        let (s1, c1) = sin_cos(q1);
+        let (s2, c2) = sin_cos(q2);
+        // The angle sum costs six flops where a third [`sin_cos`] costs ~100
+        // instructions; its absolute error stays at ~1 ulp of 1.
+        let s12 = s1 * c2 + c1 * s2;
+        let c12 = c1 * c2 - s1 * s2;
+        PlanarPose {
+            s1,
+            c1,
+            s2,
+            c2,
+            s12,
+            c12,
+        }
+    }
+
+    fn of(q: &DVector<f64>) -> Self {
+        PlanarPose::new(q[0], q[1])
+    }
+
+    /// The pose at (q1 + d1, q2 + d2) by rotating this one, if both increments are
+    /// within ±1/32 rad; `None` otherwise (or if one is NaN).
+    ///
+    /// The RK4 stages sit within dt·|q̇| of the step's start, so rotating its pose by
+    /// short Taylor series (remainders below 10⁻¹⁹) replaces two full [`sin_cos`]
+    /// reductions per stage, at an error of about one more ulp. Only stages use it:
+    /// each step's own pose is computed afresh, so nothing accumulates.
+    #[inline]
+    fn shifted(&self, d1: f64, d2: f64) -> Option<Self> {
+        const LIMIT: f64 = 1.0 / 32.0;
+        if !(d1.abs() <= LIMIT && d2.abs() <= LIMIT) {
+            return None;
+        }
+        let (s1, c1) = rotate(self.s1, self.c1, d1);
+        let (s2, c2) = rotate(self.s2, self.c2, d2);
+        Some(PlanarPose {
+            s1,
+            c1,
+            s2,
+            c2,
+            s12: s1 * c2 + c1 * s2,
+            c12: c1 * c2 - s1 * s2,
+        })
+    }
+}
+
+/// (sin(a + d), cos(a + d)) from (sin a, cos a) for |d| ≤ 1/32, as
+/// s + (s·(cos d − 1) + c·sin d) so that the small correction carries the rounding.
+#[inline]
+fn rotate(s: f64, c: f64, d: f64) -> (f64, f64) {
+    let d2 = d * d;
+    // sin d to d⁷ and cos d − 1 to d⁸: the next terms are < 10⁻¹⁹ at |d| = 1/32.
+    let sin_d = d + d * d2 * (-1.0 / 6.0 + d2 * (1.0 / 120.0 + d2 * (-1.0 / 5040.0)));
+    let cos_d_m1 = d2 * (-0.5 + d2 * (1.0 / 24.0 + d2 * (-1.0 / 720.0 + d2 * (1.0 / 40320.0))));
+    (
+        s + (s * cos_d_m1 + c * sin_d),
+        c + (c * cos_d_m1 - s * sin_d),
+    )
+}
+
+/// The pose of one joint configuration, remembered by its exact bits.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct PoseMemo {
+    q: [u64; 2],
+    pose: PlanarPose,
+}
+
+impl PoseMemo {
+    fn new(q: [f64; 2]) -> Self {
+        PoseMemo {
+            q: q.map(f64::to_bits),
+            pose: PlanarPose::new(q[0], q[1]),
+        }
+    }
+
+    /// The pose at q: the remembered one if q is bit for bit the remembered q (so
+    /// exactly what recomputing it would give), else computed afresh.
+    #[inline]
+    fn at(&self, q: [f64; 2]) -> PlanarPose {
+        if q.map(f64::to_bits) == self.q {
+            self.pose
+        } else {
+            PlanarPose::new(q[0], q[1])
+        }
+    }
+
+    #[inline]
+    fn at_dvector(&self, q: &DVector<f64>) -> PlanarPose {
+        match <[f64; 2]>::try_from(q.as_slice()) {
+            Ok(q) => self.at(q),
+            Err(_) => PlanarPose::of(q),
+        }
+    }
+}
+
+/// The products of a [`PlanarArm`]'s parameters that its terms use, formed once.
+///
+/// Each is a leading subexpression of the formula it came from, evaluated in the
+/// same order, so using it changes no bit of the result.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct PlanarTerms {
+    /// l2² m2 = M22.
+    m22: f64,
+    /// M11 = `m11_0` + `m11_c` cos q2.
+    m11_0: f64,
+    m11_c: f64,
+    /// l1 l2 m2: M12 = M22 + it · cos q2, and C's scale is it · sin q2.
+    l1l2m2: f64,
+    /// G1 = `g1` cos q1 + G2, G2 = `g2` cos(q1 + q2).
+    g1: f64,
+    g2: f64,
+}
+
+impl PlanarTerms {
+    #[inline]
+    fn new(a: &PlanarArm) -> Self {
+        let PlanarArm { m1, m2, l1, l2, g } = *a;
         let m22 = l2 * l2 * m2;
-        (
-            m22 + l1 * l1 * (m1 + m2) + 2.0 * l1 * l2 * m2 * c2,
-            m22 + l1 * l2 * m2 * c2,
+        PlanarTerms {
             m22,
+            m11_0: m22 + l1 * l1 * (m1 + m2),
+            m11_c: 2.0 * l1 * l2 * m2,
+            l1l2m2: l1 * l2 * m2,
+            g1: (m1 + m2) * g * l1,
+            g2: m2 * g * l2,
+        }
+    }
+
+    /// (M11, M12, M22) for cos q2 = `c2`.
+    #[inline]
+    fn mass(&self, c2: f64) -> (f64, f64, f64) {
+        (
+            self.m11_0 + self.m11_c * c2,
+            self.m22 + self.l1l2m2 * c2,
+            self.m22,
         )
     }
 
     /// C(q, q̇) row-major (C11, C12, C21, C22) for sin q2 = `s2`.
-    fn coriolis_terms(&self, s2: f64, dq: &DVector<f64>) -> [f64; 4] {
-        let a = self.l1 * self.l2 * self.m2 * s2;
+    #[inline]
+    fn coriolis(&self, s2: f64, dq: [f64; 2]) -> [f64; 4] {
+        let a = self.l1l2m2 * s2;
         [-a * dq[1], -a * (dq[0] + dq[1]), a * dq[0], 0.0]
     }
 
     /// (G1, G2); see [`Manipulator::gravity`] for the paper's misprint.
-    fn gravity_terms(&self, q: &DVector<f64>) -> (f64, f64) {
-        let g2 = self.m2 * self.g * self.l2 * (q[0] + q[1]).cos();
-        ((self.m1 + self.m2) * self.g * self.l1 * q[0].cos() + g2, g2)
+    #[inline]
+    fn gravity(&self, p: &PlanarPose) -> (f64, f64) {
+        let g2 = self.g2 * p.c12;
+        (self.g1 * p.c1 + g2, g2)
+    }
+
+    /// q̈ = M⁻¹ (u − C q̇ − G) by Cramer's rule.
+    #[inline]
+    fn acceleration(&self, p: &PlanarPose, dq: [f64; 2], u: [f64; 2]) -> [f64; 2] {
+        let (m11, m12, m22) = self.mass(p.c2);
+        let c = self.coriolis(p.s2, dq);
+        let (g1, g2) = self.gravity(p);
+        let r1 = u[0] - (c[0] * dq[0] + c[1] * dq[1]) - g1;
+        let r2 = u[1] - (c[2] * dq[0] + c[3] * dq[1]) - g2;
+        let det = m11 * m22 - m12 * m12;
+        [(m22 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det]
+    }
+}
+
+impl PlanarArm {
+    fn terms(&self) -> PlanarTerms {
+        PlanarTerms::new(self)
+    }
+
+    /// G(q) at pose `p`.
+    #[inline]
+    pub fn gravity_at(&self, p: &PlanarPose) -> [f64; 2] {
+        let (g1, g2) = self.terms().gravity(p);
+        [g1, g2]
+    }
+
+    /// U(q) at pose `p`.
+    pub fn potential_energy_at(&self, p: &PlanarPose) -> f64 {
+        (self.m1 + self.m2) * self.g * self.l1 * p.s1 + self.m2 * self.g * self.l2 * p.s12
+    }
+
+    /// M(q) at pose `p` into `out`.
+    fn mass_matrix_at(&self, p: &PlanarPose, out: &mut DMatrix<f64>) {
+        let (m11, m12, m22) = self.terms().mass(p.c2);
+        out[(0, 0)] = m11;
+        out[(0, 1)] = m12;
+        out[(1, 0)] = m12;
+        out[(1, 1)] = m22;
+    }
+
+    /// C(q, q̇) at pose `p` into `out`.
+    fn coriolis_at(&self, p: &PlanarPose, dq: &DVector<f64>, out: &mut DMatrix<f64>) {
+        let c = self.terms().coriolis(p.s2, [dq[0], dq[1]]);
+        out[(0, 0)] = c[0];
+        out[(0, 1)] = c[1];
+        out[(1, 0)] = c[2];
+        out[(1, 1)] = c[3];
+    }
+
+    /// Writes an end-effector-sized array into a DVector.
+    #[inline]
+    fn put(v: [f64; 2], out: &mut DVector<f64>) {
+        out.as_mut_slice()[..2].copy_from_slice(&v);
+    }
+
+    /// Writes a row-major 2×2 array into a DMatrix.
+    fn put_matrix(m: [[f64; 2]; 2], out: &mut DMatrix<f64>) {
+        for (i, row) in m.iter().enumerate() {
+            for (j, v) in row.iter().enumerate() {
+                out[(i, j)] = *v;
+            }
+        }
+    }
+
+    /// End-effector (x, y) at pose `p`.
+    #[inline]
+    pub fn end_effector_at(&self, p: &PlanarPose) -> [f64; 2] {
+        [
+            self.l1 * p.c1 + self.l2 * p.c12,
+            self.l1 * p.s1 + self.l2 * p.s12,
+        ]
+    }
+
+    /// Jacobian rows [[J11, J12], [J21, J22]] at pose `p`.
+    #[inline]
+    pub fn jacobian_at(&self, p: &PlanarPose) -> [[f64; 2]; 2] {
+        [
+            [-self.l1 * p.s1 - self.l2 * p.s12, -self.l2 * p.s12],
+            [self.l1 * p.c1 + self.l2 * p.c12, self.l2 * p.c12],
+        ]
+    }
+
+    /// q̈ = M⁻¹ (u − C q̇ − G) at pose `p` by Cramer's rule: the closed form of
+    /// [`Manipulator::forward_dynamics`].
+    #[inline]
+    pub fn acceleration_at(&self, p: &PlanarPose, dq: [f64; 2], u: [f64; 2]) -> [f64; 2] {
+        self.terms().acceleration(p, dq, u)
     }
 }
 
@@ -119,19 +364,11 @@ impl Manipulator for PlanarArm {
     }
 
     fn mass_matrix(&self, q: &DVector<f64>, out: &mut DMatrix<f64>) {
-        let (m11, m12, m22) = self.mass_terms(q[1].cos());
-        out[(0, 0)] = m11;
-        out[(0, 1)] = m12;
-        out[(1, 0)] = m12;
-        out[(1, 1)] = m22;
+        self.mass_matrix_at(&PlanarPose::of(q), out);
     }
 
     fn coriolis(&self, q: &DVector<f64>, dq: &DVector<f64>, out: &mut DMatrix<f64>) {
-        let c = self.coriolis_terms(q[1].sin(), dq);
-        out[(0, 0)] = c[0];
-        out[(0, 1)] = c[1];
-        out[(1, 0)] = c[2];
-        out[(1, 1)] = c[3];
+        self.coriolis_at(&PlanarPose::of(q), dq, out);
     }
 
     /// G₁ = (m1 + m2) g l1 cos q1 + m2 g l2 cos(q1 + q2), G₂ = m2 g l2 cos(q1 + q2).
@@ -141,9 +378,7 @@ impl Manipulator for PlanarArm {
     /// torque, and not ∂U/∂q₁ of the point-mass arm whose M(q) the paper gives. We use
     /// the gradient of U, so gravity compensation cancels gravity exactly.
     fn gravity(&self, q: &DVector<f64>, out: &mut DVector<f64>) {
-        let (g1, g2) = self.gravity_terms(q);
-        out[0] = g1;
-        out[1] = g2;
+        Self::put(self.gravity_at(&PlanarPose::of(q)), out);
     }
 
     /// Closed-form 2×2 solve by Cramer's rule: no matrices touched.
@@ -155,37 +390,92 @@ impl Manipulator for PlanarArm {
         _scratch: &mut DynamicsScratch,
         out: &mut DVector<f64>,
     ) {
-        let (s2, c2) = q[1].sin_cos();
-        let (m11, m12, m22) = self.mass_terms(c2);
-        let c = self.coriolis_terms(s2, dq);
-        let (g1, g2) = self.gravity_terms(q);
-        let r1 = u[0] - (c[0] * dq[0] + c[1] * dq[1]) - g1;
-        let r2 = u[1] - (c[2] * dq[0] + c[3] * dq[1]) - g2;
-        let det = m11 * m22 - m12 * m12;
-        out[0] = (m22 * r1 - m12 * r2) / det;
-        out[1] = (m11 * r2 - m12 * r1) / det;
+        let a = self.acceleration_at(&PlanarPose::of(q), [dq[0], dq[1]], [u[0], u[1]]);
+        Self::put(a, out);
     }
 
     fn potential_energy(&self, q: &DVector<f64>) -> f64 {
-        (self.m1 + self.m2) * self.g * self.l1 * q[0].sin()
-            + self.m2 * self.g * self.l2 * (q[0] + q[1]).sin()
+        self.potential_energy_at(&PlanarPose::of(q))
     }
 
     fn end_effector(&self, q: &DVector<f64>, out: &mut DVector<f64>) {
-        let q12 = q[0] + q[1];
-        out[0] = self.l1 * q[0].cos() + self.l2 * q12.cos();
-        out[1] = self.l1 * q[0].sin() + self.l2 * q12.sin();
+        Self::put(self.end_effector_at(&PlanarPose::of(q)), out);
     }
 
     /// J of the paper's Scenario 2 (J_{m11} = −l1 sin q1 − l2 sin(q1+q2), …).
     fn jacobian(&self, q: &DVector<f64>, out: &mut DMatrix<f64>) {
-        let q12 = q[0] + q[1];
-        let (s1, c1) = q[0].sin_cos();
-        let (s12, c12) = q12.sin_cos();
-        out[(0, 0)] = -self.l1 * s1 - self.l2 * s12;
-        out[(0, 1)] = -self.l2 * s12;
-        out[(1, 0)] = self.l1 * c1 + self.l2 * c12;
-        out[(1, 1)] = self.l2 * c12;
+        Self::put_matrix(self.jacobian_at(&PlanarPose::of(q)), out);
+    }
+
+    fn as_planar(&self) -> Option<&PlanarArm> {
+        Some(self)
+    }
+}
+
+/// A [`PlanarArm`] that knows the pose of its plant's current state.
+///
+/// Within one step the controller's G(q), the sensed end-effector and the first RK4
+/// stage all evaluate the state the previous step reached, where the integrator
+/// already had to compute the pose; this serves them that pose. It is what
+/// [`Plant::arm`] hands out for a planar arm, so callers need not know.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct PosedPlanarArm {
+    arm: PlanarArm,
+    terms: PlanarTerms,
+    memo: PoseMemo,
+}
+
+impl Manipulator for PosedPlanarArm {
+    fn dof(&self) -> usize {
+        2
+    }
+
+    fn task_dim(&self) -> usize {
+        2
+    }
+
+    fn mass_matrix(&self, q: &DVector<f64>, out: &mut DMatrix<f64>) {
+        self.arm.mass_matrix_at(&self.memo.at_dvector(q), out);
+    }
+
+    fn coriolis(&self, q: &DVector<f64>, dq: &DVector<f64>, out: &mut DMatrix<f64>) {
+        self.arm.coriolis_at(&self.memo.at_dvector(q), dq, out);
+    }
+
+    fn gravity(&self, q: &DVector<f64>, out: &mut DVector<f64>) {
+        let (g1, g2) = self.terms.gravity(&self.memo.at_dvector(q));
+        PlanarArm::put([g1, g2], out);
+    }
+
+    fn forward_dynamics(
+        &self,
+        q: &DVector<f64>,
+        dq: &DVector<f64>,
+        u: &DVector<f64>,
+        _scratch: &mut DynamicsScratch,
+        out: &mut DVector<f64>,
+    ) {
+        let p = self.memo.at_dvector(q);
+        PlanarArm::put(
+            self.terms.acceleration(&p, [dq[0], dq[1]], [u[0], u[1]]),
+            out,
+        );
+    }
+
+    fn potential_energy(&self, q: &DVector<f64>) -> f64 {
+        self.arm.potential_energy_at(&self.memo.at_dvector(q))
+    }
+
+    fn end_effector(&self, q: &DVector<f64>, out: &mut DVector<f64>) {
+        PlanarArm::put(self.arm.end_effector_at(&self.memo.at_dvector(q)), out);
+    }
+
+    fn jacobian(&self, q: &DVector<f64>, out: &mut DMatrix<f64>) {
+        PlanarArm::put_matrix(self.arm.jacobian_at(&self.memo.at_dvector(q)), out);
+    }
+
+    fn as_planar(&self) -> Option<&PlanarArm> {
+        Some(&self.arm)
     }
 }
 
@@ -235,6 +525,19 @@ pub trait Environment: Send + Sync + std::fmt::Debug {
         scratch: &mut TaskScratch,
         out: &mut DVector<f64>,
     );
+
+    /// Whether f ≡ 0 for every t and q (free motion): then the integrator need not
+    /// evaluate it at all. An environment is immutable, so this is asked once.
+    fn is_free(&self) -> bool {
+        false
+    }
+
+    /// f for a [`PlanarArm`] at pose `p` and time t, if this environment has a closed
+    /// form for it; `None` (the default) makes the planar integrator fall back on
+    /// [`Environment::torque`]. Must agree with `torque` for the same arm and q.
+    fn planar_torque(&self, _arm: &PlanarArm, _t: f64, _p: &PlanarPose) -> Option<[f64; 2]> {
+        None
+    }
 }
 
 /// Scratch buffers for task-space computations (end-effector and Jacobian).
@@ -265,7 +568,11 @@ impl TaskScratch {
 #[derive(Debug)]
 pub struct Plant {
     arm: Box<dyn Manipulator>,
+    /// `Some` for a planar arm: it then stands in for `arm` everywhere.
+    planar: Option<PosedPlanarArm>,
     env: Box<dyn Environment>,
+    /// `env.is_free()`.
+    free: bool,
     /// Current joint state.
     pub state: JointState,
     scratch: DynamicsScratch,
@@ -287,8 +594,18 @@ impl Plant {
         let z = || DVector::zeros(n);
         let scratch = DynamicsScratch::new(n);
         let task = TaskScratch::new(arm.as_ref());
+        let planar = arm
+            .as_planar()
+            .filter(|_| q0.len() == 2)
+            .map(|&arm| PosedPlanarArm {
+                arm,
+                terms: arm.terms(),
+                memo: PoseMemo::new([q0[0], q0[1]]),
+            });
         Plant {
             arm,
+            planar,
+            free: env.is_free(),
             env,
             state: JointState { q: q0, dq: dq0 },
             scratch,
@@ -301,23 +618,84 @@ impl Plant {
 
     /// The arm model.
     pub fn arm(&self) -> &dyn Manipulator {
-        self.arm.as_ref()
+        match &self.planar {
+            Some(p) => p,
+            None => self.arm.as_ref(),
+        }
     }
 
     /// Environment torque f(t, q) at the current state.
     pub fn external_torque(&mut self, t: f64, out: &mut DVector<f64>) {
-        self.env
-            .torque(self.arm.as_ref(), t, &self.state.q, &mut self.task, out);
+        if self.free {
+            out.as_mut_slice().fill(0.0);
+            return;
+        }
+        if let Some(p) = &self.planar {
+            let q = &self.state.q;
+            if let Some(f) = self.env.planar_torque(&p.arm, t, &p.memo.at_dvector(q)) {
+                PlanarArm::put(f, out);
+                return;
+            }
+        }
+        let arm = match &self.planar {
+            Some(p) => p as &dyn Manipulator,
+            None => self.arm.as_ref(),
+        };
+        self.env.torque(arm, t, &self.state.q, &mut self.task, out);
     }
 
     /// End-effector position at the current state.
     pub fn end_effector(&self, out: &mut DVector<f64>) {
-        self.arm.end_effector(&self.state.q, out);
+        self.arm().end_effector(&self.state.q, out);
     }
 
     /// Advances the state from t to t + dt with one classical RK4 step, the control
     /// torque τ held constant over the step.
     pub fn integrate(&mut self, t: f64, dt: f64, tau: &DVector<f64>) {
+        let Plant {
+            planar: Some(posed),
+            env,
+            free,
+            state,
+            stage,
+            scratch,
+            task,
+            ..
+        } = self
+        else {
+            return self.integrate_generic(t, dt, tau);
+        };
+        let (Ok(q), Ok(dq), Ok(tau)) = (
+            <[f64; 2]>::try_from(state.q.as_slice()),
+            <[f64; 2]>::try_from(state.dq.as_slice()),
+            <[f64; 2]>::try_from(tau.as_slice()),
+        ) else {
+            // Only a state or τ that a caller resized gets here.
+            return self.integrate_generic(t, dt, tau);
+        };
+        let mut st = PlanarStages {
+            arm: &posed.arm,
+            terms: &posed.terms,
+            env: (!*free).then_some(env.as_ref()),
+            tau,
+            q,
+            dq,
+            base: posed.memo.at(q),
+            stage_q: &mut stage.q,
+            force: &mut scratch.force,
+            task,
+        };
+        let (q, dq) = st.step(t, dt);
+        for (x, v) in [(&mut state.q, q), (&mut state.dq, dq)] {
+            if let [a, b] = x.as_mut_slice() {
+                (*a, *b) = (v[0], v[1]);
+            }
+        }
+        posed.memo = PoseMemo::new(q);
+    }
+
+    /// [`Plant::integrate`] for any n-DOF arm, through the trait's buffers.
+    fn integrate_generic(&mut self, t: f64, dt: f64, tau: &DVector<f64>) {
         let half = 0.5 * dt;
         let nodes = [0.0, half, half, dt];
         for s in 0..4 {
@@ -354,6 +732,81 @@ impl Plant {
                 x[j] += w * (k[0][j] + 2.0 * k[1][j] + 2.0 * k[2][j] + k[3][j]);
             }
         }
+    }
+}
+
+/// What the RK4 stages of one planar step share: the step's start (q, q̇) and its
+/// pose, τ, and the buffers of the generic environment fallback.
+struct PlanarStages<'a> {
+    arm: &'a PlanarArm,
+    terms: &'a PlanarTerms,
+    /// `None` for a free environment (f ≡ 0).
+    env: Option<&'a dyn Environment>,
+    tau: [f64; 2],
+    q: [f64; 2],
+    dq: [f64; 2],
+    base: PlanarPose,
+    stage_q: &'a mut DVector<f64>,
+    force: &'a mut DVector<f64>,
+    task: &'a mut TaskScratch,
+}
+
+impl PlanarStages<'_> {
+    /// [`Plant::integrate`] for a [`PlanarArm`]: the generic path's operations in the
+    /// same order, on stack arrays, with one [`PlanarPose`] per stage shared by M, C,
+    /// G and f, so the same numbers up to the rounding of the closed forms and of
+    /// [`PlanarPose::shifted`]. Returns the new (q, q̇).
+    fn step(&mut self, t: f64, dt: f64) -> ([f64; 2], [f64; 2]) {
+        let (q, dq, base) = (self.q, self.dq, self.base);
+        // The four stages unrolled (the generic path's loop, node by node); a stage's
+        // k_q is its q̇.
+        let half = 0.5 * dt;
+        let k1 = (dq, self.acceleration(t + 0.0, q, dq, &base));
+        let (sq, sdq, p) = self.state(half, k1);
+        let k2 = (sdq, self.acceleration(t + half, sq, sdq, &p));
+        let (sq, sdq, p) = self.state(half, k2);
+        let k3 = (sdq, self.acceleration(t + half, sq, sdq, &p));
+        let (sq, sdq, p) = self.state(dt, k3);
+        let k4 = (sdq, self.acceleration(t + dt, sq, sdq, &p));
+        let w = dt / 6.0;
+        let q_new = [0, 1].map(|j| q[j] + w * (k1.0[j] + 2.0 * k2.0[j] + 2.0 * k3.0[j] + k4.0[j]));
+        let dq_new =
+            [0, 1].map(|j| dq[j] + w * (k1.1[j] + 2.0 * k2.1[j] + 2.0 * k3.1[j] + k4.1[j]));
+        (q_new, dq_new)
+    }
+
+    /// q̈ = M⁻¹ (τ + f − C q̇ − G) at time ts and stage state (sq, sdq) of pose p.
+    // Inlined: called once per stage, each copy specialises to its node.
+    #[inline(always)]
+    fn acceleration(&mut self, ts: f64, sq: [f64; 2], sdq: [f64; 2], p: &PlanarPose) -> [f64; 2] {
+        let f = match self.env {
+            None => [0.0; 2],
+            Some(env) => match env.planar_torque(self.arm, ts, p) {
+                Some(f) => f,
+                None => {
+                    self.stage_q[0] = sq[0];
+                    self.stage_q[1] = sq[1];
+                    env.torque(self.arm, ts, self.stage_q, self.task, self.force);
+                    [self.force[0], self.force[1]]
+                }
+            },
+        };
+        let tau = self.tau;
+        self.terms
+            .acceleration(p, sdq, [tau[0] + f[0], tau[1] + f[1]])
+    }
+
+    /// Stage state x + c · k for the previous stage's k = (k_q, k_dq), with its pose.
+    #[inline(always)]
+    fn state(&self, c: f64, k: ([f64; 2], [f64; 2])) -> ([f64; 2], [f64; 2], PlanarPose) {
+        let (q, dq) = (self.q, self.dq);
+        let sq = [c * k.0[0] + q[0], c * k.0[1] + q[1]];
+        let sdq = [c * k.1[0] + dq[0], c * k.1[1] + dq[1]];
+        let p = self
+            .base
+            .shifted(sq[0] - q[0], sq[1] - q[1])
+            .unwrap_or_else(|| PlanarPose::new(sq[0], sq[1]));
+        (sq, sdq, p)
     }
 }
 
@@ -397,6 +850,103 @@ fn solve_spd_in_place(a: &mut DMatrix<f64>, b: &mut DVector<f64>) {
     }
 }
 
+/// sin x and cos x with one shared argument reduction.
+///
+/// The 2-link arm needs sin and cos of its joint angles at every RK4 stage, and as
+/// libm calls (`f64::sin_cos` is two) they were a third of the simulator's time.
+/// This is musl's (FreeBSD msun's) algorithm — Cody–Waite reduction by π/2 in up to
+/// three rounds, then the minimax kernels on [−π/4, π/4] — with one reduction shared
+/// by both; its error is below 1 ulp, like libm's, though not always the same
+/// rounding. Being self-contained, it
+/// also makes traces independent of the platform's libm. Arguments too large for
+/// that reduction (|x| ≥ 10⁶ rad, never a running arm's angle) and non-finite ones
+/// go to libm.
+#[inline]
+pub fn sin_cos(x: f64) -> (f64, f64) {
+    // 1.5·2⁵²: adding and subtracting it rounds to the nearest integer.
+    const TO_INT: f64 = 6755399441055744.0;
+    // musl's constants, as bit patterns: 2/π, then π/2 split into parts of 33 bits
+    // (so that n · PIO2_k is exact for |n| < 2²⁰), each with the tail `T` left over.
+    const INV_PIO2: f64 = f64::from_bits(0x3FE4_5F30_6DC9_C883);
+    const PIO2_1: f64 = f64::from_bits(0x3FF9_21FB_5440_0000);
+    const PIO2_1T: f64 = f64::from_bits(0x3DD0_B461_1A62_6331);
+    const PIO2_2: f64 = f64::from_bits(0x3DD0_B461_1A60_0000);
+    const PIO2_2T: f64 = f64::from_bits(0x3BA3_198A_2E03_7073);
+    const PIO2_3: f64 = f64::from_bits(0x3BA3_198A_2E00_0000);
+    const PIO2_3T: f64 = f64::from_bits(0x397B_839A_2520_49C1);
+    let ax = x.abs();
+    if ax.is_nan() || ax >= 1.0e6 {
+        return (x.sin(), x.cos());
+    }
+    if ax < f64::from_bits(0x3E40_0000_0000_0000) {
+        // |x| < 2⁻²⁷: sin x = x and cos x = 1 to within rounding (and sin ±0 = ±0).
+        return (x, 1.0);
+    }
+    let exponent = |v: f64| ((v.to_bits() >> 52) & 0x7ff) as i64;
+    let shifted = x * INV_PIO2 + TO_INT;
+    let n_f = shifted - TO_INT;
+    // The integer n sits in the low mantissa bits of `shifted`.
+    let n = shifted.to_bits();
+    let mut r = x - n_f * PIO2_1;
+    let mut w = n_f * PIO2_1T;
+    let mut y0 = r - w;
+    // Near a multiple of π/2 the first round cancels too many bits: refine.
+    if exponent(x) - exponent(y0) > 16 {
+        let t = r;
+        w = n_f * PIO2_2;
+        r = t - w;
+        w = n_f * PIO2_2T - ((t - r) - w);
+        y0 = r - w;
+        if exponent(x) - exponent(y0) > 49 {
+            let t = r;
+            w = n_f * PIO2_3;
+            r = t - w;
+            w = n_f * PIO2_3T - ((t - r) - w);
+            y0 = r - w;
+        }
+    }
+    let y1 = (r - y0) - w;
+    let (s, c) = (kernel_sin(y0, y1), kernel_cos(y0, y1));
+    // Quadrant n mod 4: (s, c), (c, −s), (−s, −c), (−c, s). Selected without
+    // branches, since the quadrant of a moving joint is unpredictable.
+    let (s, c) = if n & 1 == 0 { (s, c) } else { (c, s) };
+    let sign = |flip: u64, v: f64| f64::from_bits(v.to_bits() ^ (flip << 63));
+    (sign((n >> 1) & 1, s), sign(((n + 1) >> 1) & 1, c))
+}
+
+/// sin(x + y) for |x| ≤ π/4, |y| ≪ ulp(x) (musl's `__sin`).
+#[inline]
+fn kernel_sin(x: f64, y: f64) -> f64 {
+    const S1: f64 = f64::from_bits(0xBFC5_5555_5555_5549);
+    const S2: f64 = f64::from_bits(0x3F81_1111_1110_F8A6);
+    const S3: f64 = f64::from_bits(0xBF2A_01A0_19C1_61D5);
+    const S4: f64 = f64::from_bits(0x3EC7_1DE3_57B1_FE7D);
+    const S5: f64 = f64::from_bits(0xBE5A_E5E6_8A2B_9CEB);
+    const S6: f64 = f64::from_bits(0x3DE5_D93A_5ACF_D57C);
+    let z = x * x;
+    let w = z * z;
+    let r = S2 + z * (S3 + z * S4) + z * w * (S5 + z * S6);
+    let v = z * x;
+    x - ((z * (0.5 * y - v * r) - y) - v * S1)
+}
+
+/// cos(x + y) for |x| ≤ π/4, |y| ≪ ulp(x) (musl's `__cos`).
+#[inline]
+fn kernel_cos(x: f64, y: f64) -> f64 {
+    const C1: f64 = f64::from_bits(0x3FA5_5555_5555_554C);
+    const C2: f64 = f64::from_bits(0xBF56_C16C_16C1_5177);
+    const C3: f64 = f64::from_bits(0x3EFA_01A0_19CB_1590);
+    const C4: f64 = f64::from_bits(0xBE92_7E4F_809C_52AD);
+    const C5: f64 = f64::from_bits(0x3E21_EE9E_BDB4_B1C4);
+    const C6: f64 = f64::from_bits(0xBDA8_FAE9_BE88_38D4);
+    let z = x * x;
+    let w = z * z;
+    let r = z * (C1 + z * (C2 + z * C3)) + w * w * (C4 + z * (C5 + z * C6));
+    let hz = 0.5 * z;
+    let w = 1.0 - hz;
+    w + (((1.0 - w) - hz) + (z * r - x * y))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -415,6 +965,53 @@ mod tests {
             out: &mut DVector<f64>,
         ) {
             out.fill(0.0);
+        }
+    }
+
+    /// The planar arm seen only through the trait's required methods: the generic
+    /// (Cholesky) dynamics and the generic integrator.
+    #[derive(Debug)]
+    struct Generic(PlanarArm);
+    impl Manipulator for Generic {
+        fn dof(&self) -> usize {
+            2
+        }
+        fn task_dim(&self) -> usize {
+            2
+        }
+        fn mass_matrix(&self, q: &DVector<f64>, o: &mut DMatrix<f64>) {
+            self.0.mass_matrix(q, o)
+        }
+        fn coriolis(&self, q: &DVector<f64>, dq: &DVector<f64>, o: &mut DMatrix<f64>) {
+            self.0.coriolis(q, dq, o)
+        }
+        fn gravity(&self, q: &DVector<f64>, o: &mut DVector<f64>) {
+            self.0.gravity(q, o)
+        }
+        fn potential_energy(&self, q: &DVector<f64>) -> f64 {
+            self.0.potential_energy(q)
+        }
+        fn end_effector(&self, q: &DVector<f64>, o: &mut DVector<f64>) {
+            self.0.end_effector(q, o)
+        }
+        fn jacobian(&self, q: &DVector<f64>, o: &mut DMatrix<f64>) {
+            self.0.jacobian(q, o)
+        }
+    }
+
+    /// An environment seen only through [`Environment::torque`].
+    #[derive(Debug)]
+    struct GenericEnv(crate::force::RobotEnvironment);
+    impl Environment for GenericEnv {
+        fn torque(
+            &self,
+            arm: &dyn Manipulator,
+            t: f64,
+            q: &DVector<f64>,
+            s: &mut TaskScratch,
+            out: &mut DVector<f64>,
+        ) {
+            self.0.torque(arm, t, q, s, out)
         }
     }
 
@@ -540,34 +1137,6 @@ mod tests {
     /// The closed form agrees with the generic Cholesky path of the trait.
     #[test]
     fn closed_form_dynamics_match_generic() {
-        #[derive(Debug)]
-        struct Generic(PlanarArm);
-        impl Manipulator for Generic {
-            fn dof(&self) -> usize {
-                2
-            }
-            fn task_dim(&self) -> usize {
-                2
-            }
-            fn mass_matrix(&self, q: &DVector<f64>, o: &mut DMatrix<f64>) {
-                self.0.mass_matrix(q, o)
-            }
-            fn coriolis(&self, q: &DVector<f64>, dq: &DVector<f64>, o: &mut DMatrix<f64>) {
-                self.0.coriolis(q, dq, o)
-            }
-            fn gravity(&self, q: &DVector<f64>, o: &mut DVector<f64>) {
-                self.0.gravity(q, o)
-            }
-            fn potential_energy(&self, q: &DVector<f64>) -> f64 {
-                self.0.potential_energy(q)
-            }
-            fn end_effector(&self, q: &DVector<f64>, o: &mut DVector<f64>) {
-                self.0.end_effector(q, o)
-            }
-            fn jacobian(&self, q: &DVector<f64>, o: &mut DMatrix<f64>) {
-                self.0.jacobian(q, o)
-            }
-        }
         let arm = PlanarArm::default();
         let generic = Generic(arm);
         let mut rng = ChaCha8Rng::seed_from_u64(5);
@@ -580,6 +1149,122 @@ mod tests {
             generic.forward_dynamics(&q, &dq, &u, &mut s, &mut b);
             assert!((&a - &b).amax() < 1e-9 * a.amax().max(1.0), "{a} vs {b}");
         }
+    }
+
+    /// Within an ulp or so of libm everywhere a joint angle can be, including next to
+    /// multiples of π/2 where the reduction cancels, and libm's own answer beyond.
+    #[test]
+    fn sin_cos_matches_libm() {
+        let close = |a: f64, b: f64| (a - b).abs() <= 2.0 * f64::EPSILON * b.abs().max(1e-300);
+        let check = |x: f64| {
+            let (s, c) = sin_cos(x);
+            assert!(close(s, x.sin()), "sin {x:e}: {s:e} vs {:e}", x.sin());
+            assert!(close(c, x.cos()), "cos {x:e}: {c:e} vs {:e}", x.cos());
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        for _ in 0..200_000 {
+            check(rng.random_range(-40.0..40.0));
+        }
+        for _ in 0..20_000 {
+            check(rng.random_range(-1.0e6..1.0e6));
+        }
+        for k in -2000..=2000 {
+            let x = k as f64 * std::f64::consts::FRAC_PI_2;
+            for v in [x, x.next_up(), x.next_down(), x + 1e-9, x - 1e-7] {
+                check(v);
+            }
+        }
+        for x in [0.0, -0.0, 1e-300, -1e-20, 7e-9, 1.0e6, -3.0e7, 1e300] {
+            check(x);
+        }
+        assert_eq!(sin_cos(-0.0).0.to_bits(), (-0.0_f64).to_bits());
+        for x in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+            let (s, c) = sin_cos(x);
+            assert!(s.is_nan() && c.is_nan());
+        }
+    }
+
+    /// A stage's pose rotated from the step's agrees with one computed afresh.
+    #[test]
+    fn rotated_pose_matches_fresh() {
+        let mut rng = ChaCha8Rng::seed_from_u64(8);
+        for _ in 0..20_000 {
+            let (q1, q2) = (rng.random_range(-7.0..7.0), rng.random_range(-7.0..7.0));
+            let (sq1, sq2) = (
+                q1 + rng.random_range(-0.03..0.03),
+                q2 + rng.random_range(-0.03..0.03),
+            );
+            let base = PlanarPose::new(q1, q2);
+            let r = base.shifted(sq1 - q1, sq2 - q2);
+            let f = PlanarPose::new(sq1, sq2);
+            let (r, f) = (
+                r.map(|p| [p.s1, p.c1, p.s2, p.c2, p.s12, p.c12]),
+                [f.s1, f.c1, f.s2, f.c2, f.s12, f.c12],
+            );
+            let r = r.unwrap_or([f64::NAN; 6]);
+            for (a, b) in r.iter().zip(&f) {
+                assert!((a - b).abs() < 5e-16, "{r:?} vs {f:?}");
+            }
+        }
+        let p = PlanarPose::new(0.1, 0.2);
+        assert!(p.shifted(0.04, 0.0).is_none());
+        assert!(p.shifted(0.0, f64::NAN).is_none());
+    }
+
+    /// The planar fast path (its own stages, the closed-form environment torque, the
+    /// environment fallback) follows the generic integrator on M's Cholesky factor.
+    #[test]
+    fn planar_integrator_matches_generic() {
+        use crate::force::{ForceProfile, RobotEnvironment, Wall};
+        let env = RobotEnvironment {
+            push: ForceProfile::Sinusoid {
+                offset: 25.0,
+                amplitude: 10.0,
+                omega: 1.0,
+            },
+            wall: Some(Wall {
+                y: 0.3,
+                stiffness: 10_000.0,
+            }),
+        };
+        let arm = PlanarArm::default();
+        let (q0, dq0) = (
+            DVector::from_vec(vec![0.3, 1.0]),
+            DVector::from_vec(vec![1.0, -2.0]),
+        );
+        let mut plants = [
+            Plant::new(
+                Box::new(arm),
+                Box::new(env.clone()),
+                q0.clone(),
+                dq0.clone(),
+            ),
+            Plant::new(
+                Box::new(arm),
+                Box::new(GenericEnv(env.clone())),
+                q0.clone(),
+                dq0.clone(),
+            ),
+            Plant::new(Box::new(Generic(arm)), Box::new(GenericEnv(env)), q0, dq0),
+        ];
+        let (mut g, mut f) = (DVector::zeros(2), DVector::zeros(2));
+        let mut touched = false;
+        for k in 0..1000 {
+            let t = k as f64 * 1e-3;
+            for p in &mut plants {
+                // Gravity compensation, so the arm is pushed into the wall and stays.
+                p.arm().gravity(&p.state.q, &mut g);
+                p.integrate(t, 1e-3, &g);
+            }
+            plants[0].external_torque(t, &mut f);
+            touched |= f.amax() > 0.0;
+            for p in &plants[1..] {
+                let (a, b) = (&plants[0].state, &p.state);
+                let d = (&a.q - &b.q).amax().max((&a.dq - &b.dq).amax());
+                assert!(d < 1e-9, "step {k}: {a:?} vs {b:?}");
+            }
+        }
+        assert!(touched, "the arm must reach the wall");
     }
 
     #[test]

@@ -334,22 +334,31 @@ impl SummaryBuilder {
         let l = self.layout;
         let t = row[0];
         self.first_t.get_or_insert(t);
+        let in_last_second = t >= self.duration - 1.0 - 1e-9;
         let mut worst: f64 = 0.0;
         let mut sq = 0.0;
-        let mut bad = row.iter().any(|v| !v.is_finite());
-        for i in 0..l.slaves {
-            let e = &row[l.slave(i) + l.error()..][..l.dof];
-            let e_inf = e.iter().fold(0.0_f64, |m, x| m.max(x.abs()));
-            sq += e.iter().map(|x| x * x).sum::<f64>();
-            worst = worst.max(e_inf);
-            if t >= self.duration - 1.0 - 1e-9 {
-                self.max_last[i] = self.max_last[i].max(e_inf);
+        // Non-short-circuiting folds: every row is scanned whole anyway (it is almost
+        // never bad), and branch-free loops over it vectorise.
+        let mut bad = row.iter().fold(false, |b, v| b | !v.is_finite());
+        let too_fast = |dq: &[f64]| {
+            dq.iter()
+                .fold(false, |b, v| b | (v.abs() > DIVERGED_VELOCITY))
+        };
+        let slaves = row[l.slave(0)..].chunks_exact(l.slave_width());
+        for (block, max_last) in slaves.zip(&mut self.max_last) {
+            let (mut e_inf, mut e_sq) = (0.0_f64, 0.0);
+            for x in &block[l.error()..][..l.dof] {
+                e_inf = e_inf.max(x.abs());
+                e_sq += x * x;
             }
-            let dq = &row[l.slave(i) + l.dq()..][..l.dof];
-            bad |= dq.iter().any(|v| v.abs() > DIVERGED_VELOCITY);
+            sq += e_sq;
+            worst = worst.max(e_inf);
+            if in_last_second {
+                *max_last = max_last.max(e_inf);
+            }
+            bad |= too_fast(&block[l.dq()..][..l.dof]);
         }
-        let dqm = &row[l.master() + l.dq()..][..l.dof];
-        bad |= dqm.iter().any(|v| v.abs() > DIVERGED_VELOCITY) || worst > DIVERGED_ERROR;
+        bad |= too_fast(&row[l.master() + l.dq()..][..l.dof]) || worst > DIVERGED_ERROR;
         // NaN counts as above: a non-finite error is not settled.
         if worst.is_nan() || worst >= SETTLING_THRESHOLD {
             self.last_above = Some(t);
