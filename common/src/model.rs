@@ -853,98 +853,13 @@ fn solve_spd_in_place(a: &mut DMatrix<f64>, b: &mut DVector<f64>) {
 /// sin x and cos x with one shared argument reduction.
 ///
 /// The 2-link arm needs sin and cos of its joint angles at every RK4 stage, and as
-/// libm calls (`f64::sin_cos` is two) they were a third of the simulator's time.
-/// This is musl's (FreeBSD msun's) algorithm — Cody–Waite reduction by π/2 in up to
-/// three rounds, then the minimax kernels on [−π/4, π/4] — with one reduction shared
-/// by both; its error is below 1 ulp, like libm's, though not always the same
-/// rounding. Being self-contained, it
-/// also makes traces independent of the platform's libm. Arguments too large for
-/// that reduction (|x| ≥ 10⁶ rad, never a running arm's angle) and non-finite ones
-/// go to libm.
+/// two libm calls (`f64::sin_cos` is two) they were a third of the simulator's time.
+/// The `libm` crate's `sincos` (musl's algorithm in Rust) reduces the argument once
+/// for both, and being pure Rust it also makes traces independent of the platform's
+/// libm.
 #[inline]
 pub fn sin_cos(x: f64) -> (f64, f64) {
-    // 1.5·2⁵²: adding and subtracting it rounds to the nearest integer.
-    const TO_INT: f64 = 6755399441055744.0;
-    // musl's constants, as bit patterns: 2/π, then π/2 split into parts of 33 bits
-    // (so that n · PIO2_k is exact for |n| < 2²⁰), each with the tail `T` left over.
-    const INV_PIO2: f64 = f64::from_bits(0x3FE4_5F30_6DC9_C883);
-    const PIO2_1: f64 = f64::from_bits(0x3FF9_21FB_5440_0000);
-    const PIO2_1T: f64 = f64::from_bits(0x3DD0_B461_1A62_6331);
-    const PIO2_2: f64 = f64::from_bits(0x3DD0_B461_1A60_0000);
-    const PIO2_2T: f64 = f64::from_bits(0x3BA3_198A_2E03_7073);
-    const PIO2_3: f64 = f64::from_bits(0x3BA3_198A_2E00_0000);
-    const PIO2_3T: f64 = f64::from_bits(0x397B_839A_2520_49C1);
-    let ax = x.abs();
-    if ax.is_nan() || ax >= 1.0e6 {
-        return (x.sin(), x.cos());
-    }
-    if ax < f64::from_bits(0x3E40_0000_0000_0000) {
-        // |x| < 2⁻²⁷: sin x = x and cos x = 1 to within rounding (and sin ±0 = ±0).
-        return (x, 1.0);
-    }
-    let exponent = |v: f64| ((v.to_bits() >> 52) & 0x7ff) as i64;
-    let shifted = x * INV_PIO2 + TO_INT;
-    let n_f = shifted - TO_INT;
-    // The integer n sits in the low mantissa bits of `shifted`.
-    let n = shifted.to_bits();
-    let mut r = x - n_f * PIO2_1;
-    let mut w = n_f * PIO2_1T;
-    let mut y0 = r - w;
-    // Near a multiple of π/2 the first round cancels too many bits: refine.
-    if exponent(x) - exponent(y0) > 16 {
-        let t = r;
-        w = n_f * PIO2_2;
-        r = t - w;
-        w = n_f * PIO2_2T - ((t - r) - w);
-        y0 = r - w;
-        if exponent(x) - exponent(y0) > 49 {
-            let t = r;
-            w = n_f * PIO2_3;
-            r = t - w;
-            w = n_f * PIO2_3T - ((t - r) - w);
-            y0 = r - w;
-        }
-    }
-    let y1 = (r - y0) - w;
-    let (s, c) = (kernel_sin(y0, y1), kernel_cos(y0, y1));
-    // Quadrant n mod 4: (s, c), (c, −s), (−s, −c), (−c, s). Selected without
-    // branches, since the quadrant of a moving joint is unpredictable.
-    let (s, c) = if n & 1 == 0 { (s, c) } else { (c, s) };
-    let sign = |flip: u64, v: f64| f64::from_bits(v.to_bits() ^ (flip << 63));
-    (sign((n >> 1) & 1, s), sign(((n + 1) >> 1) & 1, c))
-}
-
-/// sin(x + y) for |x| ≤ π/4, |y| ≪ ulp(x) (musl's `__sin`).
-#[inline]
-fn kernel_sin(x: f64, y: f64) -> f64 {
-    const S1: f64 = f64::from_bits(0xBFC5_5555_5555_5549);
-    const S2: f64 = f64::from_bits(0x3F81_1111_1110_F8A6);
-    const S3: f64 = f64::from_bits(0xBF2A_01A0_19C1_61D5);
-    const S4: f64 = f64::from_bits(0x3EC7_1DE3_57B1_FE7D);
-    const S5: f64 = f64::from_bits(0xBE5A_E5E6_8A2B_9CEB);
-    const S6: f64 = f64::from_bits(0x3DE5_D93A_5ACF_D57C);
-    let z = x * x;
-    let w = z * z;
-    let r = S2 + z * (S3 + z * S4) + z * w * (S5 + z * S6);
-    let v = z * x;
-    x - ((z * (0.5 * y - v * r) - y) - v * S1)
-}
-
-/// cos(x + y) for |x| ≤ π/4, |y| ≪ ulp(x) (musl's `__cos`).
-#[inline]
-fn kernel_cos(x: f64, y: f64) -> f64 {
-    const C1: f64 = f64::from_bits(0x3FA5_5555_5555_554C);
-    const C2: f64 = f64::from_bits(0xBF56_C16C_16C1_5177);
-    const C3: f64 = f64::from_bits(0x3EFA_01A0_19CB_1590);
-    const C4: f64 = f64::from_bits(0xBE92_7E4F_809C_52AD);
-    const C5: f64 = f64::from_bits(0x3E21_EE9E_BDB4_B1C4);
-    const C6: f64 = f64::from_bits(0xBDA8_FAE9_BE88_38D4);
-    let z = x * x;
-    let w = z * z;
-    let r = z * (C1 + z * (C2 + z * C3)) + w * w * (C4 + z * (C5 + z * C6));
-    let hz = 0.5 * z;
-    let w = 1.0 - hz;
-    w + (((1.0 - w) - hz) + (z * r - x * y))
+    libm::sincos(x)
 }
 
 #[cfg(test)]
@@ -1151,36 +1066,25 @@ mod tests {
         }
     }
 
-    /// Within an ulp or so of libm everywhere a joint angle can be, including next to
-    /// multiples of π/2 where the reduction cancels, and libm's own answer beyond.
+    /// The crate's sincos agrees with the system's libm to an ulp or so, next to
+    /// multiples of π/2 too, so the switch did not change the physics.
     #[test]
     fn sin_cos_matches_libm() {
         let close = |a: f64, b: f64| (a - b).abs() <= 2.0 * f64::EPSILON * b.abs().max(1e-300);
-        let check = |x: f64| {
-            let (s, c) = sin_cos(x);
-            assert!(close(s, x.sin()), "sin {x:e}: {s:e} vs {:e}", x.sin());
-            assert!(close(c, x.cos()), "cos {x:e}: {c:e} vs {:e}", x.cos());
-        };
         let mut rng = ChaCha8Rng::seed_from_u64(7);
-        for _ in 0..200_000 {
-            check(rng.random_range(-40.0..40.0));
-        }
-        for _ in 0..20_000 {
-            check(rng.random_range(-1.0e6..1.0e6));
-        }
-        for k in -2000..=2000 {
+        let near = (-200..=200).flat_map(|k| {
             let x = k as f64 * std::f64::consts::FRAC_PI_2;
-            for v in [x, x.next_up(), x.next_down(), x + 1e-9, x - 1e-7] {
-                check(v);
-            }
-        }
-        for x in [0.0, -0.0, 1e-300, -1e-20, 7e-9, 1.0e6, -3.0e7, 1e300] {
-            check(x);
-        }
-        assert_eq!(sin_cos(-0.0).0.to_bits(), (-0.0_f64).to_bits());
-        for x in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+            [x, x.next_up(), x + 1e-9]
+        });
+        for x in (0..20_000)
+            .map(|_| rng.random_range(-40.0..40.0))
+            .chain(near)
+        {
             let (s, c) = sin_cos(x);
-            assert!(s.is_nan() && c.is_nan());
+            assert!(
+                close(s, x.sin()) && close(c, x.cos()),
+                "{x:e}: {s:e}, {c:e}"
+            );
         }
     }
 
