@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Benchmark (not a test) of the reference simulator: the 20 s free-motion scenario
 # at dt = 1 ms for N = 2, 3, 8, 32, 128, without writing the trace (every step still
-# feeds the summary). Prints simulated seconds per wall second.
+# feeds the summary). Prints simulated seconds per wall second, best of 5 runs of the
+# whole command (process start included).
 #   scripts/bench-sim.sh [--protocol rr|tod]
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -11,7 +12,7 @@ trap 'rm -rf "$out"' EXIT
 printf '%6s %12s %14s\n' N wall_s x_real_time
 for n in 2 3 8 32 128; do
   best=""
-  for _ in 1 2 3; do
+  for _ in 1 2 3 4 5; do
     s=$(date +%s.%N)
     target/release/teleop sim --slaves "$n" --trace-every 1000000000 --out "$out/n$n" --quiet "$@"
     e=$(date +%s.%N)

@@ -3,17 +3,11 @@
 //!
 //! Exit codes: 0 success, 1 failure, 2 bad input (see [`error`]).
 
-mod baseline_cmd;
-mod certify_cmd;
-mod check_cmd;
-mod error;
-mod merge_cmd;
-mod report_cmd;
-mod sim_cmd;
-
 use clap::{Parser, Subcommand};
-use error::CliError;
+use std::ffi::OsString;
 use std::process::ExitCode;
+use teleop::error::CliError;
+use teleop::{baseline_cmd, check_cmd, merge_cmd, report_cmd, sim_cmd};
 
 /// Networked teleoperation of one master and N slaves under RR/TOD scheduling.
 #[derive(Debug, Parser)]
@@ -29,8 +23,14 @@ enum Command {
     Sim(sim_cmd::SimArgs),
     /// List the built-in scenarios, or print one as TOML.
     Scenarios(sim_cmd::ScenariosArgs),
-    /// Certify a sampling interval and delay bound with the paper's LMIs.
-    Certify(certify_cmd::CertifyArgs),
+    /// Certify a sampling interval and delay bound with the paper's LMIs (runs
+    /// `teleop-certify`; `teleop certify --help` lists its subcommands).
+    #[command(disable_help_flag = true)]
+    Certify {
+        /// The subcommand and its arguments.
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true, num_args = 0..)]
+        args: Vec<OsString>,
+    },
     /// Merge a testbed run directory's per-process outputs into trace.csv and summary.json.
     Merge(merge_cmd::MergeArgs),
     /// Convert cyclictest's -h histogram output to an HdrHistogram .hgrm baseline.
@@ -46,7 +46,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
     match cli.command {
         Command::Sim(a) => sim_cmd::run_sim(a),
         Command::Scenarios(a) => sim_cmd::run_scenarios(a),
-        Command::Certify(a) => certify_cmd::run(a),
+        Command::Certify { args } => certify(args),
         Command::Merge(a) => merge_cmd::run(a),
         Command::CyclictestHgrm(a) => baseline_cmd::run(a),
         Command::Report(a) => report_cmd::run(a),
@@ -54,19 +54,20 @@ fn run(cli: Cli) -> Result<(), CliError> {
     }
 }
 
+/// Replaces this process with `teleop-certify` from the same directory, so its
+/// output and exit code are the command's own.
+fn certify(args: Vec<OsString>) -> Result<(), CliError> {
+    use std::os::unix::process::CommandExt;
+    let exe = std::env::current_exe()
+        .map_err(|e| CliError::Failed(format!("cannot locate the teleop binary: {e}")))?;
+    let path = exe.with_file_name("teleop-certify");
+    let e = std::process::Command::new(&path).args(args).exec();
+    Err(CliError::Failed(format!(
+        "cannot run {}: {e} (build it with `cargo build --release -p teleop`)",
+        path.display()
+    )))
+}
+
 fn main() -> ExitCode {
-    // Rust ignores SIGPIPE, so `teleop sim | head -1` would panic on the closed pipe;
-    // like any Unix filter, end quietly instead.
-    // SAFETY: restoring a signal's default disposition before any thread exists.
-    unsafe {
-        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
-    }
-    let cli = Cli::parse();
-    match run(cli) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("teleop: {e}");
-            ExitCode::from(e.exit_code())
-        }
-    }
+    teleop::main_with("teleop", || run(Cli::parse()))
 }
