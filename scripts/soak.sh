@@ -98,6 +98,16 @@ start() { # role, command…
   roles+=("$role")
   pids+=($!)
   killed+=(0)
+  status+=('')
+}
+
+# Waits for process idx (which must have ended or be ending) and records its status:
+# a reaped pid is never signalled again, whatever the OS gives that number next.
+status=()
+reap() { # idx
+  local st=0
+  wait "${pids[$1]}" 2>/dev/null || st=$?
+  status[$1]=$st
 }
 slave_idx=() # slave i → index of its current process in the table
 start scheduler "$bin/scheduler" "${flags[@]}"
@@ -107,8 +117,10 @@ for ((i = 1; i <= slaves; i++)); do
   start "slave$i" "$bin/slave" --id "$i" "${flags[@]}"
 done
 kill_all() {
-  local p
-  for p in "${pids[@]}"; do kill -9 "$p" 2>/dev/null || true; done
+  local idx
+  for idx in "${!pids[@]}"; do
+    [ -n "${status[$idx]}" ] || kill -9 "${pids[$idx]}" 2>/dev/null || true
+  done
 }
 trap kill_all EXIT
 echo "soak.sh: $duration s, N = $slaves, $protocol, seed $seed, prefix $prefix; run in $out" >&2
@@ -125,7 +137,7 @@ sample_rss() {
   done
 }
 
-kills=0 stops=0 restarts=0 stopped_s=0 term_failures=()
+kills=0 stops=0 restarts=0 stopped_s=0 term_failures=() early=()
 begin=$SECONDS
 # Leave the last 10 s alone: a restarted slave needs time to join before the end.
 quiet_from=$((duration - 10))
@@ -141,11 +153,19 @@ while [ $((SECONDS - begin)) -lt "$duration" ]; do
     i=$((1 + RANDOM % slaves))
     idx=${slave_idx[i]}
     pid=${pids[$idx]}
-    case $((RANDOM % 3)) in
+    action=$((RANDOM % 3))
+    if ! kill -0 "$pid" 2>/dev/null; then
+      # It ended on its own before the session did: that is a failure to report,
+      # not a process to signal (its pid may already be someone else's).
+      reap "$idx"
+      early+=("slave$i (pid $pid) exited ${status[$idx]} on its own")
+      action=0
+    fi
+    case $action in
       0)
-        kill -9 "$pid" 2>/dev/null || true
+        [ -n "${status[$idx]}" ] || kill -9 "$pid" 2>/dev/null || true
         # Reap it here, quietly: bash would otherwise report the kill on stderr.
-        wait "$pid" 2>/dev/null || true
+        [ -n "${status[$idx]}" ] || reap "$idx"
         killed[idx]=1
         kills=$((kills + 1))
         sleep "0.$((2 + RANDOM % 8))"
@@ -169,9 +189,8 @@ while [ $((SECONDS - begin)) -lt "$duration" ]; do
           term_failures+=("slave$i (pid $pid) still running 5 s after SIGTERM")
           kill -9 "$pid" 2>/dev/null || true
         fi
-        st=0
-        wait "$pid" 2>/dev/null || st=$?
-        [ "$st" = 0 ] || term_failures+=("slave$i (pid $pid) exited $st after SIGTERM")
+        reap "$idx"
+        [ "${status[$idx]}" = 0 ] || term_failures+=("slave$i (pid $pid) exited ${status[$idx]} after SIGTERM")
         killed[idx]=1
         slave_idx[i]=${#roles[@]}
         start "slave$i" "$bin/slave" --id "$i" "${flags[@]}"
@@ -187,8 +206,8 @@ done
 # Watchdog: every process ends within a minute of the session's end.
 deadline=$((begin + duration + 60))
 hung=()
-status=()
 for idx in "${!pids[@]}"; do
+  [ -z "${status[$idx]}" ] || continue
   while kill -0 "${pids[$idx]}" 2>/dev/null && [ "$SECONDS" -lt "$deadline" ]; do
     sample_rss $((SECONDS - begin))
     sleep 0.5
@@ -197,15 +216,14 @@ for idx in "${!pids[@]}"; do
     hung+=("${roles[$idx]} (pid ${pids[$idx]})")
     kill -9 "${pids[$idx]}" 2>/dev/null || true
   fi
-  st=0
-  wait "${pids[$idx]}" 2>/dev/null || st=$?
-  status[idx]=$st
+  reap "$idx"
 done
 trap - EXIT
 
 failed=()
 [ ${#hung[@]} -eq 0 ] || failed+=("hung: ${hung[*]}")
 [ ${#term_failures[@]} -eq 0 ] || failed+=("SIGTERM: ${term_failures[*]}")
+[ ${#early[@]} -eq 0 ] || failed+=("ended early: ${early[*]}")
 bad_exit=()
 for idx in "${!pids[@]}"; do
   [ "${killed[$idx]}" = 1 ] && continue
@@ -230,8 +248,9 @@ while read -r role first last grow; do
   [ "$grow" -lt "$rss_bound" ] || failed+=("$role RSS grew by $grow KiB (bound $rss_bound KiB)")
 done <<<"$growth"
 
-grants=$(($(wc -l <"$out/grants.csv") - 1))
-rejoins=$(grep -o '"incarnation"' "$out/scheduler.stats.json" | wc -l)
+grants=0
+[ ! -f "$out/grants.csv" ] || grants=$(($(wc -l <"$out/grants.csv") - 1))
+rejoins=$(grep -o '"incarnation"' "$out/scheduler.stats.json" 2>/dev/null | wc -l || true)
 {
   echo "{"
   echo "  \"duration_s\": $duration, \"slaves\": $slaves, \"protocol\": \"$protocol\", \"seed\": $seed,"

@@ -506,7 +506,10 @@ fn repo_root() -> std::path::PathBuf {
 /// Starts `scripts/run.sh` with `args`; returns the child and its run directory.
 fn run_sh(dir: &Path, prefix: &str, args: &[&str]) -> (std::process::Child, std::path::PathBuf) {
     let out = dir.join("run");
-    let child = std::process::Command::new("bash")
+    // A test run started in the background (CI's, say) inherits SIGINT ignored, and
+    // a shell cannot trap a signal ignored on entry: give run.sh the default back.
+    let child = std::process::Command::new("env")
+        .args(["--default-signal=INT,TERM", "bash"])
         .arg(repo_root().join("scripts/run.sh"))
         .args(["--prefix", prefix, "--out"])
         .arg(&out)
@@ -692,4 +695,50 @@ fn check_catches_unaccounted_reordered_and_lost_grants() {
         },
         "FAIL  accounted: k = 5: granted, due at t_k",
     );
+}
+
+/// A slave restarted with another scenario (a forgotten override) says hello while
+/// the session runs: it is named and ignored, not allowed to end the session; and
+/// `grace = 0` (robots give up as soon as their link is lost) ends no healthy robot.
+#[test]
+fn a_stray_process_is_refused_without_ending_the_session() {
+    let tmp = TempDir::new("fault-stray");
+    let dir = tmp.path();
+    let prefix = format!("t{}-stray", std::process::id());
+    let shown = run_in(dir, "teleop", &["scenarios", "show", "free-motion"]).expect_code(0);
+    let text = shown.stdout().replace("grace = 5.0\n", "grace = 0.0\n");
+    std::fs::write(dir.join("nograce.toml"), text).expect("write scenario");
+    let flags = ["--scenario", "nograce.toml", "--duration", "5", "--quiet"];
+    let tb = Testbed::start(dir, &prefix, 3, &flags);
+    std::thread::sleep(Duration::from_millis(1500));
+    tb.signal("slave2", "KILL");
+    std::thread::sleep(Duration::from_millis(300));
+    let stray = std::process::Command::new(teleop_tests::bin("slave"))
+        .args(["--id", "2", "--prefix", &prefix, "--out", "stray"])
+        .args(["--loss", "0.5", "--join-timeout", "1.5", "--quiet"])
+        .current_dir(dir)
+        .env("IOX2_LOG_LEVEL", "Warn")
+        .output()
+        .expect("stray slave");
+    assert_eq!(
+        stray.status.code(),
+        Some(1),
+        "the stray one times out: {}",
+        String::from_utf8_lossy(&stray.stderr)
+    );
+    let results = tb.wait(Duration::from_secs(40));
+    for (role, code, err, _) in &results {
+        let expected = if role == "slave2" { -1 } else { 0 };
+        assert_eq!(*code, expected, "{role}:\n{err}");
+    }
+    let stats = read_json(&dir.join("run/scheduler.stats.json"));
+    let refused = stats["refused"].as_array().expect("refused");
+    assert_eq!(refused.len(), 1, "{refused:?}");
+    assert!(
+        refused[0]["reason"]
+            .as_str()
+            .is_some_and(|r| r.contains("fingerprint")),
+        "{refused:?}"
+    );
+    assert_no_leftovers(&prefix);
 }

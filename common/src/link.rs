@@ -8,9 +8,12 @@
 //!   network for `timeout` consecutive sampling instants is *lost*. A lost slave is
 //!   never granted and leaves the master's average; its first fresh sample brings it
 //!   back, and Round-Robin grants it again within one cycle.
-//! - a robot's ([`LinkWatch`]): a robot that has heard nothing fresh for
-//!   `timeout`·h + MAD (the longest a live link can be silent, rounded up to steps) goes
-//!   to a safe hold, τ = −K^d q̇ + G(q): no stale position command is chased.
+//! - a robot's ([`LinkWatch`]): a robot that has heard nothing for `timeout`·h + MAD
+//!   (rounded up to steps) goes to a safe hold, τ = −K^d q̇ + G(q): no stale position
+//!   command is chased. A live link is silent for at most h + MAD; the margin lets
+//!   `timeout` − 1 instants in a row be lost before the robot gives up on it, as the
+//!   network does. What counts as heard: for the master, any delivery (the network is
+//!   there); for a slave, a delivery carrying a fresh q_m (the master is there).
 
 use serde::{Deserialize, Serialize};
 

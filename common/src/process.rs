@@ -707,7 +707,7 @@ impl RobotProcess {
                 self.publish_sample(j)?;
             }
             self.run_step(j, false);
-            if self.link().lost_for(j) >= grace_steps {
+            if self.link().is_lost() && self.link().lost_for(j) >= grace_steps {
                 self.status(Status::Done, j + 1)?;
                 return Err(ProcessError::LinkLost(format!(
                     "{}: no link for {} s (the grace period) at t = {} s: held safely, files written",

@@ -178,6 +178,9 @@ impl GrantLog {
 /// The header of `grants.csv`.
 pub const GRANTS_HEADER: &str = "k,s_k,slave,T_k,t_k,applied,fault,lost";
 
+/// The largest slave number [`parse_grant_line`] accepts when it is not told N.
+pub const MAX_SLAVE_NUMBER: usize = 1 << 16;
+
 /// One line of `grants.csv`, parsed back.
 #[derive(Debug, Clone, PartialEq)]
 pub struct GrantLine {
@@ -220,8 +223,11 @@ pub fn parse_grant_line(
     {
         return Err(format!("k = {k} where {e} was expected"));
     }
-    let in_range = |i: usize| i >= 1 && slaves.is_none_or(|n| i <= n);
-    let range = || slaves.map_or("≥ 1".to_string(), |n| format!("in 1..={n}"));
+    // Without N, a slave number is still bounded: a corrupt file must not make the
+    // reader allocate flags for 10¹² robots.
+    let n = slaves.unwrap_or(MAX_SLAVE_NUMBER);
+    let in_range = |i: usize| (1..=n).contains(&i);
+    let range = || format!("in 1..={n}");
     let slave = match f[2] {
         "" => None,
         s => match s.parse::<usize>() {

@@ -74,6 +74,8 @@ struct SchedulerStats {
     lost_at_end: Vec<String>,
     /// Robots that rejoined the running session (a restarted process each).
     rejoins: Vec<Rejoin>,
+    /// Processes refused during the session (another scenario or build).
+    refused: Vec<Refused>,
     stopped_early: bool,
     /// Real-time set-up in effect.
     rt: RtReport,
@@ -90,6 +92,13 @@ struct Rejoin {
     incarnation: u32,
     /// Sampling instant k at which its hello was answered.
     k: u64,
+}
+
+/// A process refused while the session ran.
+#[derive(Debug, Serialize)]
+struct Refused {
+    pid: u32,
+    reason: String,
 }
 
 /// Metrics the scheduler records, in [`JitterRecorder`] order.
@@ -120,6 +129,9 @@ struct Scheduler {
     epoch: i64,
     /// Whether the session has started: a hello from a new process is then a rejoin.
     running: bool,
+    /// The session's clock: a robot that rejoins a lockstep session is told so, and
+    /// refuses (it cannot catch up event by event).
+    mode: ClockMode,
     jitter: Option<JitterRecorder>,
     quiet: bool,
     out: std::path::PathBuf,
@@ -199,7 +211,7 @@ impl Scheduler {
         let msg = ControlMsg {
             target: m.sender,
             incarnation,
-            ..self.message(Command::Start, ClockMode::Realtime, self.epoch, 0, -1)
+            ..self.message(Command::Start, self.mode, self.epoch, 0, -1)
         };
         self.ports.control.send(msg)?;
         Ok(())
@@ -231,7 +243,23 @@ impl Scheduler {
     /// Drains status messages: hellos are checked, acks and done recorded.
     fn drain_status(&mut self, acks: &mut [i64]) -> Result<(), ProcessError> {
         while let Some(m) = self.ports.status.try_recv()? {
-            self.check_robot(&m)?;
+            match self.check_robot(&m) {
+                Ok(()) => {}
+                // Once the session runs, a stray or misconfigured process (a restart
+                // with other overrides, say) must not end it for everyone: it is
+                // refused, named once, and ignored.
+                Err(e) if self.running => {
+                    if !self.stats.refused.iter().any(|r| r.pid == m.pid) {
+                        eprintln!("scheduler: ignoring pid {}: {e}", m.pid);
+                        self.stats.refused.push(Refused {
+                            pid: m.pid,
+                            reason: e.to_string(),
+                        });
+                    }
+                    continue;
+                }
+                Err(e) => return Err(e),
+            }
             let i = m.sender as usize;
             match m.kind {
                 k if k == Status::Ack as u32 => acks[i] = acks[i].max(m.step),
@@ -553,10 +581,15 @@ impl Scheduler {
     fn wait_done(&mut self) -> Result<(), ProcessError> {
         let mut acks = vec![-1_i64; self.robots()];
         let deadline = now_ns() + self.timeout_ns.min(10_000_000_000);
-        let lost = self.network.lost().to_vec();
-        let waited = |done: &[bool]| done.iter().zip(&lost).all(|(d, l)| *d || *l);
-        while !waited(&self.done) && now_ns() < deadline {
-            if self.stop.load(Ordering::SeqCst) {
+        // Lost, or killed too close to the end for the network to have noticed: a
+        // robot whose process is gone will never say Done.
+        let mut lost = self.network.lost().to_vec();
+        loop {
+            for (l, pid) in lost.iter_mut().zip(&self.pids) {
+                *l |= process_gone(*pid);
+            }
+            let waited = self.done.iter().zip(&lost).all(|(d, l)| *d || *l);
+            if waited || now_ns() >= deadline || self.stop.load(Ordering::SeqCst) {
                 break;
             }
             self.drain_status(&mut acks)?;
@@ -571,6 +604,21 @@ impl Scheduler {
             .map(|r| role_name(r as u32))
             .collect();
         Ok(())
+    }
+}
+
+/// Whether process `pid` has ended (exited, or a zombie not yet reaped); 0 is an
+/// unknown pid.
+fn process_gone(pid: u32) -> bool {
+    if pid == 0 {
+        return false;
+    }
+    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
+        // The state follows the parenthesised command name.
+        Ok(stat) => stat
+            .rsplit_once(") ")
+            .is_some_and(|(_, rest)| rest.starts_with('Z')),
+        Err(_) => true,
     }
 }
 
@@ -677,11 +725,13 @@ fn run(args: Args) -> Result<(), ProcessError> {
         joins: vec![0; n + 1],
         epoch: 0,
         running: false,
+        mode: a.clock.mode(),
         s,
     };
     let result = sch.join().and_then(|()| match a.clock {
         Clock::Lockstep => {
             sch.control(Command::Start, ClockMode::Lockstep, 0, 0, -1)?;
+            sch.running = true;
             sch.run_lockstep()
         }
         Clock::Realtime => {

@@ -380,15 +380,18 @@ fn restarted_roles(dir: &Path, roles: &[String]) -> Vec<String> {
         .unwrap_or_default();
     let mut found = Vec::new();
     for role in roles {
+        // A restart killed in turn left a trace but no stats: either file counts.
         let mut ns: Vec<u32> = names
             .iter()
             .filter_map(|f| {
-                f.strip_prefix(&format!("{role}.r"))?
-                    .strip_suffix(".stats.json")
+                let rest = f.strip_prefix(&format!("{role}.r"))?;
+                rest.strip_suffix(".stats.json")
+                    .or_else(|| rest.strip_suffix(".trace.csv"))
             })
             .filter_map(|n| n.parse().ok())
             .collect();
         ns.sort_unstable();
+        ns.dedup();
         found.extend(ns.into_iter().map(|n| format!("{role}.r{n}")));
     }
     found
@@ -695,7 +698,7 @@ pub fn run(a: MergeArgs) -> Result<(), CliError> {
     let mut processes = read_stats(dir, &roles, &mut incomplete);
     processes
         .0
-        .extend(read_stats(dir, &restarts, &mut Vec::new()).0);
+        .extend(read_stats(dir, &restarts, &mut incomplete).0);
     let holds = processes.safe_holds();
     // Faults are the whole run's, not only the merged span's: a run cut short by a
     // dead robot is exactly the one whose outages matter.
