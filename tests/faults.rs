@@ -742,3 +742,41 @@ fn a_stray_process_is_refused_without_ending_the_session() {
     );
     assert_no_leftovers(&prefix);
 }
+
+/// The scheduler stalled by SIGSTOP for 2 s: every robot holds safely from the link
+/// timeout on, resumes once the scheduler is back and has caught up, and the run ends
+/// normally, converged, with every instant accounted for.
+#[test]
+fn stalled_scheduler_robots_hold_then_resume() {
+    let tmp = TempDir::new("fault-sched-stop");
+    let dir = tmp.path();
+    let prefix = format!("t{}-sstop", std::process::id());
+    let tb = Testbed::start(dir, &prefix, 3, &["--duration", "10", "--quiet"]);
+    std::thread::sleep(Duration::from_millis(2300));
+    tb.signal("scheduler", "STOP");
+    std::thread::sleep(Duration::from_millis(2000));
+    tb.signal("scheduler", "CONT");
+    let results = tb.wait(Duration::from_secs(40));
+    for (role, code, err, _) in &results {
+        assert_eq!(*code, 0, "{role}:\n{err}");
+    }
+    for role in ["master", "slave1", "slave2", "slave3"] {
+        let stats = read_json(&dir.join(format!("run/{role}.stats.json")));
+        let holds = stats["safe_holds"].as_array().expect("safe_holds");
+        assert_eq!(holds.len(), 1, "{role}: {holds:?}");
+        let (from, to) = (holds[0]["from"].as_f64(), holds[0]["to"].as_f64());
+        assert!(
+            from.zip(to)
+                .is_some_and(|(f, t)| t - f > 1.0 && t - f < 2.5),
+            "{role}: {holds:?}"
+        );
+    }
+    let check = run_in(dir, "teleop", &["check", "run"]);
+    assert_eq!(check.code(), 0, "{}", check.describe());
+    run_in(dir, "teleop", &["merge", "run"]).expect_code(0);
+    let s = read_json(&dir.join("run/summary.json"));
+    assert!(
+        s["settling_time"].as_f64().is_some(),
+        "converged again: {s}"
+    );
+}
