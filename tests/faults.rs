@@ -780,3 +780,47 @@ fn stalled_scheduler_robots_hold_then_resume() {
         "converged again: {s}"
     );
 }
+
+/// A slave restarted into a lockstep session is told the session's clock and refuses
+/// (exit 2, naming why); the scheduler, missing that slave's answer, gives up after
+/// its timeout and stops the others, which flush and exit 0.
+#[test]
+fn lockstep_cannot_be_rejoined() {
+    let tmp = TempDir::new("fault-lockstep-rejoin");
+    let dir = tmp.path();
+    let prefix = format!("t{}-lsrejoin", std::process::id());
+    let flags = [
+        "--clock",
+        "lockstep",
+        "--slaves",
+        "2",
+        "--duration",
+        "3000",
+        "--join-timeout",
+        "3",
+        "--quiet",
+    ];
+    let mut tb = Testbed::start(dir, &prefix, 2, &flags);
+    std::thread::sleep(Duration::from_millis(1000));
+    tb.signal("slave2", "KILL");
+    std::thread::sleep(Duration::from_millis(200));
+    tb.spawn_slave(2);
+    let results = tb.wait(Duration::from_secs(40));
+    let restarted = results
+        .iter()
+        .filter(|r| r.0 == "slave2")
+        .nth(1)
+        .expect("restart");
+    assert_eq!(restarted.1, 2, "{}", restarted.2);
+    assert!(
+        restarted
+            .2
+            .contains("a lockstep session cannot be rejoined"),
+        "{}",
+        restarted.2
+    );
+    expect_exit(&results, "scheduler", 0, 1);
+    expect_exit(&results, "master", 0, 0);
+    expect_exit(&results, "slave1", 0, 0);
+    assert_no_leftovers(&prefix);
+}
