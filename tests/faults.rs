@@ -275,6 +275,10 @@ fn killed_scheduler_sends_robots_to_safe_hold_then_exit() {
             "{role}: still moving at the end of its safe hold: {last:?}"
         );
     }
+    // grants.csv is written as the run goes: what was final a second before the kill
+    // is there, every line whole.
+    let g = grants(dir);
+    assert!(g.len() >= 12, "{} lines of grants.csv survive", g.len());
     run_in(dir, "scheduler", &["cleanup", "--prefix", &prefix]).expect_code(0);
     assert_no_leftovers(&prefix);
 }

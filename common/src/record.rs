@@ -134,44 +134,86 @@ impl GrantLog {
         c
     }
 
-    /// Writes `grants.csv`: `k,s_k,slave,T_k,t_k,applied,fault,lost` (s; slave
-    /// 1-based, empty when none was live; t_k is the effective in-order arrival,
-    /// `applied` empty when the run ended first or the packet was lost; `fault` is
-    /// `loss`, `spike` or empty; `lost` names the robots lost at s_k, `m` for the
-    /// master and i for slave i, separated by `;`).
+    /// Writes `grants.csv` whole: see [`GrantCsv`] for the columns.
     pub fn write_csv(&self, path: &Path) -> std::io::Result<()> {
+        let csv = GrantCsv::create(path)?;
+        csv.finish(self)
+    }
+
+    /// Writes record `i`'s line.
+    fn write_line(&self, w: &mut impl Write, i: usize) -> std::io::Result<()> {
+        let s = |ns: i64| ns as f64 * 1e-9;
+        let r = &self.records[i];
+        let g = r.grant;
+        write!(w, "{},{},", g.k, s(g.s_k_ns))?;
+        if let Some(i) = g.slave {
+            write!(w, "{}", i + 1)?;
+        }
+        write!(w, ",{},{},", s(g.delay_ns), s(g.arrival_ns))?;
+        if let Some(a) = r.applied_ns {
+            write!(w, "{}", s(a))?;
+        }
+        write!(w, ",{},", g.fault.as_str())?;
+        let mut first = true;
+        for (i, _) in self.lost_at(g.k).iter().enumerate().filter(|(_, l)| **l) {
+            if !first {
+                w.write_all(b";")?;
+            }
+            first = false;
+            match i {
+                0 => w.write_all(b"m")?,
+                _ => write!(w, "{i}")?,
+            }
+        }
+        w.write_all(b"\n")
+    }
+}
+
+/// `grants.csv`, written as the run goes so that a scheduler killed mid-run leaves
+/// every line that was final: a record is written once its packet was applied or
+/// lost, in order of k (arrivals keep their order, so lines are final in order), and
+/// [`GrantCsv::finish`] writes the rest. Columns: `k,s_k,slave,T_k,t_k,applied,fault,
+/// lost` (s; slave 1-based, empty when none was live; t_k the effective in-order
+/// arrival; `applied` empty when the run ended first or the packet was lost; `fault`
+/// `loss`, `spike` or empty; `lost` the robots lost at s_k, `m` for the master and i
+/// for slave i, separated by `;`). Formatting goes straight into the buffer: nothing
+/// allocates per line.
+pub struct GrantCsv {
+    w: std::io::BufWriter<std::fs::File>,
+    written: usize,
+}
+
+impl GrantCsv {
+    /// Creates the file and writes the header.
+    pub fn create(path: &Path) -> std::io::Result<Self> {
         let mut w = std::io::BufWriter::new(std::fs::File::create(path)?);
         writeln!(w, "{GRANTS_HEADER}")?;
-        let s = |ns: i64| ns as f64 * 1e-9;
-        let mut lost = String::new();
-        for r in &self.records {
-            let g = r.grant;
-            let slave = g.slave.map(|i| (i + 1).to_string()).unwrap_or_default();
-            let applied = r.applied_ns.map(|a| s(a).to_string()).unwrap_or_default();
-            lost.clear();
-            for (i, _) in self.lost_at(g.k).iter().enumerate().filter(|(_, l)| **l) {
-                if !lost.is_empty() {
-                    lost.push(';');
-                }
-                match i {
-                    0 => lost.push('m'),
-                    _ => lost.push_str(&i.to_string()),
-                }
-            }
-            writeln!(
-                w,
-                "{},{},{},{},{},{},{},{}",
-                g.k,
-                s(g.s_k_ns),
-                slave,
-                s(g.delay_ns),
-                s(g.arrival_ns),
-                applied,
-                g.fault.as_str(),
-                lost
-            )?;
+        Ok(GrantCsv { w, written: 0 })
+    }
+
+    /// Writes the lines of the records that are final by now.
+    pub fn write_final(&mut self, log: &GrantLog) -> std::io::Result<()> {
+        while let Some(r) = log.records.get(self.written)
+            && (r.applied_ns.is_some() || r.grant.fault == Fault::Loss)
+        {
+            log.write_line(&mut self.w, self.written)?;
+            self.written += 1;
         }
-        w.flush()
+        Ok(())
+    }
+
+    /// Hands what is buffered to the file.
+    pub fn flush(&mut self) -> std::io::Result<()> {
+        self.w.flush()
+    }
+
+    /// Writes every remaining line (packets never applied) and flushes.
+    pub fn finish(mut self, log: &GrantLog) -> std::io::Result<()> {
+        while self.written < log.records.len() {
+            log.write_line(&mut self.w, self.written)?;
+            self.written += 1;
+        }
+        self.w.flush()
     }
 }
 

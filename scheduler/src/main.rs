@@ -26,7 +26,7 @@ use teleop_common::network::{Network, Packet};
 use teleop_common::process::{
     Clock, ProcessArgs, ProcessError, check_testbed_limits, stop_flag, write_json,
 };
-use teleop_common::record::{GrantLog, robot_name};
+use teleop_common::record::{GrantCsv, GrantLog, robot_name};
 use teleop_common::rt::RtReport;
 use teleop_common::sim::{build_network, step_at_or_after};
 use teleop_common::timing::{now_ns, sleep_for, sleep_until};
@@ -111,6 +111,9 @@ struct Scheduler {
     ports: SchedulerPorts,
     network: Network,
     log: GrantLog,
+    /// `grants.csv`, written line by line as grants become final.
+    csv: GrantCsv,
+    grants_path: std::path::PathBuf,
     stats: SchedulerStats,
     /// Latest sample per robot: (k, q).
     latest: Vec<Option<(u64, [f64; MAX_DOF])>>,
@@ -346,6 +349,16 @@ impl Scheduler {
         self.log.granted(g, self.network.lost());
     }
 
+    /// Writes the lines of `grants.csv` that are final (`flush`: and hands them to
+    /// the file, so that a SIGKILL loses at most the last second).
+    fn write_grants(&mut self, flush: bool) -> Result<(), ProcessError> {
+        let written = self.csv.write_final(&self.log);
+        let flushed = if flush { self.csv.flush() } else { Ok(()) };
+        written.and(flushed).map_err(|e| {
+            ProcessError::Io(format!("cannot write {}: {e}", self.grants_path.display()))
+        })
+    }
+
     /// Whether every robot the network still counts as present has sent its sample
     /// of k: a lost robot is not waited for.
     fn samples_in(&self, k: u64) -> bool {
@@ -457,6 +470,7 @@ impl Scheduler {
                 through = p.grant.k as i64;
                 self.network.recycle(p);
             }
+            self.write_grants(false)?;
         }
     }
 
@@ -555,7 +569,9 @@ impl Scheduler {
             if let Some(j) = self.jitter.as_mut() {
                 j.tick(now);
             }
-            if now >= next_line {
+            let second = now >= next_line;
+            self.write_grants(second)?;
+            if second {
                 if !self.quiet {
                     line.print(self.log.records().len());
                 }
@@ -699,11 +715,16 @@ fn run(args: Args) -> Result<(), ProcessError> {
     }
     std::fs::write(&scenario_path, standalone.to_toml())
         .map_err(|e| ProcessError::Io(format!("cannot write {}: {e}", scenario_path.display())))?;
+    let grants_path = a.out.join("grants.csv");
+    let csv = GrantCsv::create(&grants_path)
+        .map_err(|e| ProcessError::Io(format!("cannot write {}: {e}", grants_path.display())))?;
     let n = s.n_slaves();
     let mut sch = Scheduler {
         ports,
         network,
         log: GrantLog::with_capacity((s.duration / s.sampling) as usize + 2),
+        csv,
+        grants_path,
         stats: SchedulerStats {
             role: "scheduler",
             clock: format!("{:?}", a.clock).to_lowercase(),
@@ -747,17 +768,22 @@ fn run(args: Args) -> Result<(), ProcessError> {
     }
     let jitter = sch.finish_jitter();
     sch.stats.grants = sch.log.records().len();
-    let grants = a.out.join("grants.csv");
-    let written = sch
-        .log
-        .write_csv(&grants)
-        .map_err(|e| ProcessError::Io(format!("cannot write {}: {e}", grants.display())))
-        .and_then(|()| write_json(&a.out.join("scheduler.stats.json"), &sch.stats));
+    let Scheduler {
+        csv,
+        log,
+        grants_path,
+        stats,
+        ..
+    } = sch;
+    let written = csv
+        .finish(&log)
+        .map_err(|e| ProcessError::Io(format!("cannot write {}: {e}", grants_path.display())))
+        .and_then(|()| write_json(&a.out.join("scheduler.stats.json"), &stats));
     result.and(written).and(jitter)?;
-    if !sch.stats.unfinished.is_empty() {
+    if !stats.unfinished.is_empty() {
         return Err(ProcessError::Timeout(format!(
             "robots did not finish: {}",
-            sch.stats.unfinished.join(", ")
+            stats.unfinished.join(", ")
         )));
     }
     Ok(())
