@@ -207,11 +207,6 @@ impl MasterNode {
         r.sense(t);
     }
 
-    /// The spans the master spent in safe hold.
-    pub fn safe_holds(&self) -> &[HoldSpan] {
-        self.link.spans()
-    }
-
     /// Writes the master's columns of a trace row.
     pub fn record(&self, layout: &TraceLayout, row: &mut [f64]) {
         self.robot.record(layout, layout.master(), row);
@@ -285,11 +280,6 @@ impl SlaveNode {
                 .safe_hold(r.plant.arm(), &st.q, &st.dq, &mut r.tau);
         }
         r.sense(t);
-    }
-
-    /// The spans this slave spent in safe hold.
-    pub fn safe_holds(&self) -> &[HoldSpan] {
-        self.link.spans()
     }
 
     /// Writes slave i's columns of a trace row, e_i = q_m − (q_si − γ_i) included
@@ -451,11 +441,11 @@ impl Simulation {
             robot,
             spans: spans.to_vec(),
         };
-        std::iter::once(hold("master".into(), self.master.safe_holds()))
+        std::iter::once(hold("master".into(), self.master.link.spans()))
             .chain(
                 self.slaves
                     .iter()
-                    .map(|s| hold(format!("slave{}", s.index + 1), s.safe_holds())),
+                    .map(|s| hold(format!("slave{}", s.index + 1), s.link.spans())),
             )
             .collect()
     }
