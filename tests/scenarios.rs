@@ -4,7 +4,8 @@
 use teleop_common::config::{Gain, Overrides, ProtocolKind, Scenario};
 use teleop_common::control::MasterLaw;
 use teleop_common::network::Grant;
-use teleop_common::sim::{Observer, Simulation, step_at_or_after};
+use teleop_common::sim::{Observer, Simulation};
+use teleop_common::time::step_at_or_after;
 use teleop_common::trace::{Summary, TraceLayout};
 
 fn scenario(name: &str, protocol: ProtocolKind) -> Scenario {

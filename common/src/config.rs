@@ -10,7 +10,7 @@ use crate::fault::{Faults, Outage};
 use crate::force::{ForceProfile, Wall};
 use crate::link::LinkConfig;
 use crate::model::PlanarArm;
-use crate::network::secs_to_ns;
+use crate::time::secs_to_ns;
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
 use std::fmt;

@@ -173,7 +173,7 @@ pub struct FaultInjector {
 impl FaultInjector {
     /// The injector of a validated `[faults]` table.
     pub fn new(faults: &Faults) -> Self {
-        let ns = crate::network::secs_to_ns;
+        let ns = crate::time::secs_to_ns;
         FaultInjector {
             faults: *faults,
             spike_ns: ns(faults.spike_delay),

@@ -9,15 +9,15 @@ use nalgebra::DVector;
 
 /// The last sample a receiver accepted, with its sampling index k.
 #[derive(Debug, Clone, PartialEq)]
-pub struct SampleHold {
+pub struct ZeroOrderHold {
     value: DVector<f64>,
     k: Option<u64>,
 }
 
-impl SampleHold {
+impl ZeroOrderHold {
     /// A hold of dimension n holding q̂ = 0 and no sample yet.
     pub fn zero(n: usize) -> Self {
-        SampleHold {
+        ZeroOrderHold {
             value: DVector::zeros(n),
             k: None,
         }
@@ -52,7 +52,7 @@ mod tests {
 
     #[test]
     fn refuses_older_samples() {
-        let mut h = SampleHold::zero(2);
+        let mut h = ZeroOrderHold::zero(2);
         assert_eq!(h.value().as_slice(), &[0.0, 0.0]);
         assert!(h.update(3, &[1.0, 2.0]));
         assert!(!h.update(2, &[9.0, 9.0]));

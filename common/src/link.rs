@@ -93,11 +93,20 @@ impl LinkMonitor {
 
 /// One span a robot spent in safe hold (s; `to` is `None` if it never left it).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct HoldSpan {
+pub struct SafeHoldSpan {
     /// When the robot went to safe hold.
     pub from: f64,
     /// When its link came back.
     pub to: Option<f64>,
+}
+
+/// One robot's safe-hold spans, as `summary.json` lists them.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RobotSafeHolds {
+    /// `master`, `slave<i>`, or `slave<i>.r<n>` for a restarted process.
+    pub robot: String,
+    /// The spans.
+    pub spans: Vec<SafeHoldSpan>,
 }
 
 /// A robot's view of its link: it is up while something fresh arrived within the
@@ -108,7 +117,7 @@ pub struct LinkWatch {
     dt_ns: i64,
     last_heard: i64,
     lost_since: Option<i64>,
-    spans: Vec<HoldSpan>,
+    spans: Vec<SafeHoldSpan>,
 }
 
 impl LinkWatch {
@@ -142,8 +151,8 @@ impl LinkWatch {
     fn enter(&mut self, step: i64) {
         if self.lost_since.is_none() {
             self.lost_since = Some(step);
-            self.spans.push(HoldSpan {
-                from: crate::sim::step_time(step, self.dt_ns),
+            self.spans.push(SafeHoldSpan {
+                from: crate::time::step_time(step, self.dt_ns),
                 to: None,
             });
         }
@@ -160,7 +169,7 @@ impl LinkWatch {
                     // Heard again at the very step it started: no hold took place.
                     self.spans.pop();
                 } else if let Some(span) = self.spans.last_mut() {
-                    span.to = Some(crate::sim::step_time(step, self.dt_ns));
+                    span.to = Some(crate::time::step_time(step, self.dt_ns));
                 }
             }
             true
@@ -178,7 +187,7 @@ impl LinkWatch {
     }
 
     /// The safe-hold spans so far.
-    pub fn spans(&self) -> &[HoldSpan] {
+    pub fn spans(&self) -> &[SafeHoldSpan] {
         &self.spans
     }
 }
@@ -216,7 +225,7 @@ mod tests {
         assert!(w.check(500));
         assert_eq!(
             w.spans(),
-            &[HoldSpan {
+            &[SafeHoldSpan {
                 from: 0.401,
                 to: Some(0.5)
             }]

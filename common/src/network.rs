@@ -16,13 +16,9 @@ use crate::delay::DelaySource;
 use crate::fault::{Fault, FaultInjector};
 use crate::link::LinkMonitor;
 use crate::protocol::{GrantContext, Protocol};
+use crate::time::secs_to_ns;
 use nalgebra::DVector;
 use std::collections::VecDeque;
-
-/// Seconds → integer nanoseconds, rounded to nearest.
-pub fn secs_to_ns(s: f64) -> i64 {
-    (s * 1e9).round() as i64
-}
 
 /// One sampling instant's decision, as `grants.csv` records it.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -13,32 +13,24 @@
 //! Identical inputs give bit-identical outputs: every decision is taken on integer
 //! nanoseconds and every floating-point operation happens in a fixed order.
 
+use crate::RobotId;
 use crate::config::{ProtocolKind, Scenario, dvec};
 use crate::control::{MasterController, PairGains, SlaveController};
 use crate::force::RobotEnvironment;
-use crate::hold::SampleHold;
-use crate::link::{HoldSpan, LinkWatch};
+use crate::hold::ZeroOrderHold;
+use crate::link::{LinkWatch, SafeHoldSpan};
 use crate::model::Plant;
 use crate::network::{Grant, Network};
 use crate::protocol::{Protocol, RoundRobin, TryOnceDiscard};
+use crate::time::step_time;
 use crate::trace::{Summary, SummaryBuilder, TraceLayout};
 use nalgebra::DVector;
-
-/// Time (s) of integration step `step`.
-pub fn step_time(step: i64, dt_ns: i64) -> f64 {
-    (step * dt_ns) as f64 * 1e-9
-}
-
-/// First step at or after `t_ns`: where a sample arriving at t_ns takes effect.
-pub fn step_at_or_after(t_ns: i64, dt_ns: i64) -> i64 {
-    t_ns.div_euclid(dt_ns) + i64::from(t_ns.rem_euclid(dt_ns) != 0)
-}
 
 fn link_watch(s: &Scenario) -> LinkWatch {
     LinkWatch::new(
         &s.link,
         s.steps_per_sample(),
-        crate::network::secs_to_ns(s.mad),
+        crate::time::secs_to_ns(s.mad),
         s.dt_ns(),
     )
 }
@@ -105,7 +97,7 @@ pub struct MasterNode {
     /// The arm and its last tick.
     pub robot: Robot,
     controller: MasterController,
-    holds: Vec<SampleHold>,
+    holds: Vec<ZeroOrderHold>,
     /// Slaves in the average: not lost, as the last delivery said, and heard since.
     members: Vec<bool>,
     /// Slaves back from being lost whose first new sample has not landed yet: their
@@ -130,7 +122,7 @@ impl MasterNode {
         MasterNode {
             robot: Robot::new(plant),
             controller: MasterController::new(pairs, s.master_law),
-            holds: vec![SampleHold::zero(s.dof); s.n_slaves()],
+            holds: vec![ZeroOrderHold::zero(s.dof); s.n_slaves()],
             members: vec![true; s.n_slaves()],
             awaiting: vec![false; s.n_slaves()],
             in_average: vec![true; s.n_slaves()],
@@ -182,7 +174,7 @@ impl MasterNode {
     }
 
     /// The holds q̂_si.
-    pub fn holds(&self) -> &[SampleHold] {
+    pub fn holds(&self) -> &[ZeroOrderHold] {
         &self.holds
     }
 
@@ -196,7 +188,7 @@ impl MasterNode {
                 r.plant.arm(),
                 &st.q,
                 &st.dq,
-                self.holds.iter().map(SampleHold::value),
+                self.holds.iter().map(ZeroOrderHold::value),
                 &self.in_average,
                 &mut r.tau,
             );
@@ -219,7 +211,7 @@ pub struct SlaveNode {
     /// The arm and its last tick.
     pub robot: Robot,
     controller: SlaveController,
-    hold: SampleHold,
+    hold: ZeroOrderHold,
     /// 0-based index i − 1.
     pub index: usize,
     /// Whether the master is heard.
@@ -238,7 +230,7 @@ impl SlaveNode {
         SlaveNode {
             robot: Robot::new(plant),
             controller: SlaveController::new(pair_gains(s, index)),
-            hold: SampleHold::zero(s.dof),
+            hold: ZeroOrderHold::zero(s.dof),
             index,
             link: link_watch(s),
         }
@@ -263,7 +255,7 @@ impl SlaveNode {
     }
 
     /// The hold q̂_m.
-    pub fn hold(&self) -> &SampleHold {
+    pub fn hold(&self) -> &ZeroOrderHold {
         &self.hold
     }
 
@@ -436,16 +428,16 @@ impl Simulation {
     }
 
     /// Every robot's safe-hold spans so far, the master first.
-    pub fn safe_holds(&self) -> Vec<crate::record::RobotHolds> {
-        let hold = |robot: String, spans: &[HoldSpan]| crate::record::RobotHolds {
+    pub fn safe_holds(&self) -> Vec<crate::link::RobotSafeHolds> {
+        let hold = |robot: String, spans: &[SafeHoldSpan]| crate::link::RobotSafeHolds {
             robot,
             spans: spans.to_vec(),
         };
-        std::iter::once(hold("master".into(), self.master.link.spans()))
+        std::iter::once(hold(RobotId::Master.name(), self.master.link.spans()))
             .chain(
                 self.slaves
                     .iter()
-                    .map(|s| hold(format!("slave{}", s.index + 1), s.link.spans())),
+                    .map(|s| hold(RobotId::slave(s.index).name(), s.link.spans())),
             )
             .collect()
     }
@@ -503,18 +495,5 @@ impl Simulation {
         }
         self.next_step += 1;
         true
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn step_rounding() {
-        assert_eq!(step_at_or_after(0, 1_000_000), 0);
-        assert_eq!(step_at_or_after(1, 1_000_000), 1);
-        assert_eq!(step_at_or_after(1_000_000, 1_000_000), 1);
-        assert_eq!(step_at_or_after(1_000_001, 1_000_000), 2);
     }
 }

@@ -5,8 +5,8 @@
 
 use clap::Parser;
 use std::process::ExitCode;
-use teleop_common::ipc::SENDER_MASTER;
-use teleop_common::process::{ProcessArgs, ProcessError, RobotProcess};
+use teleop_runtime::ipc::SENDER_MASTER;
+use teleop_runtime::process::{ProcessArgs, ProcessError, RobotProcess};
 
 /// The master robot: simulates its plant and runs `eq:taum` at 1/dt, exchanging
 /// samples with the scheduler over iceoryx2.

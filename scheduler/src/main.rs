@@ -11,25 +11,25 @@
 
 use clap::{Parser, Subcommand};
 use nalgebra::DVector;
-use serde::Serialize;
-use std::collections::BTreeMap;
 use std::process::ExitCode;
 use std::sync::atomic::Ordering;
 use teleop_common::config::Scenario;
-use teleop_common::ipc::{
+use teleop_common::network::{Network, Packet};
+use teleop_common::sim::build_network;
+use teleop_common::time::step_at_or_after;
+use teleop_files::grants::{GrantCsv, GrantLog};
+use teleop_files::hdr::LatencyFiles;
+use teleop_files::stats::{Refused, Rejoin, SchedulerStats};
+use teleop_runtime::ipc::{
     ClockMode, Command, ControlMsg, DeliveryMsg, Header, MASTER_FRESH, MAX_DOF, PAYLOAD_LAYOUT,
     SENDER_SCHEDULER, SchedulerPorts, Status, StatusMsg, TARGET_ALL, alive_nodes,
     cleanup_dead_nodes, services_of_run,
 };
-use teleop_common::jitter::{JitterFiles, JitterRecorder, LatencySummary};
-use teleop_common::network::{Network, Packet};
-use teleop_common::process::{
+use teleop_runtime::jitter::JitterRecorder;
+use teleop_runtime::process::{
     Clock, ProcessArgs, ProcessError, check_testbed_limits, stop_flag, write_json,
 };
-use teleop_common::record::{GrantCsv, GrantLog, robot_name};
-use teleop_common::rt::RtReport;
-use teleop_common::sim::{build_network, step_at_or_after};
-use teleop_common::timing::{now_ns, sleep_for, sleep_until};
+use teleop_runtime::timing::{now_ns, sleep_for, sleep_until};
 
 /// The network between the master and the slaves.
 #[derive(Debug, Parser)]
@@ -55,50 +55,6 @@ enum Cmd {
         #[arg(long, default_value = "teleop", value_name = "PREFIX")]
         prefix: String,
     },
-}
-
-/// `scheduler.stats.json`.
-#[derive(Debug, Default, Serialize)]
-struct SchedulerStats {
-    role: &'static str,
-    clock: String,
-    grants: usize,
-    /// Largest actual − intended delivery time (ns), real time only.
-    max_delivery_lateness_ns: i64,
-    /// Sampling instants at which some robot's sample was missing (real time).
-    missing_samples: u64,
-    /// Robots that did not report Done before the scheduler gave up (robots lost at
-    /// the end are not waited for, and listed in `lost_at_end`).
-    unfinished: Vec<String>,
-    /// Robots the network counted as lost when the session ended.
-    lost_at_end: Vec<String>,
-    /// Robots that rejoined the running session (a restarted process each).
-    rejoins: Vec<Rejoin>,
-    /// Processes refused during the session (another scenario or build).
-    refused: Vec<Refused>,
-    stopped_early: bool,
-    /// Real-time set-up in effect.
-    rt: RtReport,
-    /// Latency percentiles (ns), real time only: `lateness` (actual − intended
-    /// delivery time t_k) and `transport` (a robot's send to our receive of a sample).
-    latency: BTreeMap<String, LatencySummary>,
-}
-
-/// A robot process that joined the running session.
-#[derive(Debug, Serialize)]
-struct Rejoin {
-    robot: String,
-    pid: u32,
-    incarnation: u32,
-    /// Sampling instant k at which its hello was answered.
-    k: u64,
-}
-
-/// A process refused while the session ran.
-#[derive(Debug, Serialize)]
-struct Refused {
-    pid: u32,
-    reason: String,
 }
 
 /// Metrics the scheduler records, in [`JitterRecorder`] order.
@@ -141,7 +97,7 @@ struct Scheduler {
 }
 
 fn role_name(sender: u32) -> String {
-    robot_name(sender as usize)
+    teleop_common::RobotId::from_index(sender as usize).name()
 }
 
 impl Scheduler {
@@ -492,7 +448,7 @@ impl Scheduler {
         let mut all_lost = 0_i64;
         self.epoch = epoch;
         self.running = true;
-        let files = JitterFiles {
+        let files = LatencyFiles {
             dir: self.out.clone(),
             role: "scheduler".into(),
         };
@@ -696,9 +652,9 @@ fn run(args: Args) -> Result<(), ProcessError> {
     check_testbed_limits(&s)?;
     let network = build_network(&s).map_err(|e| ProcessError::BadInput(e.to_string()))?;
     // A bad prefix is bad input: refuse it before touching shared memory.
-    teleop_common::ipc::ServiceNames::new(&a.prefix)?;
+    teleop_runtime::ipc::ServiceNames::new(&a.prefix)?;
     cleanup_dead_nodes();
-    let (rt, _rt_guard) = teleop_common::rt::apply("scheduler", a.rt_request());
+    let (rt, _rt_guard) = teleop_runtime::rt::apply("scheduler", a.rt_request());
     let ports = SchedulerPorts::open(&a.prefix, s.n_slaves(), a.transport.transport())?;
     std::fs::create_dir_all(&a.out)
         .map_err(|e| ProcessError::Io(format!("cannot create {}: {e}", a.out.display())))?;
@@ -726,7 +682,7 @@ fn run(args: Args) -> Result<(), ProcessError> {
         csv,
         grants_path,
         stats: SchedulerStats {
-            role: "scheduler",
+            role: "scheduler".into(),
             clock: format!("{:?}", a.clock).to_lowercase(),
             rt,
             ..SchedulerStats::default()

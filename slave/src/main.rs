@@ -5,7 +5,7 @@
 
 use clap::Parser;
 use std::process::ExitCode;
-use teleop_common::process::{ProcessArgs, ProcessError, RobotProcess};
+use teleop_runtime::process::{ProcessArgs, ProcessError, RobotProcess};
 
 /// Slave robot I: simulates its plant (and the wall) and runs `eq:taus` at 1/dt,
 /// exchanging samples with the scheduler over iceoryx2.

@@ -2,9 +2,9 @@
 //! an HdrHistogram percentile distribution, so the OS's own wake-up floor is drawn
 //! and compared in the same format as our loops' (`teleop report` overlays it).
 
-use crate::error::CliError;
 use std::path::PathBuf;
-use teleop_common::jitter::{histogram, read_cyclictest, write_hgrm};
+use teleop_cli::CliError;
+use teleop_files::hdr::{histogram, read_cyclictest, write_hgrm};
 
 /// Arguments of `teleop cyclictest-hgrm`.
 #[derive(Debug, clap::Args)]

@@ -17,8 +17,8 @@ mod gains;
 mod map;
 mod tables;
 
-use crate::error::CliError;
 use teleop_certify::{BuildError, Gains, Problem, Protocol, TodReading};
+use teleop_cli::CliError;
 
 /// Arguments of `teleop certify`.
 #[derive(Debug, clap::Args)]

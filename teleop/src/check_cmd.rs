@@ -18,10 +18,10 @@
 //! Exit codes: 0 every check holds; 1 some check fails; 2 the run directory cannot be
 //! read (no or invalid `scenario.toml` or `grants.csv` header).
 
-use crate::error::CliError;
 use crate::merge_cmd::{read_grants, read_scenario};
 use std::fs;
 use std::path::PathBuf;
+use teleop_cli::CliError;
 use teleop_common::config::ProtocolKind;
 use teleop_common::fault::Fault;
 

@@ -10,28 +10,8 @@
 pub mod baseline_cmd;
 pub mod certify_cmd;
 pub mod check_cmd;
-pub mod error;
 pub mod merge_cmd;
 pub mod report_cmd;
 pub mod sim_cmd;
 
-use error::CliError;
-use std::process::ExitCode;
-
-/// Runs a binary's `run` and turns its result into the documented exit code, the
-/// error on stderr prefixed with `name`.
-pub fn main_with(name: &str, run: impl FnOnce() -> Result<(), CliError>) -> ExitCode {
-    // Rust ignores SIGPIPE, so `teleop sim | head -1` would panic on the closed pipe;
-    // like any Unix filter, end quietly instead.
-    // SAFETY: restoring a signal's default disposition before any thread exists.
-    unsafe {
-        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
-    }
-    match run() {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("{name}: {e}");
-            ExitCode::from(e.exit_code())
-        }
-    }
-}
+pub use teleop_cli::main_with;

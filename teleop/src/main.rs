@@ -6,8 +6,8 @@
 use clap::{Parser, Subcommand};
 use std::ffi::OsString;
 use std::process::ExitCode;
-use teleop::error::CliError;
 use teleop::{baseline_cmd, check_cmd, merge_cmd, report_cmd, sim_cmd};
+use teleop_cli::CliError;
 
 /// Networked teleoperation of one master and N slaves under RR/TOD scheduling.
 #[derive(Debug, Parser)]

@@ -18,20 +18,20 @@
 //! or short (everything is still written); 2 the run directory cannot be merged at all
 //! (no or invalid `scenario.toml`, a header that does not belong to the scenario).
 
-use crate::error::CliError;
 use serde::Serialize;
 use serde::ser::SerializeMap;
 use std::fs;
 use std::io::{BufRead, BufReader, BufWriter};
 use std::path::{Path, PathBuf};
+use teleop_cli::CliError;
 use teleop_common::config::Scenario;
-use teleop_common::link::HoldSpan;
-use teleop_common::record::{
-    FaultReport, GRANTS_HEADER, GrantLine, GrantLog, GrantStats, RobotHolds, RunSummary,
-    parse_grant_line,
-};
-use teleop_common::sim::{step_time, write_error};
-use teleop_common::trace::{SummaryBuilder, TraceLayout, TraceWriter};
+use teleop_common::link::{RobotSafeHolds, SafeHoldSpan};
+use teleop_common::sim::write_error;
+use teleop_common::time::step_time;
+use teleop_common::trace::{SummaryBuilder, TraceLayout};
+use teleop_files::grants::{GRANTS_HEADER, GrantLine, GrantLog, parse_grant_line};
+use teleop_files::summary::{FaultReport, GrantStats, RunSummary};
+use teleop_files::trace::TraceWriter;
 
 /// Arguments of `teleop merge`.
 #[derive(Debug, clap::Args)]
@@ -399,13 +399,13 @@ fn restarted_roles(dir: &Path, roles: &[String]) -> Vec<String> {
 
 impl Processes {
     /// Every robot process's safe-hold spans from its stats.
-    fn safe_holds(&self) -> Vec<RobotHolds> {
+    fn safe_holds(&self) -> Vec<RobotSafeHolds> {
         self.0
             .iter()
             .filter_map(|(role, v)| {
                 let spans = v.as_ref()?.get("safe_holds")?.clone();
-                let spans: Vec<HoldSpan> = serde_json::from_value(spans).ok()?;
-                Some(RobotHolds {
+                let spans: Vec<SafeHoldSpan> = serde_json::from_value(spans).ok()?;
+                Some(RobotSafeHolds {
                     robot: role.clone(),
                     spans,
                 })

@@ -1,15 +1,17 @@
 //! `teleop sim` and `teleop scenarios`.
 
-use crate::error::CliError;
 use std::fs;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
-use teleop_common::cli::ScenarioArgs;
+use teleop_cli::CliError;
+use teleop_cli::ScenarioArgs;
 use teleop_common::config::{BUILTIN_NAMES, Scenario};
 use teleop_common::network::Grant;
-use teleop_common::record::{FaultReport, GrantLog, GrantStats, RunSummary};
 use teleop_common::sim::{Observer, Simulation};
-use teleop_common::trace::{TraceLayout, TraceWriter};
+use teleop_common::trace::TraceLayout;
+use teleop_files::grants::GrantLog;
+use teleop_files::summary::{FaultReport, GrantStats, RunSummary};
+use teleop_files::trace::TraceWriter;
 
 /// Arguments of `teleop sim`.
 #[derive(Debug, clap::Args)]

@@ -8,7 +8,7 @@ use teleop_certify::{
 
 use super::gains::GainArgs;
 use super::{ProtocolArg, SolverArgs, build_problem, print_json, seconds, theorem};
-use crate::error::CliError;
+use teleop_cli::CliError;
 
 /// Arguments of `teleop certify mati`.
 #[derive(Debug, clap::Args)]

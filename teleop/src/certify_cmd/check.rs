@@ -14,13 +14,13 @@ use std::path::{Path, PathBuf};
 use nalgebra::DMatrix;
 use serde::Serialize;
 use teleop_certify::{Gains, Problem, Protocol, Verdict};
-use teleop_common::cli::ScenarioArgs;
+use teleop_cli::ScenarioArgs;
 use teleop_common::config::{Gain, ProtocolKind, Scenario};
 use teleop_common::delay::DelayModel;
 
 use super::bounds::{describe, matrix};
 use super::{SolverArgs, build_problem, print_json, seconds, theorem};
-use crate::error::CliError;
+use teleop_cli::CliError;
 
 /// Arguments of `teleop certify check`.
 #[derive(Debug, clap::Args)]

@@ -20,7 +20,7 @@ use serde::Deserialize;
 use teleop_certify::Gains;
 use teleop_common::config::Gain;
 
-use crate::error::CliError;
+use teleop_cli::CliError;
 
 /// The gain flags shared by `mati` and `mad`.
 #[derive(Debug, Clone, clap::Args)]

@@ -13,11 +13,11 @@ use teleop_certify::map::{
     CellDelay, Grid, MapResult, Progress, register_plot_font, render, run_map, to_csv,
 };
 use teleop_certify::{Gains, Protocol};
-use teleop_common::cli::ScenarioArgs;
+use teleop_cli::ScenarioArgs;
 use teleop_common::config::ProtocolKind;
 
 use super::{SolverArgs, build_problem, seconds};
-use crate::error::CliError;
+use teleop_cli::CliError;
 
 /// `--delay`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]

@@ -8,7 +8,7 @@ use teleop_certify::{
 };
 
 use super::{ReadingArg, print_json};
-use crate::error::CliError;
+use teleop_cli::CliError;
 
 /// Arguments of `teleop certify tables`.
 #[derive(Debug, clap::Args)]

@@ -8,12 +8,12 @@
 //! maximum per bucket: a plot of a million rows keeps every spike and extreme while
 //! holding a few thousand points.
 
-use crate::error::CliError;
 use std::fs;
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
+use teleop_cli::CliError;
 use teleop_common::fault::Fault;
-use teleop_common::record::{GRANTS_HEADER, parse_grant_line};
+use teleop_files::grants::{GRANTS_HEADER, parse_grant_line};
 
 /// At most this many buckets per series (two points each) are kept from the trace:
 /// more than a 1200 px wide plot can show.

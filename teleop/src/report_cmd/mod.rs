@@ -30,11 +30,11 @@ pub(crate) mod figure;
 mod figures;
 mod markdown;
 
-use crate::error::CliError;
 use data::Run;
 use figure::Figure;
 use std::fs;
 use std::path::PathBuf;
+use teleop_cli::CliError;
 
 /// Arguments of `teleop report`.
 #[derive(Debug, clap::Args)]

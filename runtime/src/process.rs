@@ -6,24 +6,26 @@
 //! the scheduler says how far to run; in real time the robot follows its own 1/dt
 //! deadlines on CLOCK_MONOTONIC.
 
-use crate::cli::ScenarioArgs;
-use crate::config::Scenario;
 use crate::ipc::{
     ClockMode, Command, ControlMsg, DeliveryMsg, Header, IpcError, MASTER_FRESH, MAX_DOF,
     MAX_SLAVES, PAYLOAD_LAYOUT, RobotPorts, SENDER_MASTER, SampleMsg, Status, StatusMsg,
     TARGET_ALL, Transport, cleanup_dead_nodes,
 };
-use crate::jitter::{JitterFiles, JitterRecorder, LatencySummary};
-use crate::link::HoldSpan;
-use crate::rt::{RtReport, RtRequest};
-use crate::sim::{MasterNode, Robot, SlaveNode, step_time};
+use crate::jitter::JitterRecorder;
+use crate::rt::RtRequest;
 use crate::timing::{now_ns, sleep_for, sleep_until};
-use crate::trace::{RowSink, TraceLayout};
 use serde::Serialize;
-use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
+use teleop_cli::ScenarioArgs;
+use teleop_common::config::Scenario;
+use teleop_common::sim::{MasterNode, Robot, SlaveNode};
+use teleop_common::time::{step_at_or_after, step_time};
+use teleop_common::trace::TraceLayout;
+use teleop_files::hdr::LatencyFiles;
+use teleop_files::stats::RobotStats;
+use teleop_files::trace::RowSink;
 
 /// `--clock`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -195,47 +197,6 @@ pub fn stop_flag() -> Arc<AtomicBool> {
     // Only fails if a handler is already installed, which means one flag exists.
     let _ = ctrlc::set_handler(move || f.store(true, Ordering::SeqCst));
     flag
-}
-
-/// What a robot process reports in `<role>.stats.json` (`<role>.r<n>.stats.json`
-/// after its n-th restart).
-#[derive(Debug, Clone, Default, Serialize)]
-pub struct RobotStats {
-    /// `master` or `slave<i>`.
-    pub role: String,
-    /// `realtime` or `lockstep`.
-    pub clock: String,
-    /// Times this robot joined the session before this process (0: from the start).
-    pub incarnation: u32,
-    /// First step this process ran (0, or where it rejoined).
-    pub first_step: i64,
-    /// Steps run: the last step run + 1.
-    pub steps: i64,
-    /// `finished`, `stopped` (signal or Stop) or `link-lost` (safe hold past the
-    /// grace period).
-    pub ended: String,
-    /// When this robot held safely because its link was lost (s).
-    pub safe_holds: Vec<HoldSpan>,
-    /// Cycles that woke after the next cycle's deadline.
-    pub overruns: u64,
-    /// Steps integrated with the held torque because the loop was late.
-    pub missed_steps: u64,
-    /// Largest wake-up latency (ns), real time only.
-    pub max_wake_latency_ns: i64,
-    /// Deliveries applied.
-    pub deliveries: u64,
-    /// Deliveries refused as not newer than the hold.
-    pub stale_deliveries: u64,
-    /// Samples published.
-    pub samples: u64,
-    /// Whether the run was stopped early (signal or Stop).
-    pub stopped_early: bool,
-    /// Real-time set-up in effect.
-    pub rt: RtReport,
-    /// Latency percentiles (ns), real time only: `wake` (wake-up minus deadline),
-    /// `exec` (cycle work), `period` (wake to wake), `transport` (scheduler's send
-    /// to our receive of a delivery).
-    pub latency: BTreeMap<String, LatencySummary>,
 }
 
 /// Metrics a robot records, in [`JitterRecorder`] order.
@@ -413,7 +374,7 @@ impl RobotProcess {
         }
     }
 
-    fn link(&self) -> &crate::link::LinkWatch {
+    fn link(&self) -> &teleop_common::link::LinkWatch {
         match &self.node {
             NodeKind::Master(m) => &m.link,
             NodeKind::Slave(s) => &s.link,
@@ -656,7 +617,7 @@ impl RobotProcess {
     /// The fixed-rate loop from step 0, or, for a robot that `rejoins` a running
     /// session, from the next step, holding safely until its first delivery.
     fn run_realtime(&mut self, epoch_ns: i64, rejoins: bool) -> Result<(), ProcessError> {
-        let files = JitterFiles {
+        let files = LatencyFiles {
             dir: self.out.clone(),
             role: self.stem.clone(),
         };
@@ -666,7 +627,7 @@ impl RobotProcess {
         );
         let mut j = 0;
         if rejoins {
-            j = crate::sim::step_at_or_after(now_ns() - epoch_ns + 1_000_000, self.dt_ns)
+            j = step_at_or_after(now_ns() - epoch_ns + 1_000_000, self.dt_ns)
                 .clamp(0, self.total_steps + 1);
             match &mut self.node {
                 NodeKind::Master(m) => m.rejoin(j),
@@ -756,6 +717,6 @@ impl RobotProcess {
 
 /// Writes `value` as pretty JSON to `path`.
 pub fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), ProcessError> {
-    crate::record::write_pretty_json(path, value)
+    teleop_files::write_json(path, value)
         .map_err(|e| ProcessError::Io(format!("cannot write {}: {e}", path.display())))
 }

@@ -1,8 +1,8 @@
 //! The scenario flags shared by `teleop sim` and the process binaries, so that every
 //! program reads a scenario the same way.
 
-use crate::config::{ConfigError, Overrides, ProtocolKind, Scenario};
-use crate::fault::Outage;
+use teleop_common::config::{ConfigError, Overrides, ProtocolKind, Scenario};
+use teleop_common::fault::Outage;
 
 fn numbers(s: &str, what: &str, n: usize) -> Result<Vec<f64>, String> {
     let parts: Vec<&str> = s.split(':').collect();

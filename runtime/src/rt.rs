@@ -3,7 +3,7 @@
 //! privilege says so in one line and runs on, and the summary records what was in
 //! effect, so a latency figure is never read without its conditions.
 
-use serde::Serialize;
+use teleop_files::stats::RtReport;
 
 /// What `--fifo`, `--cpu`, `--mlockall` and `--dma-latency` asked for.
 #[derive(Debug, Clone, Copy, Default)]
@@ -16,23 +16,6 @@ pub struct RtRequest {
     pub mlockall: bool,
     /// Hold `/dev/cpu_dma_latency` at 0 µs (no deep C-states).
     pub dma_latency: bool,
-}
-
-/// What was in effect, recorded in `<role>.stats.json`.
-#[derive(Debug, Clone, Default, Serialize)]
-pub struct RtReport {
-    /// `SCHED_FIFO <prio>` or `SCHED_OTHER`.
-    pub policy: String,
-    /// Pinned CPU, if any.
-    pub cpu: Option<usize>,
-    /// Whether all memory is locked.
-    pub mlockall: bool,
-    /// Whether `/dev/cpu_dma_latency` is held at 0.
-    pub dma_latency_zero: bool,
-    /// Timer slack of the loop's thread (ns).
-    pub timer_slack_ns: u64,
-    /// One line per request that could not be met.
-    pub failures: Vec<String>,
 }
 
 /// Keeps `/dev/cpu_dma_latency` open (the kernel honours the value while it is).

@@ -1,5 +1,6 @@
 //! The jitter harness: HdrHistograms of every loop's latencies, recorded without
-//! allocating, and written in the formats users already read.
+//! allocating, and written in the formats users already read
+//! ([`teleop_files::hdr`]).
 //!
 //! A loop records into per-interval histograms allocated at start. Once a second it
 //! hands the interval's set to a writer thread and takes an emptied set back, so the
@@ -7,75 +8,16 @@
 //! totals, appends the interval to an HdrHistogram interval log (`.hlog`, V2
 //! compressed, one tag per metric) and, at the end, writes for each metric the
 //! percentile distribution (`.hgrm`) and, for wake-up latency, a cyclictest-style
-//! histogram summary. All values are recorded in nanoseconds; the files are in
-//! microseconds, as cyclictest and HdrHistogram's plotter show them.
+//! histogram summary.
 
 use hdrhistogram::Histogram;
 use hdrhistogram::serialization::V2DeflateSerializer;
 use hdrhistogram::serialization::interval_log::{IntervalLogWriterBuilder, Tag};
-use serde::Serialize;
 use std::io::Write;
-use std::path::{Path, PathBuf};
 use std::sync::mpsc;
-
-/// Largest value a histogram holds (ns): 10 s, beyond any VM pause.
-pub const MAX_NS: u64 = 10_000_000_000;
-/// Significant digits kept.
-pub const SIGFIG: u8 = 3;
-/// Length of one interval of the `.hlog` (ns).
-pub const INTERVAL_NS: i64 = 1_000_000_000;
-/// Buckets (1 µs each) of the cyclictest-style histogram.
-pub const CYCLICTEST_BUCKETS: u64 = 1000;
-
-/// A new empty histogram with the harness's bounds.
-pub fn histogram() -> Histogram<u64> {
-    // The bounds are constants that hdrhistogram accepts (low 1 ≤ high/2, 3 digits).
-    Histogram::new_with_bounds(1, MAX_NS, SIGFIG)
-        .unwrap_or_else(|_| Histogram::new(SIGFIG).expect("3 significant digits"))
-}
-
-/// Percentiles of one metric, in nanoseconds, as `summary.json` reports them.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
-pub struct LatencySummary {
-    /// Values recorded.
-    pub count: u64,
-    /// Smallest value.
-    pub min: u64,
-    /// Mean.
-    pub mean: f64,
-    /// Median.
-    pub p50: u64,
-    /// 90th percentile.
-    pub p90: u64,
-    /// 99th percentile.
-    pub p99: u64,
-    /// 99.9th percentile.
-    pub p99_9: u64,
-    /// 99.99th percentile.
-    pub p99_99: u64,
-    /// Largest value.
-    pub max: u64,
-}
-
-impl LatencySummary {
-    /// The summary of a histogram.
-    pub fn of(h: &Histogram<u64>) -> Self {
-        if h.is_empty() {
-            return LatencySummary::default();
-        }
-        LatencySummary {
-            count: h.len(),
-            min: h.min(),
-            mean: h.mean(),
-            p50: h.value_at_quantile(0.5),
-            p90: h.value_at_quantile(0.9),
-            p99: h.value_at_quantile(0.99),
-            p99_9: h.value_at_quantile(0.999),
-            p99_99: h.value_at_quantile(0.9999),
-            max: h.max(),
-        }
-    }
-}
+use teleop_files::hdr::{
+    INTERVAL_NS, LatencyFiles, LatencySummary, MAX_NS, histogram, write_cyclictest, write_hgrm,
+};
 
 /// Records the metrics of one loop; see the module documentation.
 pub struct JitterRecorder {
@@ -87,35 +29,14 @@ pub struct JitterRecorder {
     writer: Option<std::thread::JoinHandle<std::io::Result<Vec<LatencySummary>>>>,
 }
 
-/// Where a recorder writes: `<dir>/<role>.hlog`, `<dir>/<role>.<metric>.hgrm`, and
-/// `<dir>/<role>.cyclictest` for the metric named `wake`.
-#[derive(Debug, Clone)]
-pub struct JitterFiles {
-    /// Run directory.
-    pub dir: PathBuf,
-    /// Process role (`master`, `slave2`, `scheduler`).
-    pub role: String,
-}
-
-impl JitterFiles {
-    /// Path of the interval log.
-    pub fn hlog(&self) -> PathBuf {
-        self.dir.join(format!("{}.hlog", self.role))
-    }
-    /// Path of a metric's percentile distribution.
-    pub fn hgrm(&self, metric: &str) -> PathBuf {
-        self.dir.join(format!("{}.{metric}.hgrm", self.role))
-    }
-    /// Path of the cyclictest-style summary of wake-up latency.
-    pub fn cyclictest(&self) -> PathBuf {
-        self.dir.join(format!("{}.cyclictest", self.role))
-    }
-}
-
 impl JitterRecorder {
     /// A recorder of `names` starting its first interval at `start_ns`
     /// (CLOCK_MONOTONIC), writing to `files`.
-    pub fn new(names: &[&'static str], start_ns: i64, files: JitterFiles) -> std::io::Result<Self> {
+    pub fn new(
+        names: &[&'static str],
+        start_ns: i64,
+        files: LatencyFiles,
+    ) -> std::io::Result<Self> {
         let (full_tx, full_rx) = mpsc::channel::<(i64, Vec<Histogram<u64>>)>();
         let (empty_tx, empty_rx) = mpsc::channel::<Vec<Histogram<u64>>>();
         let set = || names.iter().map(|_| histogram()).collect::<Vec<_>>();
@@ -194,7 +115,7 @@ impl JitterRecorder {
 
 fn write_loop(
     names: Vec<&'static str>,
-    files: JitterFiles,
+    files: LatencyFiles,
     log_file: std::fs::File,
     start_ns: i64,
     full: mpsc::Receiver<(i64, Vec<Histogram<u64>>)>,
@@ -242,140 +163,11 @@ fn write_loop(
     Ok(totals.iter().map(LatencySummary::of).collect())
 }
 
-/// Writes HdrHistogram's percentile distribution (`outputPercentileDistribution`
-/// with 5 ticks per half distance, values scaled to µs).
-pub fn write_hgrm(path: &Path, h: &Histogram<u64>) -> std::io::Result<()> {
-    let mut w = std::io::BufWriter::new(std::fs::File::create(path)?);
-    writeln!(
-        w,
-        "{:>12} {:>14} {:>10} {:>14}\n",
-        "Value", "Percentile", "TotalCount", "1/(1-Percentile)"
-    )?;
-    let us = |v: u64| v as f64 / 1000.0;
-    if !h.is_empty() {
-        for v in h.iter_quantiles(5) {
-            let q = v.quantile_iterated_to();
-            let inverse = if q < 1.0 {
-                format!("{:14.2}", 1.0 / (1.0 - q))
-            } else {
-                String::new()
-            };
-            writeln!(
-                w,
-                "{:12.3} {:2.12} {:10} {inverse}",
-                us(h.highest_equivalent(v.value_iterated_to())),
-                q,
-                h.count_between(0, v.value_iterated_to())
-            )?;
-        }
-    }
-    writeln!(
-        w,
-        "#[Mean    = {:12.3}, StdDeviation   = {:12.3}]",
-        us(h.mean() as u64),
-        h.stdev() / 1000.0
-    )?;
-    writeln!(
-        w,
-        "#[Max     = {:12.3}, Total count    = {:12}]",
-        us(h.max()),
-        h.len()
-    )?;
-    writeln!(
-        w,
-        "#[Buckets = {:12}, SubBuckets     = {:12}]",
-        h.buckets(),
-        h.distinct_values()
-    )?;
-    w.flush()
-}
-
-/// Writes cyclictest's `-h` histogram output for one thread: 1 µs buckets up to
-/// [`CYCLICTEST_BUCKETS`], then the totals it prints.
-pub fn write_cyclictest(path: &Path, h: &Histogram<u64>) -> std::io::Result<()> {
-    let mut w = std::io::BufWriter::new(std::fs::File::create(path)?);
-    writeln!(w, "# Histogram")?;
-    let mut counts = vec![0u64; CYCLICTEST_BUCKETS as usize];
-    let mut overflows = 0;
-    for v in h.iter_recorded() {
-        let bucket = v.value_iterated_to() / 1000;
-        match counts.get_mut(bucket as usize) {
-            Some(c) => *c += v.count_at_value(),
-            None => overflows += v.count_at_value(),
-        }
-    }
-    for (i, c) in counts.iter().enumerate() {
-        writeln!(w, "{i:06} {c:06}")?;
-    }
-    let (min, avg, max) = if h.is_empty() {
-        (0, 0, 0)
-    } else {
-        (h.min() / 1000, h.mean() as u64 / 1000, h.max() / 1000)
-    };
-    writeln!(w, "# Total: {:09}", h.len() - overflows)?;
-    writeln!(w, "# Min Latencies: {min:05}")?;
-    writeln!(w, "# Avg Latencies: {avg:05}")?;
-    writeln!(w, "# Max Latencies: {max:05}")?;
-    writeln!(w, "# Histogram Overflows: {overflows:05}")?;
-    w.flush()
-}
-
-/// Reads a `.hgrm` back as (value µs, quantile) rows.
-pub fn read_hgrm(text: &str) -> Vec<(f64, f64)> {
-    text.lines()
-        .filter(|l| !l.starts_with('#'))
-        .filter_map(|l| {
-            let mut f = l.split_whitespace();
-            Some((f.next()?.parse().ok()?, f.next()?.parse().ok()?))
-        })
-        .collect()
-}
-
-/// Reads a `.hlog` back: the sum of the intervals tagged `tag`.
-pub fn read_hlog(bytes: &[u8], tag: &str) -> Result<Histogram<u64>, String> {
-    use hdrhistogram::serialization::Deserializer;
-    use hdrhistogram::serialization::interval_log::{IntervalLogIterator, LogEntry};
-    let mut total = histogram();
-    let mut de = Deserializer::new();
-    for entry in IntervalLogIterator::new(bytes) {
-        match entry.map_err(|e| format!("{e:?}"))? {
-            LogEntry::Interval(i) if i.tag().map(|t| t.as_str()) == Some(tag) => {
-                use base64::Engine as _;
-                let raw = base64::engine::general_purpose::STANDARD
-                    .decode(i.encoded_histogram())
-                    .map_err(|e| format!("{e}"))?;
-                let h: Histogram<u64> = de
-                    .deserialize(&mut std::io::Cursor::new(raw))
-                    .map_err(|e| format!("{e:?}"))?;
-                total.add(&h).map_err(|e| format!("{e:?}"))?;
-            }
-            _ => {}
-        }
-    }
-    Ok(total)
-}
-
-/// Reads a cyclictest-style file back: (bucket µs, count) rows and the overflows.
-pub fn read_cyclictest(text: &str) -> (Vec<(u64, u64)>, u64) {
-    let mut rows = Vec::new();
-    let mut overflows = 0;
-    for l in text.lines() {
-        if let Some(v) = l.strip_prefix("# Histogram Overflows:") {
-            overflows = v.trim().parse().unwrap_or(0);
-        } else if !l.starts_with('#') {
-            let mut f = l.split_whitespace();
-            if let (Some(Ok(b)), Some(Ok(c))) = (f.next().map(str::parse), f.next().map(str::parse))
-            {
-                rows.push((b, c));
-            }
-        }
-    }
-    (rows, overflows)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::path::PathBuf;
+    use teleop_files::hdr::{read_cyclictest, read_hgrm, read_hlog};
 
     fn dir(name: &str) -> PathBuf {
         let d = std::env::temp_dir().join(format!("jitter-{name}-{}", std::process::id()));
@@ -388,7 +180,7 @@ mod tests {
     #[test]
     fn known_sequence_round_trips_through_every_format() {
         let d = dir("seq");
-        let files = JitterFiles {
+        let files = LatencyFiles {
             dir: d.clone(),
             role: "test".into(),
         };

@@ -1,14 +1,13 @@
-//! What a run leaves in its directory besides the trace: `grants.csv` and
-//! `summary.json`, written the same way by `teleop sim` and the process testbed.
+//! `grants.csv`: every sampling instant's grant, written the same way by `teleop sim`
+//! and the scheduler process, and parsed back by every reader of a run.
 
-use crate::config::Scenario;
-use crate::fault::Fault;
-use crate::link::HoldSpan;
-use crate::network::Grant;
-use crate::trace::Summary;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::io::Write;
 use std::path::Path;
+use teleop_common::RobotId;
+use teleop_common::fault::Fault;
+use teleop_common::network::Grant;
+use teleop_common::time::secs_to_ns;
 
 /// One line of `grants.csv`.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -29,15 +28,6 @@ pub struct GrantLog {
     lost_changes: Vec<(u64, Vec<bool>)>,
 }
 
-/// The robot name of link index `r` (0 the master, i slave i).
-pub fn robot_name(r: usize) -> String {
-    if r == 0 {
-        "master".into()
-    } else {
-        format!("slave{r}")
-    }
-}
-
 impl GrantLog {
     /// An empty log with room for `capacity` grants.
     pub fn with_capacity(capacity: usize) -> Self {
@@ -47,7 +37,7 @@ impl GrantLog {
         }
     }
 
-    /// Logs a new grant, with the robots lost at its s_k ([`crate::network::Network::lost`]).
+    /// Logs a new grant, with the robots lost at its s_k (`Network::lost`).
     pub fn granted(&mut self, grant: Grant, lost: &[bool]) {
         let last = self.lost_changes.last().map(|(_, l)| l.as_slice());
         let changed = match last {
@@ -79,7 +69,7 @@ impl GrantLog {
         let secs = |k: u64| (k as i64 * sampling_ns) as f64 * 1e-9;
         let close = |r: usize, from: u64, to: Option<u64>, spans: &mut Vec<OutageSpan>| {
             spans.push(OutageSpan {
-                robot: robot_name(r),
+                robot: RobotId::from_index(r).name(),
                 from_k: from,
                 to_k: to,
                 from: secs(from),
@@ -160,9 +150,9 @@ impl GrantLog {
                 w.write_all(b";")?;
             }
             first = false;
-            match i {
-                0 => w.write_all(b"m")?,
-                _ => write!(w, "{i}")?,
+            match RobotId::from_index(i) {
+                RobotId::Master => w.write_all(b"m")?,
+                RobotId::Slave(i) => write!(w, "{i}")?,
             }
         }
         w.write_all(b"\n")
@@ -236,7 +226,7 @@ pub struct GrantLine {
 }
 
 /// Parses one line of `grants.csv`. Times go back to integer ns with
-/// [`crate::network::secs_to_ns`], which inverts the `ns as f64 · 1e-9` of
+/// [`secs_to_ns`], which inverts the `ns as f64 · 1e-9` of
 /// [`GrantLog::write_csv`] exactly for runs of days (f64 keeps ns well below half a
 /// unit there). With `slaves`, slave numbers are checked against 1..=N; with
 /// `expected_k`, k must be the line's index (the log is indexed by k, and a gap means
@@ -254,7 +244,7 @@ pub fn parse_grant_line(
         f[i].parse::<f64>()
             .ok()
             .filter(|v| v.is_finite())
-            .map(crate::network::secs_to_ns)
+            .map(secs_to_ns)
             .ok_or_else(|| format!("{name} = `{}` is not a time in seconds", f[i]))
     };
     let k: u64 = f[0]
@@ -319,7 +309,7 @@ pub fn parse_grant_line(
 }
 
 /// A span of sampling instants in which the network counted a robot as lost.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct OutageSpan {
     /// `master` or `slave<i>`.
     pub robot: String,
@@ -331,148 +321,6 @@ pub struct OutageSpan {
     pub from: f64,
     /// s of `to_k`.
     pub to: Option<f64>,
-}
-
-/// One robot's safe-hold spans, as `summary.json` lists them.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct RobotHolds {
-    /// `master`, `slave<i>`, or `slave<i>.r<n>` for a restarted process.
-    pub robot: String,
-    /// The spans.
-    pub spans: Vec<HoldSpan>,
-}
-
-/// The faults of a run in `summary.json`: what was injected and what the links did.
-#[derive(Debug, Clone, PartialEq, Serialize, Default)]
-pub struct FaultReport {
-    /// Packets lost by injection.
-    pub lost_packets: usize,
-    /// Delays replaced by a spike.
-    pub delay_spikes: usize,
-    /// Whether some effective delay exceeded MAD (a spike, or the queue behind one):
-    /// the run left the assumptions the stability certificate rests on.
-    pub outside_certified: bool,
-    /// When the network counted a robot as lost.
-    pub outages: Vec<OutageSpan>,
-    /// When robots were in safe hold.
-    pub safe_holds: Vec<RobotHolds>,
-}
-
-impl FaultReport {
-    /// The report of a grant log and the robots' safe-hold spans.
-    pub fn new(s: &Scenario, log: &GrantLog, safe_holds: Vec<RobotHolds>) -> Self {
-        let r = log.records();
-        let mad_ns = crate::network::secs_to_ns(s.mad);
-        FaultReport {
-            lost_packets: r.iter().filter(|x| x.grant.fault == Fault::Loss).count(),
-            delay_spikes: r.iter().filter(|x| x.grant.fault == Fault::Spike).count(),
-            outside_certified: r.iter().any(|x| {
-                x.grant.fault != Fault::Loss && x.grant.arrival_ns - x.grant.s_k_ns > mad_ns
-            }),
-            outages: log.outages(s.sampling_ns()),
-            safe_holds: safe_holds
-                .into_iter()
-                .filter(|h| !h.spans.is_empty())
-                .collect(),
-        }
-    }
-}
-
-/// Statistics of the grants in `summary.json`.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct GrantStats {
-    /// Sampling instants granted.
-    pub count: usize,
-    /// Grants per slave, slave 1 first.
-    pub per_slave: Vec<u64>,
-    /// Packets held back by the in-order rule (t_k > s_k + T_k).
-    pub held_back: usize,
-    /// Largest effective delay t_k − s_k of a delivered packet (s).
-    pub max_effective_delay: f64,
-    /// Instants at which no slave was grantable.
-    pub ungranted: usize,
-}
-
-impl GrantStats {
-    /// Statistics of a log.
-    pub fn of(log: &GrantLog, slaves: usize) -> Self {
-        let r = log.records();
-        GrantStats {
-            count: r.len(),
-            per_slave: log.per_slave(slaves),
-            held_back: r
-                .iter()
-                .filter(|x| x.grant.arrival_ns > x.grant.s_k_ns + x.grant.delay_ns)
-                .count(),
-            max_effective_delay: r
-                .iter()
-                .filter(|x| x.grant.fault != Fault::Loss)
-                .map(|x| (x.grant.arrival_ns - x.grant.s_k_ns) as f64 * 1e-9)
-                .fold(0.0, f64::max),
-            ungranted: r.iter().filter(|x| x.grant.slave.is_none()).count(),
-        }
-    }
-}
-
-/// `summary.json`.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct RunSummary {
-    /// Scenario name.
-    pub scenario: String,
-    /// `rr` or `tod`.
-    pub protocol: String,
-    /// N.
-    pub slaves: usize,
-    /// n.
-    pub dof: usize,
-    /// h (s).
-    pub sampling: f64,
-    /// MAD (s).
-    pub mad: f64,
-    /// dt (s).
-    pub dt: f64,
-    /// Requested duration (s).
-    pub duration: f64,
-    /// The scenario's fingerprint (hex).
-    pub fingerprint: String,
-    /// Tracking results.
-    #[serde(flatten)]
-    pub summary: Summary,
-    /// Grant statistics.
-    pub grants: GrantStats,
-    /// Injected faults, lost links and safe holds.
-    pub faults: FaultReport,
-}
-
-impl RunSummary {
-    /// Assembles the summary of a run of `s`.
-    pub fn new(s: &Scenario, summary: Summary, grants: GrantStats, faults: FaultReport) -> Self {
-        RunSummary {
-            scenario: s.name.clone(),
-            protocol: s.protocol.to_string(),
-            slaves: s.n_slaves(),
-            dof: s.dof,
-            sampling: s.sampling,
-            mad: s.mad,
-            dt: s.dt,
-            duration: s.duration,
-            fingerprint: format!("{:016x}", s.fingerprint()),
-            summary,
-            grants,
-            faults,
-        }
-    }
-
-    /// Writes it as pretty JSON.
-    pub fn write(&self, path: &Path) -> std::io::Result<()> {
-        write_pretty_json(path, self)
-    }
-}
-
-/// Writes `value` as pretty JSON with a final newline: every JSON file of a run.
-pub fn write_pretty_json<T: Serialize>(path: &Path, value: &T) -> std::io::Result<()> {
-    let text = serde_json::to_string_pretty(value).map_err(std::io::Error::other)?;
-    std::fs::write(path, text + "\n")
 }
 
 #[cfg(test)]

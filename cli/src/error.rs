@@ -1,4 +1,5 @@
-//! Exit codes of `teleop`, shared by every subcommand.
+//! Exit codes of `teleop` and `teleop-certify`, shared by every subcommand, and the
+//! trait every binary's error implements so that [`crate::main_with`] maps it.
 //!
 //! | code | meaning |
 //! |------|---------|
@@ -18,9 +19,16 @@ pub enum CliError {
     Failed(String),
 }
 
-impl CliError {
+/// An error that knows its documented exit code: the one place a binary maps its
+/// errors to codes.
+pub trait ExitStatus {
+    /// The process exit code.
+    fn exit_code(&self) -> u8;
+}
+
+impl ExitStatus for CliError {
     /// The process exit code documented in the module table.
-    pub fn exit_code(&self) -> u8 {
+    fn exit_code(&self) -> u8 {
         match self {
             CliError::BadInput(_) => 2,
             CliError::Failed(_) => 1,

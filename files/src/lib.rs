@@ -1,0 +1,27 @@
+//! The run directory: every file a run leaves, its format, its writer and its
+//! reader, in one place that `teleop sim`, the process runtimes, `teleop merge`,
+//! `check`, `report`, the launcher and the tests all share.
+//!
+//! | file | module |
+//! |---|---|
+//! | `trace.csv`, `<role>.trace.csv` | [`trace`] (columns: [`teleop_common::trace::TraceLayout`]) |
+//! | `grants.csv` | [`grants`] |
+//! | `summary.json` | [`summary`] |
+//! | `<role>.stats.json`, `scheduler.stats.json` | [`stats`] |
+//! | `<role>.<metric>.hgrm`, `<role>.hlog`, `<role>.cyclictest` | [`hdr`] |
+//! | `scenario.toml` | [`teleop_common::config::Scenario`] |
+
+pub mod grants;
+pub mod hdr;
+pub mod stats;
+pub mod summary;
+pub mod trace;
+
+use serde::Serialize;
+use std::path::Path;
+
+/// Writes `value` as pretty JSON with a final newline: every JSON file of a run.
+pub fn write_json<T: Serialize>(path: &Path, value: &T) -> std::io::Result<()> {
+    let text = serde_json::to_string_pretty(value).map_err(std::io::Error::other)?;
+    std::fs::write(path, text + "\n")
+}

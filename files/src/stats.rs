@@ -1,0 +1,109 @@
+//! `<role>.stats.json`: what each process of the testbed reports of its run, written
+//! by the process runtimes and read back, typed, by every reader of a run directory.
+
+use crate::hdr::LatencySummary;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use teleop_common::link::SafeHoldSpan;
+
+/// What a robot process reports in `<role>.stats.json` (`<role>.r<n>.stats.json`
+/// after its n-th restart).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct RobotStats {
+    /// `master` or `slave<i>`.
+    pub role: String,
+    /// `realtime` or `lockstep`.
+    pub clock: String,
+    /// Times this robot joined the session before this process (0: from the start).
+    pub incarnation: u32,
+    /// First step this process ran (0, or where it rejoined).
+    pub first_step: i64,
+    /// Steps run: the last step run + 1.
+    pub steps: i64,
+    /// `finished`, `stopped` (signal or Stop) or `link-lost` (safe hold past the
+    /// grace period).
+    pub ended: String,
+    /// When this robot held safely because its link was lost (s).
+    pub safe_holds: Vec<SafeHoldSpan>,
+    /// Cycles that woke after the next cycle's deadline.
+    pub overruns: u64,
+    /// Steps integrated with the held torque because the loop was late.
+    pub missed_steps: u64,
+    /// Largest wake-up latency (ns), real time only.
+    pub max_wake_latency_ns: i64,
+    /// Deliveries applied.
+    pub deliveries: u64,
+    /// Deliveries refused as not newer than the hold.
+    pub stale_deliveries: u64,
+    /// Samples published.
+    pub samples: u64,
+    /// Whether the run was stopped early (signal or Stop).
+    pub stopped_early: bool,
+    /// Real-time set-up in effect.
+    pub rt: RtReport,
+    /// Latency percentiles (ns), real time only: `wake` (wake-up minus deadline),
+    /// `exec` (cycle work), `period` (wake to wake), `transport` (scheduler's send
+    /// to our receive of a delivery).
+    pub latency: BTreeMap<String, LatencySummary>,
+}
+
+/// `scheduler.stats.json`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct SchedulerStats {
+    pub role: String,
+    pub clock: String,
+    pub grants: usize,
+    /// Largest actual − intended delivery time (ns), real time only.
+    pub max_delivery_lateness_ns: i64,
+    /// Sampling instants at which some robot's sample was missing (real time).
+    pub missing_samples: u64,
+    /// Robots that did not report Done before the scheduler gave up (robots lost at
+    /// the end are not waited for, and listed in `lost_at_end`).
+    pub unfinished: Vec<String>,
+    /// Robots the network counted as lost when the session ended.
+    pub lost_at_end: Vec<String>,
+    /// Robots that rejoined the running session (a restarted process each).
+    pub rejoins: Vec<Rejoin>,
+    /// Processes refused during the session (another scenario or build).
+    pub refused: Vec<Refused>,
+    pub stopped_early: bool,
+    /// Real-time set-up in effect.
+    pub rt: RtReport,
+    /// Latency percentiles (ns), real time only: `lateness` (actual − intended
+    /// delivery time t_k) and `transport` (a robot's send to our receive of a sample).
+    pub latency: BTreeMap<String, LatencySummary>,
+}
+
+/// A robot process that joined the running session.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Rejoin {
+    pub robot: String,
+    pub pid: u32,
+    pub incarnation: u32,
+    /// Sampling instant k at which its hello was answered.
+    pub k: u64,
+}
+
+/// A process refused while the session ran.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Refused {
+    pub pid: u32,
+    pub reason: String,
+}
+
+/// What was in effect, recorded in `<role>.stats.json`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct RtReport {
+    /// `SCHED_FIFO <prio>` or `SCHED_OTHER`.
+    pub policy: String,
+    /// Pinned CPU, if any.
+    pub cpu: Option<usize>,
+    /// Whether all memory is locked.
+    pub mlockall: bool,
+    /// Whether `/dev/cpu_dma_latency` is held at 0.
+    pub dma_latency_zero: bool,
+    /// Timer slack of the loop's thread (ns).
+    pub timer_slack_ns: u64,
+    /// One line per request that could not be met.
+    pub failures: Vec<String>,
+}

@@ -1,0 +1,1 @@
+//! The launcher (to be written).
