@@ -483,7 +483,7 @@ fn cases() -> Vec<Case> {
 }
 
 /// Cases whose message and silence are right but whose exit code is 1, not 2: an
-/// unusable `--prefix` is an [`teleop_runtime::ipc::IpcError::BadPrefix`], which
+/// unusable `--prefix` is an [`teleop_runtime::transport::TransportError::BadPrefix`], which
 /// `ProcessError::exit_code` maps to 1 like any iceoryx2 failure.
 fn bad_prefix_cases() -> Vec<Case> {
     ["scheduler", "master", "slave"]

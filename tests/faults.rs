@@ -4,7 +4,7 @@
 
 use std::path::Path;
 use std::time::{Duration, Instant};
-use teleop_runtime::ipc::services_of_run;
+use teleop_runtime::transport::services_of_run;
 use teleop_tests::{TempDir, Testbed, read_csv, read_json, run_in};
 
 /// A 20 s real-time run of free-motion with 2 slaves whose robots give up after

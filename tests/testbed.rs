@@ -4,7 +4,7 @@
 //! parallel without meeting, and checks that nothing of its prefix is left after.
 
 use std::path::Path;
-use teleop_runtime::ipc::services_of_run;
+use teleop_runtime::transport::services_of_run;
 use teleop_tests::{TempDir, Testbed, read_csv, run_in};
 
 /// Starts scheduler, master and slaves with the same flags; waits for all (a

@@ -560,12 +560,7 @@ impl Scenario {
     /// A stable 64-bit fingerprint of everything that shapes a run (FNV-1a of the
     /// canonical TOML), for processes to check they were started alike.
     pub fn fingerprint(&self) -> u64 {
-        let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-        for b in self.to_toml().bytes() {
-            h ^= u64::from(b);
-            h = h.wrapping_mul(0x0000_0100_0000_01b3);
-        }
-        h
+        crate::hash::fnv1a(self.to_toml().as_bytes())
     }
 
     /// Checks every field; the first problem found is returned.

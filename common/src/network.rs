@@ -15,6 +15,7 @@
 use crate::delay::DelaySource;
 use crate::fault::{Fault, FaultInjector};
 use crate::link::LinkMonitor;
+use crate::node::{Delivery, Receivers};
 use crate::protocol::{GrantContext, Protocol};
 use crate::time::secs_to_ns;
 use nalgebra::DVector;
@@ -52,6 +53,23 @@ pub struct Packet {
     pub members: Vec<bool>,
     /// The slave cut off by an outage at s_k (0-based): it receives nothing.
     pub cut: Option<usize>,
+}
+
+impl Packet {
+    /// What this packet brings to `to` when it lands.
+    pub fn delivery(&self, to: Receivers) -> Delivery<'_> {
+        Delivery {
+            k: self.grant.k,
+            slave: self.grant.slave,
+            master_fresh: self.master_fresh,
+            cut: self.cut,
+            members: &self.members,
+            q: match to {
+                Receivers::Master => self.q_slave.as_slice(),
+                Receivers::Slaves => self.q_master.as_slice(),
+            },
+        }
+    }
 }
 
 /// The scheduler's state. Both `teleop sim` and the `scheduler` process drive one.

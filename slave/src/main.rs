@@ -1,11 +1,14 @@
-//! `slave --id I`: slave manipulator I's process.
+//! `slave --id I`: slave manipulator I's process (`teleop_runtime::robot`).
 //!
-//! Exit codes: 0 success (also after SIGINT/SIGTERM, with everything flushed),
-//! 1 failure (I/O, iceoryx2, timeout), 2 bad input or a mismatched peer.
+//! Exit codes (`teleop_runtime::error`): 0 success (also after SIGINT/SIGTERM, with
+//! everything flushed), 1 failure (I/O, iceoryx2, timeout), 2 bad input or a
+//! mismatched peer, 3 the link stayed lost for the grace period.
 
 use clap::Parser;
 use std::process::ExitCode;
-use teleop_runtime::process::{ProcessArgs, ProcessError, RobotProcess};
+use teleop_common::RobotId;
+use teleop_runtime::args::ProcessArgs;
+use teleop_runtime::robot::RobotProcess;
 
 /// Slave robot I: simulates its plant (and the wall) and runs `eq:taus` at 1/dt,
 /// exchanging samples with the scheduler over iceoryx2.
@@ -19,17 +22,10 @@ struct Args {
     process: ProcessArgs,
 }
 
-fn run(args: Args) -> Result<(), ProcessError> {
-    RobotProcess::new(&args.process, args.id)?.run(args.process.join_timeout)
-}
-
 fn main() -> ExitCode {
-    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Warn);
-    match run(Args::parse()) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("slave: {e}");
-            ExitCode::from(e.exit_code())
-        }
-    }
+    teleop_runtime::init();
+    teleop_cli::main_with("slave", || {
+        let args = Args::parse();
+        RobotProcess::new(&args.process, RobotId::Slave(args.id as usize))?.run()
+    })
 }

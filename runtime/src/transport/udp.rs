@@ -1,7 +1,7 @@
 //! The UDP loopback transport: the baseline that iceoryx2's transport latency is
 //! measured against (`--transport udp`), carrying the same `#[repr(C)]` payloads as
-//! datagrams. It never touches the iceoryx2 path: [`crate::ipc::Pub`] and
-//! [`crate::ipc::Sub`] pick one or the other once, at start.
+//! datagrams. It never touches the iceoryx2 path: [`super::Pub`] and
+//! [`super::Sub`] pick one or the other once, at start.
 //!
 //! Every subscriber binds 127.0.0.1 at a port derived from the run prefix and its
 //! role, and publishers send one datagram per subscriber, so two runs with
@@ -11,11 +11,7 @@ use std::net::{Ipv4Addr, SocketAddrV4, UdpSocket};
 
 /// Base port of run `prefix`: 300 ports per run, between 20000 and 65000.
 pub fn base_port(prefix: &str) -> u16 {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for b in prefix.bytes() {
-        h ^= u64::from(b);
-        h = h.wrapping_mul(0x0000_0100_0000_01b3);
-    }
+    let h = teleop_common::hash::fnv1a(prefix.as_bytes());
     20_000 + (h % 150) as u16 * 300
 }
 

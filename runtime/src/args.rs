@@ -1,0 +1,68 @@
+//! The flags every process of the testbed takes besides the scenario's, resolved
+//! once into what the runtimes use.
+
+use crate::rt::RtRequest;
+use crate::transport::Transport;
+use crate::wire::ClockMode;
+use std::path::PathBuf;
+use teleop_cli::ScenarioArgs;
+
+/// Flags every process of the testbed takes besides the scenario's.
+#[derive(Debug, Clone, clap::Args)]
+pub struct ProcessArgs {
+    /// Scenario and overrides, as for `teleop sim`.
+    #[command(flatten)]
+    pub scenario: ScenarioArgs,
+    /// Run prefix: the iceoryx2 services are `teleop/<PREFIX>/…`. All processes of
+    /// a run must share it; `scripts/run.sh` picks a unique one per run.
+    #[arg(long, default_value = "teleop", value_name = "PREFIX")]
+    pub prefix: String,
+    /// Run directory, shared by all processes of a run.
+    #[arg(long, default_value = "runs/latest", value_name = "DIR")]
+    pub out: PathBuf,
+    /// realtime (1/dt deadlines) or lockstep (event-driven, bit-identical to teleop sim).
+    #[arg(long, value_enum, default_value = "realtime")]
+    pub clock: ClockMode,
+    /// Seconds to wait for the other processes before giving up.
+    #[arg(long, default_value_t = 30.0, value_name = "S")]
+    pub join_timeout: f64,
+    /// Run the loop under SCHED_FIFO at this priority (1–99; needs privilege).
+    #[arg(long, value_name = "PRIO", value_parser = clap::value_parser!(i32).range(1..=99))]
+    pub fifo: Option<i32>,
+    /// Pin the process to this CPU.
+    #[arg(long, value_name = "N")]
+    pub cpu: Option<usize>,
+    /// Lock all memory (no page faults in the loop).
+    #[arg(long)]
+    pub mlockall: bool,
+    /// Hold /dev/cpu_dma_latency at 0 µs for the run.
+    #[arg(long)]
+    pub dma_latency: bool,
+    /// No live status line (the scheduler prints one per second otherwise).
+    #[arg(long)]
+    pub quiet: bool,
+    /// iceoryx2 (shared memory) or udp (loopback datagrams, the baseline).
+    #[arg(long, value_enum, default_value = "iceoryx2")]
+    pub transport: Transport,
+    /// Robots write every K-th step to their trace (long soaks); `teleop merge` needs
+    /// every step.
+    #[arg(long, default_value_t = 1, value_name = "K", value_parser = clap::value_parser!(i64).range(1..))]
+    pub trace_every: i64,
+}
+
+impl ProcessArgs {
+    /// The real-time set-up these flags ask for.
+    pub fn rt_request(&self) -> RtRequest {
+        RtRequest {
+            fifo: self.fifo,
+            cpu: self.cpu,
+            mlockall: self.mlockall,
+            dma_latency: self.dma_latency,
+        }
+    }
+
+    /// `--join-timeout` in ns.
+    pub fn join_timeout_ns(&self) -> i64 {
+        (self.join_timeout * 1e9) as i64
+    }
+}

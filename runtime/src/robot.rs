@@ -1,0 +1,434 @@
+//! The robot process runtime shared by the `master` and `slave` binaries.
+//!
+//! A robot process runs exactly the step functions of the pure core on its own
+//! [`Node`] (the simulator's [`MasterNode`] or [`SlaveNode`]); only where its inputs
+//! come from differs: deliveries arrive over the transport and its samples leave
+//! over it. Its loop is one loop for every clock: per integration step j, the
+//! [`RobotClock`] waits for j (real time: the step's deadline; lockstep: the
+//! scheduler's Advance) and the robot publishes its sample q(s_k) at sampling steps,
+//! applies the deliveries the clock says, runs its control tick and integrates.
+
+use crate::args::ProcessArgs;
+use crate::clock::{Drain, Lockstep, Realtime, RobotClock, RobotMetric, StepHost, Tick};
+use crate::error::ProcessError;
+use crate::jitter::JitterRecorder;
+use crate::rt::RtRequest;
+use crate::timing::{now_ns, sleep_for};
+use crate::transport::{RobotPorts, ServiceNames, cleanup_dead_nodes};
+use crate::wire::{ClockMode, Command, ControlMsg, MAX_DOF, MAX_SLAVES, PAYLOAD_LAYOUT};
+use crate::wire::{SampleMsg, Status, StatusMsg};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use teleop_common::RobotId;
+use teleop_common::config::Scenario;
+use teleop_common::node::{Applied, MasterNode, Node, SlaveNode};
+use teleop_common::time::step_time;
+use teleop_common::trace::TraceLayout;
+use teleop_files::hdr::LatencyFiles;
+use teleop_files::stats::RobotStats;
+use teleop_files::trace::RowSink;
+
+/// Refuses a scenario the payloads cannot carry: more joints than [`MAX_DOF`] or
+/// more slaves than [`MAX_SLAVES`] (bad input).
+pub fn check_testbed_limits(s: &Scenario) -> Result<(), ProcessError> {
+    if s.dof > MAX_DOF {
+        return Err(ProcessError::BadInput(format!(
+            "`dof` = {}: the process testbed carries at most {MAX_DOF} joints",
+            s.dof
+        )));
+    }
+    if s.n_slaves() > MAX_SLAVES {
+        return Err(ProcessError::BadInput(format!(
+            "{} slaves: the process testbed runs at most {MAX_SLAVES} (teleop sim runs any N)",
+            s.n_slaves()
+        )));
+    }
+    Ok(())
+}
+
+/// Installs a SIGINT/SIGTERM handler that raises the returned flag.
+pub fn stop_flag() -> Arc<AtomicBool> {
+    let flag = Arc::new(AtomicBool::new(false));
+    let f = flag.clone();
+    // Only fails if a handler is already installed, which means one flag exists.
+    let _ = ctrlc::set_handler(move || f.store(true, Ordering::SeqCst));
+    flag
+}
+
+/// Writes `value` as pretty JSON to `path`.
+pub fn write_json<T: serde::Serialize>(path: &Path, value: &T) -> Result<(), ProcessError> {
+    teleop_files::write_json(path, value)
+        .map_err(|e| ProcessError::io(format!("cannot write {}", path.display()), e))
+}
+
+/// One robot process.
+pub struct RobotProcess {
+    node: Box<dyn Node>,
+    id: RobotId,
+    scenario: Scenario,
+    layout: TraceLayout,
+    ports: RobotPorts,
+    row: Vec<f64>,
+    /// One flag per slave: the decoded members of a delivery (no allocation per
+    /// message).
+    members: Vec<bool>,
+    trace: Option<RowSink>,
+    /// File stem: the role, with `.r<n>` after a restart.
+    stem: String,
+    stats: RobotStats,
+    out: PathBuf,
+    stop: Arc<AtomicBool>,
+    last_control_seq: u64,
+    /// The scenario's fingerprint, computed once: it serialises the whole scenario,
+    /// which no loop should do per message.
+    fingerprint: u64,
+    jitter: Option<JitterRecorder>,
+    rt_request: RtRequest,
+    trace_every: i64,
+    dt_ns: i64,
+    steps_per_sample: i64,
+    total_steps: i64,
+    join_timeout: f64,
+    /// The last k applied (lockstep waits for the deliveries an Advance names).
+    applied_through: Option<u64>,
+}
+
+impl RobotProcess {
+    /// Sets up robot `id` from the flags.
+    pub fn new(args: &ProcessArgs, id: RobotId) -> Result<Self, ProcessError> {
+        let scenario = args
+            .scenario
+            .load()
+            .map_err(|e| ProcessError::BadInput(e.to_string()))?;
+        let n = scenario.n_slaves();
+        if let RobotId::Slave(i) = id
+            && !(1..=n).contains(&i)
+        {
+            return Err(ProcessError::BadInput(format!(
+                "--id {i} is out of range: the scenario has {n} slaves (allowed: 1..={n})"
+            )));
+        }
+        check_testbed_limits(&scenario)?;
+        let node: Box<dyn Node> = match id.slave_index() {
+            None => Box::new(MasterNode::new(&scenario)),
+            Some(i) => Box::new(SlaveNode::new(&scenario, i)),
+        };
+        // A bad prefix is bad input: refuse it before touching shared memory.
+        ServiceNames::new(&args.prefix)?;
+        cleanup_dead_nodes();
+        let ports = RobotPorts::open(&args.prefix, n, id, args.transport)?;
+        std::fs::create_dir_all(&args.out)
+            .map_err(|e| ProcessError::io(format!("cannot create {}", args.out.display()), e))?;
+        let layout = TraceLayout {
+            dof: scenario.dof,
+            slaves: n,
+            task: 2,
+        };
+        Ok(RobotProcess {
+            node,
+            id,
+            stats: RobotStats {
+                role: id.name(),
+                clock: args.clock.name().into(),
+                ..RobotStats::default()
+            },
+            row: vec![0.0; layout.robot_row_width()],
+            members: vec![false; n],
+            layout,
+            ports,
+            trace: None,
+            stem: String::new(),
+            out: args.out.clone(),
+            stop: stop_flag(),
+            last_control_seq: 0,
+            fingerprint: scenario.fingerprint(),
+            jitter: None,
+            rt_request: args.rt_request(),
+            trace_every: args.trace_every,
+            dt_ns: scenario.dt_ns(),
+            steps_per_sample: scenario.steps_per_sample(),
+            total_steps: scenario.total_steps(),
+            join_timeout: args.join_timeout,
+            applied_through: None,
+            scenario,
+        })
+    }
+
+    /// Applies every delivery received so far at step `step`; with `through`, first
+    /// waits (bounded) until the delivery of that k has arrived.
+    fn drain_deliveries(&mut self, step: i64, drain: Drain) -> Result<(), ProcessError> {
+        let through = match drain {
+            Drain::Nothing => return Ok(()),
+            Drain::Arrived => None,
+            Drain::Through(k) => k,
+        };
+        let waited_from = now_ns();
+        loop {
+            while let Some(d) = self.ports.deliveries.try_recv()? {
+                if let Some(j) = self.jitter.as_mut() {
+                    j.record(RobotMetric::Transport as usize, now_ns() - d.header.send_ns);
+                }
+                match self.node.apply(&d.view(&mut self.members), step) {
+                    Applied::Fresh => self.stats.deliveries += 1,
+                    Applied::Stale => self.stats.stale_deliveries += 1,
+                    Applied::Ignored => {}
+                }
+                self.applied_through = Some(d.header.k);
+            }
+            let Some(k) = through else { return Ok(()) };
+            if self.applied_through.is_some_and(|a| a >= k) {
+                return Ok(());
+            }
+            if now_ns() - waited_from > (self.join_timeout * 1e9) as i64 {
+                return Err(ProcessError::Timeout(format!(
+                    "{}: lockstep: delivery k = {k} never arrived",
+                    self.id
+                )));
+            }
+            sleep_for(10_000);
+        }
+    }
+
+    fn status(&self, kind: Status, step: i64) -> Result<(), ProcessError> {
+        let msg = StatusMsg::new(self.id, kind, self.fingerprint, step, now_ns());
+        self.ports.status.send(msg)?;
+        Ok(())
+    }
+
+    /// One integration step j with a fresh control tick (or, when `held`, with the
+    /// torque of the last tick: a late loop's arm keeps moving, as a drive holds its
+    /// last command, until the link timeout makes the drive hold safely).
+    fn run_step(&mut self, j: i64, held: bool) {
+        let t = step_time(j, self.dt_ns);
+        if held && self.node.link_mut().check(j) {
+            self.node.robot_mut().sense(t);
+        } else {
+            self.node.control(j, t);
+        }
+        self.row[0] = t;
+        self.node.robot().record(&self.layout, 1, &mut self.row);
+        if let Some(sink) = self.trace.as_mut()
+            && j % self.trace_every == 0
+        {
+            sink.push(&self.row);
+        }
+        if j < self.total_steps {
+            let dt = self.dt_ns as f64 * 1e-9;
+            self.node.robot_mut().integrate(t, dt);
+        }
+        self.stats.steps = j + 1;
+    }
+
+    fn check_peer(&self, c: &ControlMsg) -> Result<(), ProcessError> {
+        if c.layout != PAYLOAD_LAYOUT {
+            return Err(ProcessError::Mismatch(format!(
+                "the scheduler's payload layout is {:016x}, ours is {PAYLOAD_LAYOUT:016x} (binaries built from different sources)",
+                c.layout
+            )));
+        }
+        let ours = self.fingerprint;
+        if c.fingerprint != ours {
+            return Err(ProcessError::Mismatch(format!(
+                "the scheduler runs scenario fingerprint {:016x}, we were started with {ours:016x} (different scenario file or overrides)",
+                c.fingerprint
+            )));
+        }
+        Ok(())
+    }
+
+    /// Joins the session: says hello until the scheduler's Start arrives.
+    fn join(&mut self) -> Result<ControlMsg, ProcessError> {
+        let timeout_s = self.join_timeout;
+        let deadline = now_ns() + (timeout_s * 1e9) as i64;
+        let mut next_hello = 0;
+        loop {
+            if self.stop.load(Ordering::SeqCst) {
+                return Err(ProcessError::Timeout(
+                    "stopped before the session started".into(),
+                ));
+            }
+            if let Some(c) = StepHost::next_control(self)?
+                && c.command() == Some(Command::Start)
+                && c.is_for(self.id)
+            {
+                self.check_peer(&c)?;
+                return Ok(c);
+            }
+            let now = now_ns();
+            if now >= deadline {
+                return Err(ProcessError::Timeout(format!(
+                    "{}: no Start from the scheduler within {timeout_s} s (is it running with the same --prefix?)",
+                    self.id
+                )));
+            }
+            if now >= next_hello {
+                self.status(Status::Hello, 0)?;
+                next_hello = now + 50_000_000;
+            }
+            sleep_for(200_000);
+        }
+    }
+
+    /// Opens the trace once the session is joined: a restarted robot must not
+    /// overwrite what its previous incarnation recorded.
+    fn open_trace(&mut self, incarnation: u32) -> Result<(), ProcessError> {
+        self.stem = self.id.stem(incarnation);
+        self.stats.incarnation = incarnation;
+        let path = self.out.join(format!("{}.trace.csv", self.stem));
+        let trace = RowSink::create(&path, &self.layout.robot_header(&self.id.tag()))
+            .map_err(|e| ProcessError::io(format!("cannot write {}", path.display()), e))?;
+        self.trace = Some(trace);
+        Ok(())
+    }
+
+    /// Runs the whole session and writes this process's files.
+    pub fn run(mut self) -> Result<(), ProcessError> {
+        let (rt, _guard) = crate::rt::apply(&self.id.name(), self.rt_request);
+        self.stats.rt = rt;
+        let start = self.join()?;
+        let rejoins = start.incarnation > 0;
+        let mut clock: Box<dyn RobotClock> = match start.clock() {
+            Some(ClockMode::Lockstep) if rejoins => {
+                return Err(ProcessError::Mismatch(
+                    "a lockstep session cannot be rejoined: it runs event by event with every robot"
+                        .into(),
+                ));
+            }
+            Some(ClockMode::Lockstep) => Box::new(Lockstep::new(
+                &self.id.name(),
+                self.steps_per_sample,
+                self.total_steps,
+                self.join_timeout,
+            )),
+            _ => Box::new(Realtime::new(start.epoch_ns, self.dt_ns, self.total_steps)),
+        };
+        self.open_trace(start.incarnation)?;
+        if clock.mode() == ClockMode::Realtime {
+            let files = LatencyFiles {
+                dir: self.out.clone(),
+                role: self.stem.clone(),
+            };
+            let recorder = JitterRecorder::new(&RobotMetric::names(), start.epoch_ns, files)
+                .map_err(|e| ProcessError::io(format!("{}: latency log", self.stem), e))?;
+            self.jitter = Some(recorder);
+        }
+        let first = clock.first_step(rejoins);
+        if rejoins {
+            self.node.rejoin(first);
+        }
+        let result = self.run_loop(clock.as_mut(), first);
+        self.stats.ended = match &result {
+            Err(ProcessError::LinkLost(_)) => "link-lost",
+            _ if self.stats.stopped_early => "stopped",
+            _ => "finished",
+        }
+        .into();
+        self.stats.safe_holds = self.node.link().spans().to_vec();
+        let finished = self.finish();
+        result.and(finished)
+    }
+
+    /// The loop, from step `first` to the end, a stop, or a link lost for the grace
+    /// period.
+    fn run_loop(&mut self, clock: &mut dyn RobotClock, first: i64) -> Result<(), ProcessError> {
+        self.stats.first_step = first;
+        let grace_steps = (self.scenario.link.grace * 1e9) as i64 / self.dt_ns;
+        let mut j = first;
+        while j <= self.total_steps {
+            let held = match clock.wait(j, self)? {
+                Tick::Stop { early } => {
+                    self.stats.stopped_early = early;
+                    break;
+                }
+                Tick::Run { held, drain } => {
+                    self.drain_deliveries(j, drain)?;
+                    self.run_step(j, held);
+                    held
+                }
+            };
+            if held {
+                self.stats.missed_steps += 1;
+                j += 1;
+                continue;
+            }
+            let link = self.node.link();
+            if clock.gives_up_on_lost_link() && link.is_lost() && link.lost_for(j) >= grace_steps {
+                self.status(Status::Done, j + 1)?;
+                return Err(ProcessError::LinkLost(format!(
+                    "{}: no link for {} s (the grace period) at t = {} s: held safely, files written",
+                    self.stem,
+                    self.scenario.link.grace,
+                    step_time(j, self.dt_ns)
+                )));
+            }
+            j += 1;
+            clock.ran(j, self);
+            if let Some(rec) = self.jitter.as_mut() {
+                rec.tick(now_ns());
+            }
+        }
+        self.status(Status::Done, j)
+    }
+
+    fn finish(&mut self) -> Result<(), ProcessError> {
+        let trace = self.trace.take().map(RowSink::finish).transpose();
+        if let Some(rec) = self.jitter.take() {
+            let summaries = rec
+                .finish(now_ns())
+                .map_err(|e| ProcessError::io(format!("{}: latency files", self.stem), e))?;
+            for (name, s) in summaries {
+                self.stats.latency.insert(name.to_string(), s);
+            }
+        }
+        let path = self.out.join(format!("{}.stats.json", self.stem));
+        write_json(&path, &self.stats)?;
+        trace.map_err(|e| ProcessError::io(format!("{}: trace", self.stem), e))?;
+        Ok(())
+    }
+}
+
+impl StepHost for RobotProcess {
+    fn at_step(&mut self, j: i64) -> Result<(), ProcessError> {
+        if j % self.steps_per_sample != 0 {
+            return Ok(());
+        }
+        let k = (j / self.steps_per_sample) as u64;
+        let q = self.node.robot().plant.state.q.as_slice();
+        let msg = SampleMsg::new(self.id, k, j, self.dt_ns, q, now_ns());
+        self.ports.samples.send(msg)?;
+        self.stats.samples += 1;
+        Ok(())
+    }
+
+    fn next_control(&mut self) -> Result<Option<ControlMsg>, ProcessError> {
+        while let Some(c) = self.ports.control.try_recv()? {
+            if c.seq > self.last_control_seq {
+                self.last_control_seq = c.seq;
+                return Ok(Some(c));
+            }
+        }
+        Ok(None)
+    }
+
+    fn stop_requested(&self) -> bool {
+        self.stop.load(Ordering::SeqCst)
+    }
+
+    fn report(&mut self, kind: Status, step: i64) -> Result<(), ProcessError> {
+        self.status(kind, step)
+    }
+
+    fn record(&mut self, metric: RobotMetric, ns: i64) {
+        if metric == RobotMetric::Wake {
+            self.stats.max_wake_latency_ns = self.stats.max_wake_latency_ns.max(ns);
+        }
+        if let Some(rec) = self.jitter.as_mut() {
+            rec.record(metric as usize, ns);
+        }
+    }
+
+    fn overrun(&mut self, _missed: i64) {
+        self.stats.overruns += 1;
+    }
+}

@@ -1,0 +1,693 @@
+//! The scheduler process runtime: the network between the master and the slaves.
+//! At every sampling instant s_k it grants one slave (RR or TOD), and at
+//! t_k = s_k + T_k delivers that slave's sample to the master and the master's
+//! sample to every slave — the same [`Network`] the reference simulator drives.
+
+use crate::args::ProcessArgs;
+use crate::error::ProcessError;
+use crate::jitter::JitterRecorder;
+use crate::robot::{check_testbed_limits, stop_flag, write_json};
+use crate::timing::{now_ns, sleep_for, sleep_until};
+use crate::transport::{
+    SchedulerPorts, ServiceNames, alive_nodes, cleanup_dead_nodes, services_of_run,
+};
+use crate::wire::{
+    ClockMode, ControlMsg, DeliveryMsg, MAX_DOF, PAYLOAD_LAYOUT, Receivers, Session, Status,
+    StatusMsg,
+};
+use nalgebra::DVector;
+use std::sync::atomic::Ordering;
+use teleop_common::RobotId;
+use teleop_common::config::Scenario;
+use teleop_common::network::{Network, Packet};
+use teleop_common::sim::build_network;
+use teleop_common::time::step_at_or_after;
+use teleop_files::grants::{GrantCsv, GrantLog};
+use teleop_files::hdr::LatencyFiles;
+use teleop_files::stats::{Refused, Rejoin, SchedulerStats};
+
+/// Metrics the scheduler records, in [`JitterRecorder`] order.
+pub const SCHEDULER_METRICS: [&str; 2] = ["lateness", "transport"];
+const LATENESS: usize = 0;
+const TRANSPORT: usize = 1;
+
+/// The scheduler of one run.
+pub struct Scheduler {
+    s: Scenario,
+    ports: SchedulerPorts,
+    network: Network,
+    log: GrantLog,
+    /// `grants.csv`, written line by line as grants become final.
+    csv: GrantCsv,
+    grants_path: std::path::PathBuf,
+    stats: SchedulerStats,
+    /// Latest sample per robot: (k, q).
+    latest: Vec<Option<(u64, [f64; MAX_DOF])>>,
+    master_q: DVector<f64>,
+    slave_q: Vec<DVector<f64>>,
+    seq: u64,
+    fingerprint: u64,
+    timeout_ns: i64,
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    done: Vec<bool>,
+    /// pid of each robot's current process, from its hello.
+    pids: Vec<u32>,
+    /// Processes each robot has had.
+    joins: Vec<u32>,
+    /// Session epoch (real time), for the Start a rejoining robot gets.
+    epoch: i64,
+    /// Whether the session has started: a hello from a new process is then a rejoin.
+    running: bool,
+    /// The session's clock: a robot that rejoins a lockstep session is told so, and
+    /// refuses (it cannot catch up event by event).
+    mode: ClockMode,
+    jitter: Option<JitterRecorder>,
+    quiet: bool,
+    out: std::path::PathBuf,
+}
+
+fn role_name(sender: u32) -> String {
+    RobotId::from_index(sender as usize).name()
+}
+
+impl Scheduler {
+    fn robots(&self) -> usize {
+        self.s.n_slaves() + 1
+    }
+
+    /// What every control message of this session carries.
+    fn session(&self, mode: ClockMode, epoch_ns: i64) -> Session {
+        Session {
+            fingerprint: self.fingerprint,
+            mode,
+            epoch_ns,
+        }
+    }
+
+    /// The next sequence number.
+    fn next_seq(&mut self) -> u64 {
+        self.seq += 1;
+        self.seq
+    }
+
+    fn send_control(&mut self, msg: ControlMsg) -> Result<(), ProcessError> {
+        self.ports.control.send(msg)?;
+        Ok(())
+    }
+
+    fn start(&mut self, mode: ClockMode, epoch_ns: i64) -> Result<(), ProcessError> {
+        let msg = ControlMsg::start(self.next_seq(), &self.session(mode, epoch_ns));
+        self.send_control(msg)
+    }
+
+    fn advance(&mut self, to_step: i64, through: Option<u64>) -> Result<(), ProcessError> {
+        let s = self.session(ClockMode::Lockstep, 0);
+        let msg = ControlMsg::advance(self.next_seq(), &s, to_step, through);
+        self.send_control(msg)
+    }
+
+    fn stop_all(&mut self, mode: ClockMode) -> Result<(), ProcessError> {
+        let msg = ControlMsg::stop(self.next_seq(), &self.session(mode, self.epoch));
+        self.send_control(msg)
+    }
+
+    /// A hello during the session: a process we have not seen for this robot is a
+    /// restart, and gets its own Start with the session's epoch.
+    fn rejoin(&mut self, m: &StatusMsg) -> Result<(), ProcessError> {
+        let r = m.sender as usize;
+        if self.pids[r] == m.pid {
+            // A hello of the current process sent before it saw its Start.
+            return Ok(());
+        }
+        let incarnation = self.joins[r];
+        self.joins[r] += 1;
+        self.pids[r] = m.pid;
+        self.done[r] = false;
+        self.stats.rejoins.push(Rejoin {
+            robot: role_name(m.sender),
+            pid: m.pid,
+            incarnation,
+            k: self.network.next_k(),
+        });
+        if !self.quiet {
+            eprintln!(
+                "scheduler: {} rejoined (pid {}, incarnation {incarnation})",
+                role_name(m.sender),
+                m.pid
+            );
+        }
+        let s = self.session(self.mode, self.epoch);
+        let robot = RobotId::from_index(r);
+        let msg = ControlMsg::rejoin(self.next_seq(), &s, robot, incarnation);
+        self.send_control(msg)
+    }
+
+    fn check_robot(&self, m: &StatusMsg) -> Result<(), ProcessError> {
+        let who = role_name(m.sender);
+        if m.layout != PAYLOAD_LAYOUT {
+            return Err(ProcessError::Mismatch(format!(
+                "{who} (pid {}) was built with payload layout {:016x}, the scheduler with {PAYLOAD_LAYOUT:016x}",
+                m.pid, m.layout
+            )));
+        }
+        if m.fingerprint != self.fingerprint {
+            return Err(ProcessError::Mismatch(format!(
+                "{who} (pid {}) runs scenario fingerprint {:016x}, the scheduler {:016x}: start every process with the same --scenario and overrides",
+                m.pid, m.fingerprint, self.fingerprint
+            )));
+        }
+        if m.sender as usize >= self.robots() {
+            return Err(ProcessError::Mismatch(format!(
+                "{who} is not part of a run with {} slaves",
+                self.s.n_slaves()
+            )));
+        }
+        Ok(())
+    }
+
+    /// Drains status messages: hellos are checked, acks and done recorded.
+    fn drain_status(&mut self, acks: &mut [i64]) -> Result<(), ProcessError> {
+        while let Some(m) = self.ports.status.try_recv()? {
+            match self.check_robot(&m) {
+                Ok(()) => {}
+                // Once the session runs, a stray or misconfigured process (a restart
+                // with other overrides, say) must not end it for everyone: it is
+                // refused, named once, and ignored.
+                Err(e) if self.running => {
+                    if !self.stats.refused.iter().any(|r| r.pid == m.pid) {
+                        eprintln!("scheduler: ignoring pid {}: {e}", m.pid);
+                        self.stats.refused.push(Refused {
+                            pid: m.pid,
+                            reason: e.to_string(),
+                        });
+                    }
+                    continue;
+                }
+                Err(e) => return Err(e),
+            }
+            let i = m.sender as usize;
+            match m.kind() {
+                Some(Status::Ack) => acks[i] = acks[i].max(m.step),
+                Some(Status::Done) => self.done[i] = true,
+                Some(Status::Hello) if self.running => self.rejoin(&m)?,
+                _ => {}
+            }
+        }
+        Ok(())
+    }
+
+    fn drain_samples(&mut self) -> Result<(), ProcessError> {
+        while let Some(m) = self.ports.samples.try_recv()? {
+            if let Some(j) = self.jitter.as_mut() {
+                j.record(TRANSPORT, now_ns() - m.header.send_ns);
+            }
+            if let Some(slot) = self.latest.get_mut(m.header.sender as usize)
+                && slot.is_none_or(|(k, _)| m.header.k >= k)
+            {
+                *slot = Some((m.header.k, m.q));
+            }
+        }
+        Ok(())
+    }
+
+    fn has_sample(&self, robot: usize, k: u64) -> bool {
+        self.latest[robot].is_some_and(|(kk, _)| kk == k)
+    }
+
+    /// Waits until every robot has said hello.
+    fn join(&mut self) -> Result<(), ProcessError> {
+        let deadline = now_ns() + self.timeout_ns;
+        let mut seen = vec![false; self.robots()];
+        while !seen.iter().all(|x| *x) {
+            if self.stop.load(Ordering::SeqCst) {
+                return Err(ProcessError::Timeout(
+                    "stopped before every robot joined".into(),
+                ));
+            }
+            while let Some(m) = self.ports.status.try_recv()? {
+                self.check_robot(&m)?;
+                seen[m.sender as usize] = true;
+                self.pids[m.sender as usize] = m.pid;
+                self.joins[m.sender as usize] = 1;
+            }
+            if now_ns() > deadline {
+                let missing: Vec<String> = (0..self.robots())
+                    .filter(|i| !seen[*i])
+                    .map(|i| role_name(i as u32))
+                    .collect();
+                return Err(ProcessError::Timeout(format!(
+                    "robots never joined within {:.1} s: {}",
+                    self.timeout_ns as f64 * 1e-9,
+                    missing.join(", ")
+                )));
+            }
+            sleep_for(1_000_000);
+        }
+        Ok(())
+    }
+
+    /// Builds the sample vectors for instant k and grants it. Robots whose sample
+    /// of k is missing are not heard at this instant (see [`teleop_common::link`]).
+    fn grant(&mut self, k: u64) {
+        let n = self.s.dof;
+        let mut missing = false;
+        for r in 0..self.robots() {
+            let fresh = self.has_sample(r, k);
+            if let Some((_, q)) = self.latest[r] {
+                let dst = if r == 0 {
+                    &mut self.master_q
+                } else {
+                    &mut self.slave_q[r - 1]
+                };
+                dst.copy_from_slice(&q[..n]);
+            }
+            missing |= !fresh;
+            self.network.set_heard(r, fresh);
+        }
+        if missing {
+            self.stats.missing_samples += 1;
+        }
+        let g = self.network.sample(&self.master_q, &self.slave_q);
+        self.log.granted(g, self.network.lost());
+    }
+
+    /// Writes the lines of `grants.csv` that are final (`flush`: and hands them to
+    /// the file, so that a SIGKILL loses at most the last second).
+    fn write_grants(&mut self, flush: bool) -> Result<(), ProcessError> {
+        let written = self.csv.write_final(&self.log);
+        let flushed = if flush { self.csv.flush() } else { Ok(()) };
+        written.and(flushed).map_err(|e| {
+            ProcessError::io(format!("cannot write {}", self.grants_path.display()), e)
+        })
+    }
+
+    /// Whether every robot the network still counts as present has sent its sample
+    /// of k: a lost robot is not waited for.
+    fn samples_in(&self, k: u64) -> bool {
+        let lost = self.network.lost();
+        (0..self.robots()).all(|r| lost[r] || self.has_sample(r, k))
+    }
+
+    fn deliver(&mut self, p: &Packet, apply_step: i64) -> Result<(), ProcessError> {
+        let now = now_ns();
+        let to_master = DeliveryMsg::from_packet(p, Receivers::Master, apply_step, now);
+        self.ports.deliver_master.send(to_master)?;
+        let to_slaves = DeliveryMsg::from_packet(p, Receivers::Slaves, apply_step, now);
+        self.ports.deliver_slaves.send(to_slaves)?;
+        Ok(())
+    }
+
+    fn run_lockstep(&mut self) -> Result<(), ProcessError> {
+        let dt_ns = self.s.dt_ns();
+        let sps = self.s.steps_per_sample();
+        let total = self.s.total_steps();
+        let robots = self.robots();
+        let mut acks = vec![-1_i64; robots];
+        let mut through: Option<u64> = None;
+        let mut next_sample_step = 0;
+        loop {
+            let arrival = self
+                .network
+                .next_arrival_ns()
+                .map(|a| step_at_or_after(a, dt_ns));
+            let mut event = total + 1;
+            if next_sample_step <= total {
+                event = event.min(next_sample_step);
+            }
+            if let Some(a) = arrival.filter(|a| *a <= total) {
+                event = event.min(a);
+            }
+            self.advance(event, through)?;
+            if event > total {
+                return self.wait_done();
+            }
+            let sampling = event == next_sample_step;
+            let k = (event / sps) as u64;
+            let started = now_ns();
+            loop {
+                if self.stop.load(Ordering::SeqCst) {
+                    self.stats.stopped_early = true;
+                    return Ok(());
+                }
+                self.drain_status(&mut acks)?;
+                let ready = if sampling {
+                    self.drain_samples()?;
+                    (0..robots).all(|r| self.has_sample(r, k))
+                } else {
+                    acks.iter().all(|a| *a >= event)
+                };
+                if ready {
+                    break;
+                }
+                if now_ns() - started > self.timeout_ns {
+                    let late: Vec<String> = (0..robots)
+                        .filter(|r| {
+                            if sampling {
+                                !self.has_sample(*r, k)
+                            } else {
+                                acks[*r] < event
+                            }
+                        })
+                        .map(|r| role_name(r as u32))
+                        .collect();
+                    return Err(ProcessError::Timeout(format!(
+                        "lockstep: step {event}: no answer from {} within {:.1} s",
+                        late.join(", "),
+                        self.timeout_ns as f64 * 1e-9
+                    )));
+                }
+                sleep_for(10_000);
+            }
+            if sampling {
+                self.grant(k);
+                next_sample_step += sps;
+            }
+            while let Some(p) = self.network.pop_arrived(event * dt_ns) {
+                self.deliver(&p, event)?;
+                self.log.applied(p.grant.k, event * dt_ns);
+                through = Some(p.grant.k);
+                self.network.recycle(p);
+            }
+            self.write_grants(false)?;
+        }
+    }
+
+    fn run_realtime(&mut self, epoch: i64) -> Result<(), ProcessError> {
+        let h = self.s.sampling_ns();
+        let dt_ns = self.s.dt_ns();
+        let end = self.s.total_steps() * dt_ns;
+        // Robots publish at s_k plus their wake-up latency. We start looking at s_k,
+        // spinning (with sched_yield, so a robot of equal SCHED_FIFO priority on our
+        // core still runs) for the first `spin` ns so that a sample's measured
+        // transport latency is the transport's, not our polling period's; after that
+        // we poll every 20 µs, at most half a sampling interval (or 20 ms) in all.
+        let spin = 2_000_000.min(h / 4);
+        let patience = (h / 2).min(20_000_000);
+        let robots = self.robots();
+        let mut k: u64 = 0;
+        let mut acks = vec![-1_i64; robots];
+        let grace_instants = (self.s.link.grace * 1e9) as i64 / h;
+        let mut all_lost = 0_i64;
+        self.epoch = epoch;
+        self.running = true;
+        let files = LatencyFiles {
+            dir: self.out.clone(),
+            role: "scheduler".into(),
+        };
+        self.jitter = Some(
+            JitterRecorder::new(&SCHEDULER_METRICS, epoch, files)
+                .map_err(|e| ProcessError::io("scheduler: latency log", e))?,
+        );
+        // The live line, like cyclictest's: delivery lateness in µs this second.
+        let mut line = StatusLine::default();
+        let mut next_line = epoch + 1_000_000_000;
+        loop {
+            if self.stop.load(Ordering::SeqCst) {
+                self.stats.stopped_early = true;
+                self.stop_all(ClockMode::Realtime)?;
+                return Ok(());
+            }
+            let s_k = k as i64 * h;
+            let next_sample = (s_k <= end).then_some(s_k);
+            // A packet landing after the robots' last step has no one to apply it.
+            let next_arrival = self.network.next_arrival_ns().filter(|a| *a <= end);
+            let (at, is_arrival) = match (next_sample, next_arrival) {
+                (None, None) => break,
+                (Some(s), Some(a)) if a <= s => (a, true),
+                (None, Some(a)) => (a, true),
+                (Some(s), _) => (s, false),
+            };
+            sleep_until(epoch + at);
+            if is_arrival {
+                let now = now_ns() - epoch;
+                while let Some(p) = self.network.pop_arrived(now) {
+                    self.deliver(&p, step_at_or_after(p.grant.arrival_ns, dt_ns))?;
+                    let actual = now_ns() - epoch;
+                    self.log.applied(p.grant.k, actual);
+                    let late = actual - p.grant.arrival_ns;
+                    self.stats.max_delivery_lateness_ns =
+                        self.stats.max_delivery_lateness_ns.max(late);
+                    line.add(late);
+                    if let Some(j) = self.jitter.as_mut() {
+                        j.record(LATENESS, late);
+                    }
+                    self.network.recycle(p);
+                }
+            } else {
+                let give_up = epoch + s_k + patience;
+                loop {
+                    self.drain_samples()?;
+                    let now = now_ns();
+                    if self.samples_in(k) || now >= give_up {
+                        break;
+                    }
+                    if now < epoch + s_k + spin {
+                        std::thread::yield_now();
+                    } else {
+                        sleep_for(20_000);
+                    }
+                }
+                self.grant(k);
+                k += 1;
+                all_lost = if self.network.lost().iter().all(|l| *l) {
+                    all_lost + 1
+                } else {
+                    0
+                };
+                if all_lost > grace_instants {
+                    return Err(ProcessError::LinkLost(format!(
+                        "every robot lost for the grace period ({} s) at s_k = {} s",
+                        self.s.link.grace,
+                        (k as i64 * h) as f64 * 1e-9
+                    )));
+                }
+            }
+            self.drain_status(&mut acks)?;
+            let now = now_ns();
+            if let Some(j) = self.jitter.as_mut() {
+                j.tick(now);
+            }
+            let second = now >= next_line;
+            self.write_grants(second)?;
+            if second {
+                if !self.quiet {
+                    line.print(self.log.records().len());
+                }
+                next_line += 1_000_000_000;
+            }
+        }
+        self.wait_done()
+    }
+
+    fn finish_jitter(&mut self) -> Result<(), ProcessError> {
+        if let Some(rec) = self.jitter.take() {
+            let summaries = rec
+                .finish(now_ns())
+                .map_err(|e| ProcessError::io("scheduler: latency files", e))?;
+            for (name, s) in summaries {
+                self.stats.latency.insert(name.to_string(), s);
+            }
+        }
+        Ok(())
+    }
+
+    /// Waits (bounded) for every robot's Done.
+    fn wait_done(&mut self) -> Result<(), ProcessError> {
+        let mut acks = vec![-1_i64; self.robots()];
+        let deadline = now_ns() + self.timeout_ns.min(10_000_000_000);
+        // Lost, or killed too close to the end for the network to have noticed: a
+        // robot whose process is gone will never say Done.
+        let mut lost = self.network.lost().to_vec();
+        loop {
+            for (l, pid) in lost.iter_mut().zip(&self.pids) {
+                *l |= process_gone(*pid);
+            }
+            let waited = self.done.iter().zip(&lost).all(|(d, l)| *d || *l);
+            if waited || now_ns() >= deadline || self.stop.load(Ordering::SeqCst) {
+                break;
+            }
+            self.drain_status(&mut acks)?;
+            sleep_for(1_000_000);
+        }
+        self.stats.unfinished = (0..self.robots())
+            .filter(|r| !self.done[*r] && !lost[*r])
+            .map(|r| role_name(r as u32))
+            .collect();
+        self.stats.lost_at_end = (0..self.robots())
+            .filter(|r| lost[*r])
+            .map(|r| role_name(r as u32))
+            .collect();
+        Ok(())
+    }
+}
+
+/// Whether process `pid` has ended (exited, or a zombie not yet reaped); 0 is an
+/// unknown pid.
+fn process_gone(pid: u32) -> bool {
+    if pid == 0 {
+        return false;
+    }
+    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
+        // The state follows the parenthesised command name.
+        Ok(stat) => stat
+            .rsplit_once(") ")
+            .is_some_and(|(_, rest)| rest.starts_with('Z')),
+        Err(_) => true,
+    }
+}
+
+/// Min/Act/Avg/Max of delivery lateness, cyclictest style, over the whole run.
+#[derive(Default)]
+struct StatusLine {
+    count: u64,
+    min: i64,
+    act: i64,
+    sum: i64,
+    max: i64,
+}
+
+impl StatusLine {
+    fn add(&mut self, v: i64) {
+        self.min = if self.count == 0 { v } else { self.min.min(v) };
+        self.max = self.max.max(v);
+        self.act = v;
+        self.sum += v;
+        self.count += 1;
+    }
+
+    fn print(&self, grants: usize) {
+        let us = |v: i64| v / 1000;
+        let avg = if self.count > 0 {
+            self.sum / self.count as i64
+        } else {
+            0
+        };
+        eprintln!(
+            "T: scheduler ({:>6}) C: {:>7} lateness µs Min: {:>6} Act: {:>6} Avg: {:>6} Max: {:>6}",
+            std::process::id(),
+            grants,
+            us(self.min),
+            us(self.act),
+            us(avg),
+            us(self.max)
+        );
+    }
+}
+
+/// `scheduler cleanup --prefix P`: removes what dead processes (of any run) left in
+/// shared memory and reports what is left of run `prefix`.
+pub fn cleanup(prefix: &str) -> Result<(), ProcessError> {
+    {
+        let cleaned = cleanup_dead_nodes();
+        let left = services_of_run(prefix);
+        eprintln!(
+            "scheduler cleanup: removed {cleaned} dead node(s); {} iceoryx2 node(s) alive; {} service(s) of prefix {} left",
+            alive_nodes(),
+            left.len(),
+            prefix
+        );
+        Ok(())
+    }
+}
+
+/// Runs the scheduler of one run with the process flags `a`, and writes its files.
+pub fn run(a: &ProcessArgs) -> Result<(), ProcessError> {
+    let s = a
+        .scenario
+        .load()
+        .map_err(|e| ProcessError::BadInput(e.to_string()))?;
+    check_testbed_limits(&s)?;
+    let network = build_network(&s).map_err(|e| ProcessError::BadInput(e.to_string()))?;
+    // A bad prefix is bad input: refuse it before touching shared memory.
+    ServiceNames::new(&a.prefix)?;
+    cleanup_dead_nodes();
+    let (rt, _rt_guard) = crate::rt::apply("scheduler", a.rt_request());
+    let ports = SchedulerPorts::open(&a.prefix, s.n_slaves(), a.transport)?;
+    std::fs::create_dir_all(&a.out)
+        .map_err(|e| ProcessError::io(format!("cannot create {}", a.out.display()), e))?;
+    let scenario_path = a.out.join("scenario.toml");
+    // The run directory's copy must stand on its own: a relative CSV delay list is
+    // made absolute (the processes' own copies, and so the fingerprint, keep it as
+    // given).
+    let mut standalone = s.clone();
+    if let teleop_common::delay::DelayModel::Csv { path } = &mut standalone.delay
+        && path.is_relative()
+    {
+        let joined = s.base_dir.join(&*path);
+        *path = std::fs::canonicalize(&joined).unwrap_or(joined);
+    }
+    std::fs::write(&scenario_path, standalone.to_toml())
+        .map_err(|e| ProcessError::io(format!("cannot write {}", scenario_path.display()), e))?;
+    let grants_path = a.out.join("grants.csv");
+    let csv = GrantCsv::create(&grants_path)
+        .map_err(|e| ProcessError::io(format!("cannot write {}", grants_path.display()), e))?;
+    let n = s.n_slaves();
+    let mut sch = Scheduler {
+        ports,
+        network,
+        log: GrantLog::with_capacity((s.duration / s.sampling) as usize + 2),
+        csv,
+        grants_path,
+        stats: SchedulerStats {
+            role: "scheduler".into(),
+            clock: a.clock.name().into(),
+            rt,
+            ..SchedulerStats::default()
+        },
+        jitter: None,
+        quiet: a.quiet,
+        out: a.out.clone(),
+        latest: vec![None; n + 1],
+        master_q: DVector::zeros(s.dof),
+        slave_q: vec![DVector::zeros(s.dof); n],
+        seq: 0,
+        fingerprint: s.fingerprint(),
+        timeout_ns: (a.join_timeout * 1e9) as i64,
+        stop: stop_flag(),
+        done: vec![false; n + 1],
+        pids: vec![0; n + 1],
+        joins: vec![0; n + 1],
+        epoch: 0,
+        running: false,
+        mode: a.clock,
+        s,
+    };
+    let result = sch.join().and_then(|()| match a.clock {
+        ClockMode::Lockstep => {
+            sch.start(ClockMode::Lockstep, 0)?;
+            sch.running = true;
+            sch.run_lockstep()
+        }
+        ClockMode::Realtime => {
+            // Leave the robots time to see Start before step 0.
+            let epoch = now_ns() + 300_000_000;
+            sch.start(ClockMode::Realtime, epoch)?;
+            sch.run_realtime(epoch)
+        }
+    });
+    if result.is_err() || sch.stats.stopped_early {
+        // Tell the robots to flush and leave rather than wait for their timeouts.
+        let _ = sch.stop_all(a.clock);
+    }
+    let jitter = sch.finish_jitter();
+    sch.stats.grants = sch.log.records().len();
+    let Scheduler {
+        csv,
+        log,
+        grants_path,
+        stats,
+        ..
+    } = sch;
+    let written = csv
+        .finish(&log)
+        .map_err(|e| ProcessError::io(format!("cannot write {}", grants_path.display()), e))
+        .and_then(|()| write_json(&a.out.join("scheduler.stats.json"), &stats));
+    result.and(written).and(jitter)?;
+    if !stats.unfinished.is_empty() {
+        return Err(ProcessError::Timeout(format!(
+            "robots did not finish: {}",
+            stats.unfinished.join(", ")
+        )));
+    }
+    Ok(())
+}

@@ -1,0 +1,225 @@
+//! The run's services over iceoryx2: the node, the services with their QoS, ports,
+//! and the clean-up of what dead processes left.
+
+use super::{NodeError, PortError, Pub, ServiceError, Sub, TransportError};
+use iceoryx2::prelude::*;
+
+/// Subscriber slots kept free on every service for outside readers (`iox2`, tools).
+pub const SPARE_SUBSCRIBERS: usize = 4;
+
+/// The service names of a run.
+#[derive(Debug, Clone)]
+pub struct ServiceNames {
+    /// `teleop/<prefix>`.
+    pub base: String,
+}
+
+impl ServiceNames {
+    /// Names under `prefix`, checked.
+    pub fn new(prefix: &str) -> Result<Self, TransportError> {
+        let ok = !prefix.is_empty()
+            && prefix.len() <= 64
+            && prefix
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c));
+        if !ok {
+            return Err(TransportError::BadPrefix(prefix.into()));
+        }
+        Ok(ServiceNames {
+            base: format!("teleop/{prefix}"),
+        })
+    }
+
+    /// Name of service `what`.
+    pub fn name(&self, what: &str) -> String {
+        format!("{}/{what}", self.base)
+    }
+}
+
+/// The iceoryx2 configuration every process uses: the defaults, never a file.
+pub fn config() -> Config {
+    Config::default()
+}
+
+/// A node of this process, with iceoryx2's own signal handling off (we use ctrlc).
+pub fn node(name: &str) -> Result<Node<ipc::Service>, TransportError> {
+    let node_name = NodeName::new(name).map_err(|e| TransportError::Node(NodeError::Name(e)))?;
+    NodeBuilder::new()
+        .name(&node_name)
+        .config(&config())
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Service>()
+        .map_err(|e| TransportError::Node(NodeError::Create(e)))
+}
+
+/// Removes what dead nodes (SIGKILLed processes of any run) left behind; returns how
+/// many were cleaned.
+pub fn cleanup_dead_nodes() -> usize {
+    let mut cleaned = 0;
+    let _ = Node::<ipc::Service>::list(&config(), |state| {
+        if let NodeState::Dead(view) = state
+            && view.try_remove_stale_resources().is_ok()
+        {
+            cleaned += 1;
+        }
+        CallbackProgression::Continue
+    });
+    cleaned
+}
+
+/// Number of live iceoryx2 nodes on this machine.
+pub fn alive_nodes() -> usize {
+    let mut alive = 0;
+    let _ = Node::<ipc::Service>::list(&config(), |state| {
+        if let NodeState::Alive(_) = state {
+            alive += 1;
+        }
+        CallbackProgression::Continue
+    });
+    alive
+}
+
+/// The QoS of the services of a run with `slaves` slaves. Every process derives the
+/// same values from N, as iceoryx2 requires on open.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Qos {
+    pub(crate) nodes: usize,
+    pub(crate) publishers: usize,
+    pub(crate) subscribers: usize,
+    pub(crate) buffer: usize,
+    pub(crate) history: usize,
+}
+
+pub(crate) fn open<T: std::fmt::Debug + ZeroCopySend + 'static>(
+    node: &Node<ipc::Service>,
+    name: &str,
+    q: Qos,
+) -> Result<
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
+    TransportError,
+> {
+    let service_name = ServiceName::new(name).map_err(|e| TransportError::Service {
+        name: name.into(),
+        source: ServiceError::Name(e),
+    })?;
+    node.service_builder(&service_name)
+        .publish_subscribe::<T>()
+        .max_publishers(q.publishers)
+        .max_subscribers(q.subscribers + SPARE_SUBSCRIBERS)
+        .subscriber_max_buffer_size(q.buffer)
+        .history_size(q.history)
+        // iceoryx2's default of 20 nodes per service would cap N at 18.
+        .max_nodes(q.nodes + SPARE_SUBSCRIBERS)
+        // A subscriber that dies must never block a publisher: the oldest sample is
+        // overwritten instead.
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(|e| TransportError::Service {
+            name: name.into(),
+            source: ServiceError::OpenOrCreate(e),
+        })
+}
+
+pub(crate) fn publisher<T: std::fmt::Debug + ZeroCopySend + Copy + 'static>(
+    node: &Node<ipc::Service>,
+    name: String,
+    q: Qos,
+) -> Result<Pub<T>, TransportError> {
+    let port = open::<T>(node, &name, q)?
+        .publisher_builder()
+        .backpressure_strategy(BackpressureStrategy::DiscardData)
+        .create()
+        .map_err(|e| TransportError::Port {
+            name: name.clone(),
+            source: PortError::Publisher(e),
+        })?;
+    Ok(Pub::Iox { port, name })
+}
+
+pub(crate) fn subscriber<T: std::fmt::Debug + ZeroCopySend + Copy + 'static>(
+    node: &Node<ipc::Service>,
+    name: String,
+    q: Qos,
+) -> Result<Sub<T>, TransportError> {
+    let port = open::<T>(node, &name, q)?
+        .subscriber_builder()
+        .buffer_size(q.buffer)
+        .create()
+        .map_err(|e| TransportError::Port {
+            name: name.clone(),
+            source: PortError::Subscriber(e),
+        })?;
+    Ok(Sub::Iox { port, name })
+}
+
+/// Services' QoS for N slaves.
+pub(crate) struct RunQos {
+    pub(crate) samples: Qos,
+    pub(crate) deliver_master: Qos,
+    pub(crate) deliver_slaves: Qos,
+    pub(crate) control: Qos,
+    pub(crate) status: Qos,
+}
+
+pub(crate) fn run_qos(slaves: usize) -> RunQos {
+    let robots = slaves + 1;
+    // Room for several sampling instants of every robot: a scheduler that stalls for
+    // a few instants still finds every sample.
+    let deliveries = 64;
+    let nodes = robots + 1;
+    RunQos {
+        samples: Qos {
+            nodes,
+            publishers: robots,
+            subscribers: 1,
+            buffer: 8 * robots,
+            history: 0,
+        },
+        deliver_master: Qos {
+            nodes,
+            publishers: 1,
+            subscribers: 1,
+            buffer: deliveries,
+            history: 0,
+        },
+        deliver_slaves: Qos {
+            nodes,
+            publishers: 1,
+            subscribers: slaves,
+            buffer: deliveries,
+            history: 0,
+        },
+        // No history: every robot subscribes before its first hello, and the
+        // scheduler only answers hellos, so nothing is missed; a robot restarted
+        // mid-run must not take the session's first Start for its own.
+        control: Qos {
+            nodes,
+            publishers: 1,
+            subscribers: robots,
+            buffer: 16,
+            history: 0,
+        },
+        status: Qos {
+            nodes,
+            publishers: robots,
+            subscribers: 1,
+            buffer: 8 * robots,
+            history: 0,
+        },
+    }
+}
+
+/// Names of the services of run `prefix` that still exist on this machine (empty once
+/// every process of the run has ended).
+pub fn services_of_run(prefix: &str) -> Vec<String> {
+    let base = format!("teleop/{prefix}/");
+    let mut found = Vec::new();
+    let _ = <ipc::Service as iceoryx2::service::Service>::list(&config(), |s| {
+        let name = s.static_details.name().as_str().to_string();
+        if name.starts_with(&base) {
+            found.push(name);
+        }
+        CallbackProgression::Continue
+    });
+    found
+}

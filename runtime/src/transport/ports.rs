@@ -1,0 +1,126 @@
+//! The ports each role of a run opens, over iceoryx2 or UDP.
+
+use super::iox::{ServiceNames, node, publisher, run_qos, subscriber};
+use super::{PortError, Pub, Sub, Transport, TransportError, udp};
+use crate::wire::{ControlMsg, DeliveryMsg, SampleMsg, StatusMsg};
+use iceoryx2::prelude::*;
+use teleop_common::RobotId;
+
+fn udp_pub<T: std::fmt::Debug + ZeroCopySend + 'static>(
+    ports: Vec<u16>,
+) -> Result<Pub<T>, TransportError> {
+    udp::UdpPub::new(ports)
+        .map(Pub::Udp)
+        .map_err(|e| TransportError::Port {
+            name: "udp".into(),
+            source: PortError::Udp(e),
+        })
+}
+
+fn udp_sub<T: std::fmt::Debug + ZeroCopySend + 'static>(
+    port: u16,
+) -> Result<Sub<T>, TransportError> {
+    udp::UdpSub::bind(port)
+        .map(Sub::Udp)
+        .map_err(|e| TransportError::Port {
+            name: format!("udp 127.0.0.1:{port}"),
+            source: PortError::Udp(e),
+        })
+}
+
+/// The scheduler's ports.
+pub struct SchedulerPorts {
+    /// Keeps the iceoryx2 node alive.
+    pub iox_node: Node<ipc::Service>,
+    /// Robots' samples.
+    pub samples: Sub<SampleMsg>,
+    /// Robots' status.
+    pub status: Sub<StatusMsg>,
+    /// Deliveries to the master.
+    pub deliver_master: Pub<DeliveryMsg>,
+    /// Deliveries to the slaves.
+    pub deliver_slaves: Pub<DeliveryMsg>,
+    /// Run control.
+    pub control: Pub<ControlMsg>,
+}
+
+impl SchedulerPorts {
+    /// Opens (or creates) the run's services as the scheduler.
+    pub fn open(prefix: &str, slaves: usize, transport: Transport) -> Result<Self, TransportError> {
+        let names = ServiceNames::new(prefix)?;
+        let iox_node = node(&format!("{prefix}-scheduler"))?;
+        if transport == Transport::Udp {
+            let plan = udp::PortPlan::new(prefix, slaves);
+            return Ok(SchedulerPorts {
+                samples: udp_sub(plan.samples())?,
+                status: udp_sub(plan.status())?,
+                deliver_master: udp_pub(vec![plan.deliver_master()])?,
+                deliver_slaves: udp_pub(plan.all_slave_deliveries())?,
+                control: udp_pub(plan.all_controls())?,
+                iox_node,
+            });
+        }
+        let q = run_qos(slaves);
+        Ok(SchedulerPorts {
+            samples: subscriber(&iox_node, names.name("samples"), q.samples)?,
+            status: subscriber(&iox_node, names.name("status"), q.status)?,
+            deliver_master: publisher(&iox_node, names.name("deliver-master"), q.deliver_master)?,
+            deliver_slaves: publisher(&iox_node, names.name("deliver-slaves"), q.deliver_slaves)?,
+            control: publisher(&iox_node, names.name("control"), q.control)?,
+            iox_node,
+        })
+    }
+}
+
+/// A robot's ports (master or slave).
+pub struct RobotPorts {
+    /// Keeps the iceoryx2 node alive.
+    pub iox_node: Node<ipc::Service>,
+    /// Our samples to the scheduler.
+    pub samples: Pub<SampleMsg>,
+    /// Our status to the scheduler.
+    pub status: Pub<StatusMsg>,
+    /// Deliveries for us.
+    pub deliveries: Sub<DeliveryMsg>,
+    /// Run control.
+    pub control: Sub<ControlMsg>,
+}
+
+impl RobotPorts {
+    /// Opens (or creates) the run's services as `robot`.
+    pub fn open(
+        prefix: &str,
+        slaves: usize,
+        robot: RobotId,
+        transport: Transport,
+    ) -> Result<Self, TransportError> {
+        let names = ServiceNames::new(prefix)?;
+        let iox_node = node(&format!("{prefix}-{robot}"))?;
+        if transport == Transport::Udp {
+            let plan = udp::PortPlan::new(prefix, slaves);
+            let deliveries = match robot {
+                RobotId::Master => plan.deliver_master(),
+                RobotId::Slave(_) => plan.deliver_slave(robot.wire()),
+            };
+            return Ok(RobotPorts {
+                samples: udp_pub(vec![plan.samples()])?,
+                status: udp_pub(vec![plan.status()])?,
+                deliveries: udp_sub(deliveries)?,
+                control: udp_sub(plan.control(robot.wire()))?,
+                iox_node,
+            });
+        }
+        let q = run_qos(slaves);
+        let (deliveries, dq) = match robot {
+            RobotId::Master => ("deliver-master", q.deliver_master),
+            RobotId::Slave(_) => ("deliver-slaves", q.deliver_slaves),
+        };
+        Ok(RobotPorts {
+            samples: publisher(&iox_node, names.name("samples"), q.samples)?,
+            status: publisher(&iox_node, names.name("status"), q.status)?,
+            deliveries: subscriber(&iox_node, names.name(deliveries), dq)?,
+            control: subscriber(&iox_node, names.name("control"), q.control)?,
+            iox_node,
+        })
+    }
+}
