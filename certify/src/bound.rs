@@ -11,31 +11,17 @@
 use std::fmt;
 
 use serde::Serialize;
+use teleop_common::config::ProtocolKind;
 
-use crate::problem::{Certificate, CertifyError, DelayBounds, Problem, Protocol, Verdict};
-
-/// How a bisection went. Under TOD the bisection runs over h_M once per [`Problem`]
-/// and is shared by every MAD (and MATI) asked about; its figures are then those of
-/// that shared search, shifted to the quantity asked for.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct Search {
-    /// Solver calls behind this answer.
-    pub solves: u32,
-    /// How many of them were [`Verdict::Inconclusive`] (treated as "not certified").
-    pub inconclusive: u32,
-    /// The smallest value probed that was not certified (the bracket's upper end): the
-    /// true bound of the LMIs lies in `[found, not_certified_at]` up to the tolerance,
-    /// if every answer was conclusive.
-    pub not_certified_at: f64,
-    /// The bisection tolerance, seconds.
-    pub tolerance: f64,
-}
+use crate::bisect::{HmSearch, Outcome, Search, bisect};
+use crate::problem::{CertifyError, DelayBounds, Problem};
+use crate::verdict::{Certificate, Verdict};
 
 /// Result of [`Problem::max_mati`].
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct MatiBound {
     /// The protocol.
-    pub protocol: Protocol,
+    pub protocol: ProtocolKind,
     /// The MAD the bound is for, seconds.
     pub mad: f64,
     /// Largest MATI with a verified certificate; `None` when not even MATI = tolerance is
@@ -57,7 +43,7 @@ pub struct MatiBound {
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct MadBound {
     /// The protocol.
-    pub protocol: Protocol,
+    pub protocol: ProtocolKind,
     /// The sampling bound MATI the bound is for, seconds.
     pub mati: f64,
     /// Largest MAD with a verified certificate; `None` when not even MAD = 0 is
@@ -125,85 +111,6 @@ impl fmt::Display for MaxMadError {
 
 impl std::error::Error for MaxMadError {}
 
-/// A finished bisection: the best certified value with its certificate, or the verdict
-/// that refused the starting point.
-#[derive(Debug, Clone)]
-pub(crate) struct Outcome {
-    best: Option<(f64, Certificate)>,
-    refusal: Option<Verdict>,
-    search: Search,
-}
-
-/// The shared TOD bisection over h_M.
-pub(crate) type HmSearch = Outcome;
-
-/// Bisection of a monotone predicate on [start, ∞): `probe(v)` must be certified at
-/// `start` for any result; `upper` is where the necessary condition says it must fail.
-fn bisect(
-    start: f64,
-    upper: f64,
-    tolerance: f64,
-    mut probe: impl FnMut(f64) -> Result<Verdict, String>,
-) -> Result<Outcome, String> {
-    let mut search = Search {
-        solves: 0,
-        inconclusive: 0,
-        not_certified_at: f64::INFINITY,
-        tolerance,
-    };
-    let mut call = |v: f64, search: &mut Search| -> Result<Verdict, String> {
-        let verdict = probe(v)?;
-        search.solves += 1;
-        if matches!(verdict, Verdict::Inconclusive { .. }) {
-            search.inconclusive += 1;
-        }
-        Ok(verdict)
-    };
-    let first = call(start, &mut search)?;
-    let Verdict::Feasible(cert) = first else {
-        search.not_certified_at = start;
-        return Ok(Outcome {
-            best: None,
-            refusal: Some(first),
-            search,
-        });
-    };
-    let mut lo = start;
-    let mut best = cert;
-    // The necessary condition gives the bracket, but it is probed rather than trusted:
-    // if it were ever certified the bracket grows, so a mistake in that derivation
-    // could only cost solver calls, never a wrong bound. The probe sits 1 % beyond the
-    // bound because exactly at it (where the homogeneous RR bound lies) the solver can
-    // only stall; 1 % out, infeasibility is detected in about ten iterations.
-    let mut hi = (1.01 * upper + tolerance).max(start + tolerance);
-    for _ in 0..64 {
-        match call(hi, &mut search)? {
-            Verdict::Feasible(c) => {
-                lo = hi;
-                best = c;
-                hi = 2.0 * hi + tolerance;
-            }
-            _ => break,
-        }
-    }
-    while hi - lo > tolerance {
-        let mid = 0.5 * (lo + hi);
-        match call(mid, &mut search)? {
-            Verdict::Feasible(c) => {
-                lo = mid;
-                best = c;
-            }
-            _ => hi = mid,
-        }
-    }
-    search.not_certified_at = hi;
-    Ok(Outcome {
-        best: Some((lo, best)),
-        refusal: None,
-        search,
-    })
-}
-
 fn setup_message(e: CertifyError) -> String {
     e.to_string()
 }
@@ -224,14 +131,14 @@ impl Problem {
         let lambda = self.gains().damping_ratio_bound();
         let slaves = self.gains().slaves() as f64;
         let outcome = match self.protocol() {
-            Protocol::RoundRobin => {
+            ProtocolKind::Rr => {
                 let upper = (2.0 * lambda - 2.0 * mad) / (slaves + 1.0);
                 bisect(tol, upper, tol, |mati| {
                     self.certify(mati, mad).map_err(setup_message)
                 })
                 .map_err(MaxMatiError::SolverSetup)?
             }
-            Protocol::TryOnceDiscard => {
+            ProtocolKind::Tod => {
                 let hm = self.tod_h_m_search().map_err(MaxMatiError::SolverSetup)?;
                 self.shift_tod(hm, mad, || self.certify(tol, mad))
                     .map_err(MaxMatiError::SolverSetup)?
@@ -261,14 +168,14 @@ impl Problem {
         let lambda = self.gains().damping_ratio_bound();
         let slaves = self.gains().slaves() as f64;
         let outcome = match self.protocol() {
-            Protocol::RoundRobin => {
+            ProtocolKind::Rr => {
                 let upper = lambda - 0.5 * (slaves + 1.0) * mati;
                 bisect(0.0, upper, tol, |mad| {
                     self.certify(mati, mad).map_err(setup_message)
                 })
                 .map_err(MaxMadError::SolverSetup)?
             }
-            Protocol::TryOnceDiscard => {
+            ProtocolKind::Tod => {
                 let hm = self.tod_h_m_search().map_err(MaxMadError::SolverSetup)?;
                 // MAD may be 0 (not just ≥ tolerance): shift by MATI − tolerance, then
                 // take the tolerance back off.
@@ -350,16 +257,6 @@ impl Problem {
                 }
             }
         })
-    }
-}
-
-impl Outcome {
-    fn map_values(mut self, f: impl Fn(f64) -> f64) -> Outcome {
-        if let Some((v, _)) = &mut self.best {
-            *v = f(*v);
-        }
-        self.search.not_certified_at = f(self.search.not_certified_at);
-        self
     }
 }
 

@@ -17,9 +17,9 @@
 //! either side.
 //!
 //! ```no_run
-//! use teleop_certify::{Gains, Problem, Protocol};
+//! use teleop_certify::{Gains, Problem, ProtocolKind};
 //! let gains = Gains::scalar(3, 2, &[20.0], &[20.0])?;
-//! let problem = Problem::builder(Protocol::RoundRobin, gains).build()?;
+//! let problem = Problem::builder(ProtocolKind::Rr, gains).build()?;
 //! let bound = problem.max_mati(0.2)?;
 //! println!("{:?}", bound.mati_max); // ≈ 0.4, Table I
 //! # Ok::<(), Box<dyn std::error::Error>>(())
@@ -29,6 +29,7 @@
 // crate pulls in the system OpenBLAS.
 extern crate openblas_src as _;
 
+mod bisect;
 mod bound;
 pub mod closed_form;
 mod gains;
@@ -37,15 +38,21 @@ pub mod map;
 mod problem;
 mod tables;
 mod theorems;
+mod verdict;
 
-pub use bound::{MadBound, MatiBound, MaxMadError, MaxMatiError, Search};
+pub use bisect::Search;
+pub use bound::{MadBound, MatiBound, MaxMadError, MaxMatiError};
 pub use gains::{GainKind, Gains, GainsError};
 pub use problem::{
-    BuildError, Certificate, CertifyError, DEFAULT_MARGIN, DEFAULT_MAX_ITERATIONS,
-    DEFAULT_TOLERANCE, DelayBounds, Problem, ProblemBuilder, Protocol, SolverReport, TodReading,
-    Verdict,
+    BuildError, CertifyError, DEFAULT_MARGIN, DEFAULT_MAX_ITERATIONS, DEFAULT_TOLERANCE,
+    DelayBounds, Problem, ProblemBuilder,
 };
 pub use tables::{
     PAPER_PRECISION, PaperTables, Quantity, TableCell, TablesError, TablesOptions, caption,
     paper_tables,
 };
+/// The protocol decides the theorem: Round-Robin is Theorem 1 (`eq:LMI_RR`),
+/// Try-Once-Discard Lemma 3 (`eq:Omega_TOD`) with Theorem 2 (`eq:LMI_TOD`).
+pub use teleop_common::config::ProtocolKind;
+pub use theorems::TodReading;
+pub use verdict::{Certificate, SolverReport, Verdict};

@@ -20,7 +20,8 @@ use teleop_common::config::{ProtocolKind, Scenario};
 use teleop_common::delay::DelayModel;
 use teleop_common::sim::Simulation;
 
-use crate::problem::{Problem, Protocol, Verdict};
+use crate::problem::Problem;
+use crate::verdict::Verdict;
 
 /// The grid: sampling intervals (each a whole multiple of the simulator's dt) and MADs.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -194,7 +195,7 @@ pub struct MapResult {
     /// The base scenario's name.
     pub scenario: String,
     /// The protocol.
-    pub protocol: Protocol,
+    pub protocol: ProtocolKind,
     /// The grid.
     pub grid: Grid,
     /// The delays of each run.
@@ -299,11 +300,7 @@ pub fn run_map(
     boundary_points: usize,
     progress: &(dyn Fn(&Progress) + Sync),
 ) -> Result<MapResult, MapError> {
-    let expected = match problem.protocol() {
-        Protocol::RoundRobin => ProtocolKind::Rr,
-        Protocol::TryOnceDiscard => ProtocolKind::Tod,
-    };
-    if base.protocol != expected {
+    if base.protocol != problem.protocol() {
         return Err(MapError::ProtocolMismatch);
     }
     let points: Vec<(f64, f64)> = grid
@@ -542,7 +539,9 @@ fn draw<DB: DrawingBackend>(
             .caption(
                 format!(
                     "{} / {}: certified (dots, boundary line) vs simulated ({} s horizon)",
-                    r.scenario, r.protocol, r.horizon
+                    r.scenario,
+                    r.protocol.as_str().to_uppercase(),
+                    r.horizon
                 ),
                 ("sans-serif", 20),
             )

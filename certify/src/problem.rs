@@ -6,78 +6,13 @@ use std::fmt;
 use clarabel::solver::SolverStatus;
 use nalgebra::DMatrix;
 use serde::Serialize;
+use teleop_common::config::ProtocolKind;
 
+use crate::bisect::HmSearch;
 use crate::gains::{GainKind, Gains, GainsError, max_eigenvalue, scalar_of, validated};
-use crate::lmi::{max_eigenvalue_over, solve_feasibility};
-use crate::theorems;
-
-/// The scheduling protocol, which decides the theorem that applies.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
-pub enum Protocol {
-    /// Round-Robin, `eq:ikstar_RR`–`eq:ik_RR`: Theorem 1 (`eq:LMI_RR`).
-    #[serde(rename = "rr")]
-    RoundRobin,
-    /// Try-Once-Discard, `eq:Def_TOD`: Lemma 3 (`eq:Omega_TOD`) and Theorem 2
-    /// (`eq:LMI_TOD`).
-    #[serde(rename = "tod")]
-    TryOnceDiscard,
-}
-
-impl Protocol {
-    /// The delay bounds the theorem uses for a given MATI and MAD.
-    ///
-    /// RR: h_M = MATI + MAD (master-to-slave, `d_m`), h_S = N·MATI + MAD (slave i's
-    /// sample can be up to N sampling intervals old, `d_si`). TOD: the paper replaces
-    /// h_S by h_M, so only h_M exists (`eq:D_Bound_TOD`).
-    pub fn delay_bounds(self, slaves: usize, mati: f64, mad: f64) -> DelayBounds {
-        let h_m = mati + mad;
-        match self {
-            Protocol::RoundRobin => DelayBounds {
-                h_m,
-                h_s: Some(slaves as f64 * mati + mad),
-            },
-            Protocol::TryOnceDiscard => DelayBounds { h_m, h_s: None },
-        }
-    }
-
-    /// "RR" or "TOD".
-    pub fn short_name(self) -> &'static str {
-        match self {
-            Protocol::RoundRobin => "RR",
-            Protocol::TryOnceDiscard => "TOD",
-        }
-    }
-}
-
-impl fmt::Display for Protocol {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.short_name())
-    }
-}
-
-/// How to read the index sets of L_i and Ψ_i in `eq:LMI_TOD`.
-///
-/// The LMI is printed with `j ≠ i`, while the proof of Theorem 2 bounds the terms
-/// 2 q̇_mᵀ K_j^p η_j − h_M^{-1} η_jᵀ U_j η_j for `j ≠ i_k^*`, the slave that was *not*
-/// scheduled. For gains that are equal across slaves both readings give the same bound
-/// (the LMI family is permutation invariant and a symmetric solution exists); with
-/// different gains the any-scheduled reading is at least as conservative, since it
-/// contains the paper's LMIs as the pairs i_k^* = i.
-///
-/// What they give on Table III (K^p = 10, 20, 30 I, K^d = 20 I, N = 3): the paper's
-/// reading reproduces the printed 0.2066 s (MAD = 0) and 0.0066 s (MAD = 0.2); the
-/// any-scheduled reading certifies about 0.1853 s at MAD = 0 and nothing at MAD = 0.2
-/// (h_M ≈ 0.185 s < 0.2 s). On Tables I/II (equal gains) both give the same numbers.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum TodReading {
-    /// As printed: Σ_i with J = {j ≠ i}, N LMIs.
-    #[default]
-    Paper,
-    /// Σ_{i,i*} with J = {j ≠ i*} for every slave i and every possible scheduled slave
-    /// i*: N² LMIs, valid whichever slave the protocol schedules.
-    AnyScheduled,
-}
+use crate::lmi::{MatrixVar, max_eigenvalue_over, solve_feasibility};
+use crate::theorems::{self, TodReading};
+use crate::verdict::{Certificate, SolverReport, Verdict};
 
 /// The delay bounds of the theorems, in seconds.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -87,6 +22,26 @@ pub struct DelayBounds {
     pub h_m: f64,
     /// h_S: bound on the age of a slave's sample at the master under RR; `None` for TOD.
     pub h_s: Option<f64>,
+}
+
+impl DelayBounds {
+    /// The delay bounds the theorem for `protocol` uses for a given MATI and MAD: RR
+    /// is Theorem 1 (`eq:LMI_RR`), TOD Lemma 3 (`eq:Omega_TOD`) with Theorem 2
+    /// (`eq:LMI_TOD`).
+    ///
+    /// RR: h_M = MATI + MAD (master-to-slave, `d_m`), h_S = N·MATI + MAD (slave i's
+    /// sample can be up to N sampling intervals old, `d_si`). TOD: the paper replaces
+    /// h_S by h_M, so only h_M exists (`eq:D_Bound_TOD`).
+    pub fn of(protocol: ProtocolKind, slaves: usize, mati: f64, mad: f64) -> DelayBounds {
+        let h_m = mati + mad;
+        match protocol {
+            ProtocolKind::Rr => DelayBounds {
+                h_m,
+                h_s: Some(slaves as f64 * mati + mad),
+            },
+            ProtocolKind::Tod => DelayBounds { h_m, h_s: None },
+        }
+    }
 }
 
 /// Why [`ProblemBuilder::build`] refused.
@@ -182,90 +137,6 @@ impl fmt::Display for CertifyError {
 
 impl std::error::Error for CertifyError {}
 
-/// What clarabel reported, verbatim.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct SolverReport {
-    /// clarabel's `SolverStatus`, e.g. "Solved", "PrimalInfeasible", "MaxIterations".
-    pub status: String,
-    /// Interior-point iterations.
-    pub iterations: u32,
-    /// Solve time in seconds as measured by clarabel.
-    pub solve_time_s: f64,
-}
-
-/// A feasible point of the theorem's LMIs, in the units of the given gains.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct Certificate {
-    /// R_m > 0 (master velocity weight of V_3).
-    #[serde(serialize_with = "rows")]
-    pub r_m: DMatrix<f64>,
-    /// R_si > 0, one per slave.
-    #[serde(serialize_with = "rows_list")]
-    pub r_s: Vec<DMatrix<f64>>,
-    /// G_i > 0 of V_G (TOD only; empty for RR).
-    #[serde(serialize_with = "rows_list")]
-    pub g: Vec<DMatrix<f64>>,
-    /// Q_i > 0: the weights of the TOD protocol `eq:Def_TOD` (TOD only; empty for RR).
-    #[serde(serialize_with = "rows_list")]
-    pub q: Vec<DMatrix<f64>>,
-    /// U_i > 0 of W_e (TOD only; empty for RR).
-    #[serde(serialize_with = "rows_list")]
-    pub u: Vec<DMatrix<f64>>,
-    /// min over every constraint (LMIs and variable positivity) of −λ_max(F(x)), checked
-    /// with our own eigen-decomposition, in the units of the given gains: every LMI holds
-    /// strictly with at least this much room.
-    pub slack: f64,
-    /// The strictness margin that was demanded, in the same units (ε · gain scale).
-    pub demanded_margin: f64,
-    /// The solver's own report.
-    pub solver: SolverReport,
-}
-
-/// The solver's verdict on one (MATI, MAD), as it is.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-#[serde(tag = "verdict", rename_all = "snake_case")]
-pub enum Verdict {
-    /// clarabel found a point (status Solved or AlmostSolved) and our independent
-    /// eigenvalue check confirms every LMI holds with at least half the demanded margin.
-    Feasible(Certificate),
-    /// clarabel returned a certificate of primal infeasibility (status
-    /// PrimalInfeasible): no point satisfies the LMIs with the demanded margin.
-    Infeasible(SolverReport),
-    /// Anything else: reduced-accuracy infeasibility, iteration limit, numerical error,
-    /// lack of progress, or a "solved" point that failed our eigenvalue check. Neither
-    /// stability nor its absence is claimed.
-    Inconclusive {
-        /// What clarabel said.
-        solver: SolverReport,
-        /// Why this is not a verdict.
-        reason: String,
-    },
-}
-
-impl Verdict {
-    /// True only for [`Verdict::Feasible`].
-    pub fn is_feasible(&self) -> bool {
-        matches!(self, Verdict::Feasible(_))
-    }
-
-    /// The certificate, if feasible.
-    pub fn certificate(&self) -> Option<&Certificate> {
-        match self {
-            Verdict::Feasible(c) => Some(c),
-            _ => None,
-        }
-    }
-
-    /// "feasible", "infeasible" or "inconclusive".
-    pub fn name(&self) -> &'static str {
-        match self {
-            Verdict::Feasible(_) => "feasible",
-            Verdict::Infeasible(_) => "infeasible",
-            Verdict::Inconclusive { .. } => "inconclusive",
-        }
-    }
-}
-
 /// Default strictness margin ε, in units of the largest gain eigenvalue.
 pub const DEFAULT_MARGIN: f64 = 1e-6;
 /// Default bisection tolerance on MATI / MAD, in seconds.
@@ -279,7 +150,7 @@ pub const DEFAULT_MAX_ITERATIONS: u32 = 50;
 /// Builds a [`Problem`]. Start with [`Problem::builder`].
 #[derive(Debug, Clone)]
 pub struct ProblemBuilder {
-    protocol: Protocol,
+    protocol: ProtocolKind,
     gains: Gains,
     margin: f64,
     reading: TodReading,
@@ -343,7 +214,7 @@ impl ProblemBuilder {
         if self.max_iterations == 0 {
             return Err(BuildError::ZeroIterations);
         }
-        if self.protocol == Protocol::TryOnceDiscard && self.gains.slaves() < 2 {
+        if self.protocol == ProtocolKind::Tod && self.gains.slaves() < 2 {
             return Err(BuildError::TodNeedsTwoSlaves {
                 slaves: self.gains.slaves(),
             });
@@ -351,7 +222,7 @@ impl ProblemBuilder {
         let n = self.gains.dof();
         let weights = match self.weights {
             None => None,
-            Some(_) if self.protocol == Protocol::RoundRobin => {
+            Some(_) if self.protocol == ProtocolKind::Rr => {
                 return Err(BuildError::WeightsWithoutTod);
             }
             Some(w) if w.len() != self.gains.slaves() => {
@@ -405,7 +276,7 @@ impl ProblemBuilder {
 /// Theorem 1 or 2 for fixed gains, ready to be evaluated at any (MATI, MAD).
 #[derive(Debug, Clone)]
 pub struct Problem {
-    protocol: Protocol,
+    protocol: ProtocolKind,
     gains: Gains,
     /// The gains the solver sees: divided by `scale` and, when every gain is a multiple
     /// of I_n, reduced to n = 1 (see `Gains::as_scalar`).
@@ -421,12 +292,12 @@ pub struct Problem {
     max_iterations: u32,
     /// Under TOD the LMIs see MATI and MAD only through h_M = MATI + MAD, so one
     /// bisection over h_M answers `max_mati` for every MAD and `max_mad` for every MATI.
-    pub(crate) tod_h_m: std::sync::OnceLock<Result<crate::bound::HmSearch, String>>,
+    pub(crate) tod_h_m: std::sync::OnceLock<Result<HmSearch, String>>,
 }
 
 impl Problem {
     /// A builder with the defaults for every knob.
-    pub fn builder(protocol: Protocol, gains: Gains) -> ProblemBuilder {
+    pub fn builder(protocol: ProtocolKind, gains: Gains) -> ProblemBuilder {
         ProblemBuilder {
             protocol,
             gains,
@@ -439,7 +310,7 @@ impl Problem {
     }
 
     /// The protocol.
-    pub fn protocol(&self) -> Protocol {
+    pub fn protocol(&self) -> ProtocolKind {
         self.protocol
     }
 
@@ -470,7 +341,7 @@ impl Problem {
 
     /// h_M and h_S for this problem's protocol and N.
     pub fn delay_bounds(&self, mati: f64, mad: f64) -> DelayBounds {
-        self.protocol.delay_bounds(self.gains.slaves(), mati, mad)
+        DelayBounds::of(self.protocol, self.gains.slaves(), mati, mad)
     }
 
     /// Asks the solver whether the theorem certifies sampling intervals ≤ `mati` and
@@ -488,12 +359,12 @@ impl Problem {
     /// The verdict at given h_M (and h_S for RR); both are > 0 by construction.
     pub(crate) fn solve_at(&self, bounds: DelayBounds) -> Result<Verdict, CertifyError> {
         let (layout, lmis) = match self.protocol {
-            Protocol::RoundRobin => theorems::round_robin(
+            ProtocolKind::Rr => theorems::round_robin(
                 &self.normalized,
                 bounds.h_m,
                 bounds.h_s.unwrap_or(bounds.h_m),
             ),
-            Protocol::TryOnceDiscard => theorems::try_once_discard(
+            ProtocolKind::Tod => theorems::try_once_discard(
                 &self.normalized,
                 bounds.h_m,
                 self.reading,
@@ -522,7 +393,7 @@ impl Problem {
                             DMatrix::identity(n, n) * (m[(0, 0)] * s)
                         }
                     };
-                    let un = |v: &crate::lmi::MatrixVar| full(v.value(&outcome.x));
+                    let un = |v: &MatrixVar| full(v.value(&outcome.x));
                     Ok(Verdict::Feasible(Certificate {
                         r_m: un(&layout.r_m),
                         r_s: layout.r_s.iter().map(un).collect(),
@@ -572,23 +443,4 @@ impl Problem {
             }
         }
     }
-}
-
-fn rows<S: serde::Serializer>(m: &DMatrix<f64>, s: S) -> Result<S::Ok, S::Error> {
-    let rows: Vec<Vec<f64>> = (0..m.nrows())
-        .map(|r| m.row(r).iter().copied().collect())
-        .collect();
-    rows.serialize(s)
-}
-
-fn rows_list<S: serde::Serializer>(list: &[DMatrix<f64>], s: S) -> Result<S::Ok, S::Error> {
-    let all: Vec<Vec<Vec<f64>>> = list
-        .iter()
-        .map(|m| {
-            (0..m.nrows())
-                .map(|r| m.row(r).iter().copied().collect())
-                .collect()
-        })
-        .collect();
-    all.serialize(s)
 }

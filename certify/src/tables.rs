@@ -11,10 +11,12 @@ use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use serde::Serialize;
+use teleop_common::config::ProtocolKind;
 
 use crate::bound::{MatiBound, MaxMatiError};
 use crate::gains::{Gains, GainsError};
-use crate::problem::{BuildError, Problem, Protocol, TodReading};
+use crate::problem::{BuildError, Problem};
+use crate::theorems::TodReading;
 
 /// Two numbers agree when they differ by at most one unit in the paper's fourth
 /// decimal (it prints four decimals, dropping trailing zeros, and sometimes truncates
@@ -49,7 +51,7 @@ pub struct TableCell {
     /// 1…4 for Tables I…IV.
     pub table: u8,
     /// RR (Theorem 1) or TOD (Theorem 2).
-    pub protocol: Protocol,
+    pub protocol: ProtocolKind,
     /// N.
     pub slaves: usize,
     /// MAD, seconds.
@@ -137,8 +139,8 @@ impl Default for TablesOptions {
 const MADS: [f64; 3] = [0.0, 0.2, 0.5];
 
 /// What the paper printed, per (table, protocol, N), one value per MAD of [`MADS`].
-fn paper_values(table: u8, protocol: Protocol, slaves: usize) -> [Option<f64>; 3] {
-    use Protocol::{RoundRobin as Rr, TryOnceDiscard as Tod};
+fn paper_values(table: u8, protocol: ProtocolKind, slaves: usize) -> [Option<f64>; 3] {
+    use ProtocolKind::{Rr, Tod};
     match (table, protocol, slaves) {
         (1, Rr, 2) => [Some(0.6666), Some(0.5333), Some(0.3333)],
         (1, Rr, _) => [Some(0.5), Some(0.4), Some(0.25)],
@@ -158,7 +160,7 @@ fn paper_values(table: u8, protocol: Protocol, slaves: usize) -> [Option<f64>; 3
 
 struct Job {
     heterogeneous: bool,
-    protocol: Protocol,
+    protocol: ProtocolKind,
     slaves: usize,
     mad: f64,
 }
@@ -169,7 +171,7 @@ pub fn paper_tables(options: &TablesOptions) -> Result<PaperTables, TablesError>
     // wait on each other's shared TOD search.
     let mut jobs = Vec::new();
     for mad in MADS {
-        for protocol in [Protocol::RoundRobin, Protocol::TryOnceDiscard] {
+        for protocol in [ProtocolKind::Rr, ProtocolKind::Tod] {
             for (heterogeneous, slaves) in [(false, 2), (false, 3), (true, 3)] {
                 jobs.push(Job {
                     heterogeneous,
@@ -263,8 +265,8 @@ pub fn paper_tables(options: &TablesOptions) -> Result<PaperTables, TablesError>
             let paper = paper_values(table, job.protocol, job.slaves)[column];
             let (quantity, ours) = match (table, job.protocol) {
                 (1 | 3, _) => (Quantity::Mati, bound.mati_max),
-                (_, Protocol::RoundRobin) => (Quantity::HS, bound.h_s),
-                (_, Protocol::TryOnceDiscard) => (Quantity::HM, bound.h_m),
+                (_, ProtocolKind::Rr) => (Quantity::HS, bound.h_s),
+                (_, ProtocolKind::Tod) => (Quantity::HM, bound.h_m),
             };
             let difference = match (ours, paper) {
                 (Some(o), Some(p)) => Some(o - p),
@@ -289,8 +291,8 @@ pub fn paper_tables(options: &TablesOptions) -> Result<PaperTables, TablesError>
         }
     }
     cells.sort_by(|a, b| {
-        (a.table, a.protocol.short_name(), a.slaves)
-            .cmp(&(b.table, b.protocol.short_name(), b.slaves))
+        (a.table, a.protocol.as_str(), a.slaves)
+            .cmp(&(b.table, b.protocol.as_str(), b.slaves))
             .then(a.mad.total_cmp(&b.mad))
     });
     Ok(PaperTables {

@@ -6,10 +6,34 @@
 //! ρ = col{η_j, j ∈ J} after it.
 
 use nalgebra::DMatrix;
+use serde::Serialize;
 
 use crate::gains::Gains;
 use crate::lmi::{AffineLmi, MatrixVar, triangle};
-use crate::problem::TodReading;
+
+/// How to read the index sets of L_i and Ψ_i in `eq:LMI_TOD`.
+///
+/// The LMI is printed with `j ≠ i`, while the proof of Theorem 2 bounds the terms
+/// 2 q̇_mᵀ K_j^p η_j − h_M^{-1} η_jᵀ U_j η_j for `j ≠ i_k^*`, the slave that was *not*
+/// scheduled. For gains that are equal across slaves both readings give the same bound
+/// (the LMI family is permutation invariant and a symmetric solution exists); with
+/// different gains the any-scheduled reading is at least as conservative, since it
+/// contains the paper's LMIs as the pairs i_k^* = i.
+///
+/// What they give on Table III (K^p = 10, 20, 30 I, K^d = 20 I, N = 3): the paper's
+/// reading reproduces the printed 0.2066 s (MAD = 0) and 0.0066 s (MAD = 0.2); the
+/// any-scheduled reading certifies about 0.1853 s at MAD = 0 and nothing at MAD = 0.2
+/// (h_M ≈ 0.185 s < 0.2 s). On Tables I/II (equal gains) both give the same numbers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum TodReading {
+    /// As printed: Σ_i with J = {j ≠ i}, N LMIs.
+    #[default]
+    Paper,
+    /// Σ_{i,i*} with J = {j ≠ i*} for every slave i and every possible scheduled slave
+    /// i*: N² LMIs, valid whichever slave the protocol schedules.
+    AnyScheduled,
+}
 
 /// How the TOD weights Q_i enter the LMIs.
 #[derive(Debug, Clone)]

@@ -5,7 +5,7 @@ mod common;
 use common::{mixed_gains as gains, spd};
 
 use nalgebra::DMatrix;
-use teleop_certify::{Certificate, Gains, Problem, Protocol, TodReading, Verdict};
+use teleop_certify::{Certificate, Gains, Problem, ProtocolKind, TodReading, Verdict};
 
 /// A block matrix from n×n blocks, `blocks[r][c]`, None = 0.
 fn assemble(blocks: &[Vec<Option<DMatrix<f64>>>], n: usize) -> DMatrix<f64> {
@@ -53,7 +53,7 @@ fn certificate(v: Verdict) -> Certificate {
 #[test]
 fn round_robin_certificate_satisfies_the_printed_lmi() {
     let g = gains();
-    let p = Problem::builder(Protocol::RoundRobin, g.clone())
+    let p = Problem::builder(ProtocolKind::Rr, g.clone())
         .build()
         .expect("problem");
     let (mati, mad) = (0.05, 0.05);
@@ -78,7 +78,7 @@ fn round_robin_certificate_satisfies_the_printed_lmi() {
 
 fn check_tod(reading: TodReading, weights: Option<Vec<DMatrix<f64>>>) {
     let g = gains();
-    let mut builder = Problem::builder(Protocol::TryOnceDiscard, g.clone()).tod_reading(reading);
+    let mut builder = Problem::builder(ProtocolKind::Tod, g.clone()).tod_reading(reading);
     if let Some(w) = &weights {
         builder = builder.tod_weights(w.clone());
     }
@@ -169,7 +169,7 @@ fn tod_certificate_with_fixed_weight_shapes() {
 #[test]
 fn reduced_scalar_problem_gives_full_size_certificate() {
     let g = Gains::scalar(2, 3, &[20.0], &[20.0]).expect("gains");
-    let p = Problem::builder(Protocol::RoundRobin, g.clone())
+    let p = Problem::builder(ProtocolKind::Rr, g.clone())
         .build()
         .expect("problem");
     let c = certificate(p.certify(0.3, 0.1).expect("solve"));

@@ -5,14 +5,14 @@ use nalgebra::{DMatrix, Matrix2};
 use teleop_certify::closed_form::{
     round_robin_mati_sup, round_robin_mati_sup_common_damping, tod_h_m_sup, tod_mati_sup,
 };
-use teleop_certify::{Gains, Problem, Protocol, TodReading};
+use teleop_certify::{Gains, Problem, ProtocolKind, TodReading};
 
 /// The bisection stops within 1e-5 s and the strictness margin (1e-6 of the gain scale)
 /// costs well under that; 2.5e-5 leaves room for both without hiding a real error
 /// (the smallest feature of the paper's tables is 1e-4).
 const CLOSE: f64 = 2.5e-5;
 
-fn problem(protocol: Protocol, gains: Gains, reading: TodReading) -> Problem {
+fn problem(protocol: ProtocolKind, gains: Gains, reading: TodReading) -> Problem {
     Problem::builder(protocol, gains)
         .tod_reading(reading)
         .build()
@@ -45,7 +45,7 @@ fn round_robin_scalar_gains_match_closed_form_over_a_grid() {
     for slaves in [1, 2, 3, 5] {
         for (kp, kd) in [(20.0, 20.0), (10.0, 30.0), (40.0, 8.0), (1.0, 2.5)] {
             let gains = Gains::scalar(slaves, 2, &[kp], &[kd]).expect("gains");
-            let p = problem(Protocol::RoundRobin, gains, TodReading::Paper);
+            let p = problem(ProtocolKind::Rr, gains, TodReading::Paper);
             // 0.2 = k_d / k_p for (40, 8): exactly on the edge of certifiability.
             for mad in [0.0, 0.15, 0.2, 0.4] {
                 let b = p.max_mati(mad).expect("bisection");
@@ -68,7 +68,7 @@ fn round_robin_different_proportional_gains_common_damping() {
         vec![25.0, 25.0, 5.0, 15.0],
     ] {
         let gains = Gains::scalar(kps.len(), 1, &kps, &[20.0]).expect("gains");
-        let p = problem(Protocol::RoundRobin, gains, TodReading::Paper);
+        let p = problem(ProtocolKind::Rr, gains, TodReading::Paper);
         for mad in [0.0, 0.2] {
             let b = p.max_mati(mad).expect("bisection");
             check(
@@ -98,7 +98,7 @@ fn round_robin_rotated_diagonal_matrix_gains() {
         vec![full(kd[0], kd[1]); slaves],
     )
     .expect("gains");
-    let p = problem(Protocol::RoundRobin, gains, TodReading::Paper);
+    let p = problem(ProtocolKind::Rr, gains, TodReading::Paper);
     for mad in [0.0, 0.1] {
         let sup = (0..2)
             .filter_map(|j| round_robin_mati_sup(slaves, kp[j], kd[j], mad))
@@ -112,7 +112,7 @@ fn round_robin_rotated_diagonal_matrix_gains() {
 fn round_robin_max_mad_matches_closed_form() {
     let (slaves, kp, kd) = (3, 20.0, 20.0);
     let gains = Gains::scalar(slaves, 2, &[kp], &[kd]).expect("gains");
-    let p = problem(Protocol::RoundRobin, gains, TodReading::Paper);
+    let p = problem(ProtocolKind::Rr, gains, TodReading::Paper);
     for mati in [0.05, 0.2, 0.45] {
         // h_M + h_S = (N + 1)·MATI + 2·MAD < 2 k_d / k_p.
         let sup = (2.0 * kd / kp - (slaves as f64 + 1.0) * mati) / 2.0;
@@ -139,7 +139,7 @@ fn tod_equal_scalar_gains_match_closed_form_in_both_readings() {
         for &slaves in counts {
             for &(kp, kd) in pairs {
                 let gains = Gains::scalar(slaves, 2, &[kp], &[kd]).expect("gains");
-                let p = problem(Protocol::TryOnceDiscard, gains, reading);
+                let p = problem(ProtocolKind::Tod, gains, reading);
                 for mad in [0.0, 0.1] {
                     let b = p.max_mati(mad).expect("bisection");
                     let what = format!("TOD {reading:?} N={slaves} kp={kp} kd={kd} MAD={mad}");
@@ -175,7 +175,7 @@ fn tod_fixed_identity_weights_reach_the_closed_form() {
     let (slaves, kp, kd) = (3, 20.0, 20.0);
     let gains = Gains::scalar(slaves, 2, &[kp], &[kd]).expect("gains");
     let fixed = |w: Vec<DMatrix<f64>>| {
-        Problem::builder(Protocol::TryOnceDiscard, gains.clone())
+        Problem::builder(ProtocolKind::Tod, gains.clone())
             .tod_weights(w)
             .build()
             .expect("problem")

@@ -2,7 +2,7 @@
 
 use teleop_certify::closed_form::round_robin_mati_sup;
 use teleop_certify::map::{CellDelay, Grid, MapError, render, run_map, to_csv};
-use teleop_certify::{Gains, Problem, Protocol};
+use teleop_certify::{Gains, Problem, ProtocolKind};
 use teleop_common::config::{ProtocolKind, Scenario};
 
 fn scenario() -> Scenario {
@@ -18,7 +18,7 @@ fn rr_problem(s: &Scenario) -> Problem {
         (0..n).map(|i| s.kd(i)).collect(),
     )
     .expect("gains");
-    Problem::builder(Protocol::RoundRobin, gains)
+    Problem::builder(ProtocolKind::Rr, gains)
         .build()
         .expect("problem")
 }

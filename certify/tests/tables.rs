@@ -3,12 +3,12 @@
 
 use teleop_certify::closed_form::{round_robin_mati_sup_common_damping, tod_h_m_sup};
 use teleop_certify::{
-    PAPER_PRECISION, Protocol, Quantity, TableCell, TablesOptions, TodReading, paper_tables,
+    PAPER_PRECISION, ProtocolKind, Quantity, TableCell, TablesOptions, TodReading, paper_tables,
 };
 
-use Protocol::{RoundRobin as Rr, TryOnceDiscard as Tod};
+use ProtocolKind::{Rr, Tod};
 
-fn cell(cells: &[TableCell], table: u8, protocol: Protocol, n: usize, mad: f64) -> &TableCell {
+fn cell(cells: &[TableCell], table: u8, protocol: ProtocolKind, n: usize, mad: f64) -> &TableCell {
     cells
         .iter()
         .find(|c| c.table == table && c.protocol == protocol && c.slaves == n && c.mad == mad)
@@ -16,7 +16,7 @@ fn cell(cells: &[TableCell], table: u8, protocol: Protocol, n: usize, mad: f64) 
 }
 
 /// (table, protocol, N, MAD) of every cell whose printed value we reproduce.
-const AGREEING: &[(u8, Protocol, usize, f64)] = &[
+const AGREEING: &[(u8, ProtocolKind, usize, f64)] = &[
     (1, Rr, 2, 0.0),
     (1, Rr, 2, 0.2),
     (1, Rr, 2, 0.5),

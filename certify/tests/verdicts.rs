@@ -6,13 +6,13 @@ use common::{mixed_gains, spd};
 use nalgebra::DMatrix;
 use teleop_certify::{
     BuildError, CertifyError, GainKind, Gains, GainsError, MaxMadError, MaxMatiError, Problem,
-    Protocol, TodReading, Verdict,
+    ProtocolKind, TodReading, Verdict,
 };
 
 #[test]
 fn large_mad_is_reported_infeasible_by_the_solver() {
     let gains = Gains::scalar(3, 2, &[20.0], &[20.0]).expect("gains");
-    for protocol in [Protocol::RoundRobin, Protocol::TryOnceDiscard] {
+    for protocol in [ProtocolKind::Rr, ProtocolKind::Tod] {
         let p = Problem::builder(protocol, gains.clone())
             .build()
             .expect("problem");
@@ -32,7 +32,7 @@ fn large_mad_is_reported_infeasible_by_the_solver() {
 
 #[test]
 fn small_intervals_are_certified_with_a_checked_certificate() {
-    let p = Problem::builder(Protocol::TryOnceDiscard, mixed_gains())
+    let p = Problem::builder(ProtocolKind::Tod, mixed_gains())
         .build()
         .expect("problem");
     let v = p.certify(0.01, 0.01).expect("solve");
@@ -45,7 +45,7 @@ fn small_intervals_are_certified_with_a_checked_certificate() {
     assert_eq!(json["q"][2].as_array().map(Vec::len), Some(2));
 }
 
-fn bound(protocol: Protocol, reading: TodReading, gains: Gains, mad: f64) -> Option<f64> {
+fn bound(protocol: ProtocolKind, reading: TodReading, gains: Gains, mad: f64) -> Option<f64> {
     Problem::builder(protocol, gains)
         .tod_reading(reading)
         .build()
@@ -70,16 +70,16 @@ fn bound_is_invariant_under_permuting_slaves() {
     // matrices through all six.
     let generators = [[0, 1, 2], [1, 0, 2], [1, 2, 0]];
     let scalar = Gains::scalar(3, 1, &[10.0, 20.0, 30.0], &[20.0, 18.0, 24.0]).expect("gains");
-    let cases: [(Protocol, TodReading, Gains, &[[usize; 3]]); 3] = [
-        (Protocol::RoundRobin, TodReading::Paper, mixed_gains(), &all),
+    let cases: [(ProtocolKind, TodReading, Gains, &[[usize; 3]]); 3] = [
+        (ProtocolKind::Rr, TodReading::Paper, mixed_gains(), &all),
         (
-            Protocol::TryOnceDiscard,
+            ProtocolKind::Tod,
             TodReading::Paper,
             mixed_gains(),
             &generators,
         ),
         (
-            Protocol::TryOnceDiscard,
+            ProtocolKind::Tod,
             TodReading::AnyScheduled,
             scalar,
             &generators,
@@ -102,8 +102,8 @@ fn bound_is_invariant_under_permuting_slaves() {
 #[test]
 fn any_scheduled_reading_is_never_less_conservative() {
     let g = Gains::scalar(3, 1, &[10.0, 20.0, 30.0], &[20.0]).expect("gains");
-    let paper = bound(Protocol::TryOnceDiscard, TodReading::Paper, g.clone(), 0.0);
-    let any = bound(Protocol::TryOnceDiscard, TodReading::AnyScheduled, g, 0.0);
+    let paper = bound(ProtocolKind::Tod, TodReading::Paper, g.clone(), 0.0);
+    let any = bound(ProtocolKind::Tod, TodReading::AnyScheduled, g, 0.0);
     match (paper, any) {
         (Some(p), Some(a)) => assert!(a <= p + 2e-5, "any-scheduled {a} > paper {p}"),
         (Some(_), None) | (None, None) => {}
@@ -149,21 +149,21 @@ fn gains_errors_name_what_is_wrong() {
 #[test]
 fn builder_and_argument_errors() {
     let one = Gains::scalar(1, 2, &[20.0], &[20.0]).expect("gains");
-    let e = Problem::builder(Protocol::TryOnceDiscard, one.clone())
+    let e = Problem::builder(ProtocolKind::Tod, one.clone())
         .build()
         .expect_err("TOD with one slave");
     assert_eq!(e, BuildError::TodNeedsTwoSlaves { slaves: 1 });
-    let e = Problem::builder(Protocol::RoundRobin, one.clone())
+    let e = Problem::builder(ProtocolKind::Rr, one.clone())
         .margin(0.0)
         .build()
         .expect_err("zero margin");
     assert_eq!(e, BuildError::Margin(0.0));
-    let e = Problem::builder(Protocol::RoundRobin, one.clone())
+    let e = Problem::builder(ProtocolKind::Rr, one.clone())
         .tolerance(f64::NAN)
         .build()
         .expect_err("NaN tolerance");
     assert!(matches!(e, BuildError::Tolerance(t) if t.is_nan()));
-    let p = Problem::builder(Protocol::RoundRobin, one)
+    let p = Problem::builder(ProtocolKind::Rr, one)
         .build()
         .expect("RR with one slave");
     assert_eq!(p.certify(0.0, 0.1), Err(CertifyError::Mati(0.0)));

@@ -17,7 +17,7 @@ mod gains;
 mod map;
 mod tables;
 
-use teleop_certify::{BuildError, Gains, Problem, Protocol, TodReading};
+use teleop_certify::{BuildError, Gains, Problem, ProtocolKind, TodReading};
 use teleop_cli::CliError;
 
 /// Arguments of `teleop certify`.
@@ -50,23 +50,23 @@ enum ProtocolArg {
     Tod,
 }
 
-impl From<ProtocolArg> for Protocol {
+impl From<ProtocolArg> for ProtocolKind {
     fn from(p: ProtocolArg) -> Self {
         match p {
-            ProtocolArg::Rr => Protocol::RoundRobin,
-            ProtocolArg::Tod => Protocol::TryOnceDiscard,
+            ProtocolArg::Rr => ProtocolKind::Rr,
+            ProtocolArg::Tod => ProtocolKind::Tod,
         }
     }
 }
 
 /// The theorem and equations behind a protocol's verdict, for the reports.
-fn theorem(protocol: Protocol, reading: TodReading) -> String {
+fn theorem(protocol: ProtocolKind, reading: TodReading) -> String {
     match (protocol, reading) {
-        (Protocol::RoundRobin, _) => "Theorem 1 (RR, eq:LMI_RR)".into(),
-        (Protocol::TryOnceDiscard, TodReading::Paper) => {
+        (ProtocolKind::Rr, _) => "Theorem 1 (RR, eq:LMI_RR)".into(),
+        (ProtocolKind::Tod, TodReading::Paper) => {
             "Theorem 2 (TOD, eq:Omega_TOD + eq:LMI_TOD, paper reading j ≠ i)".into()
         }
-        (Protocol::TryOnceDiscard, TodReading::AnyScheduled) => {
+        (ProtocolKind::Tod, TodReading::AnyScheduled) => {
             "Theorem 2 (TOD, eq:Omega_TOD + eq:LMI_TOD, any-scheduled reading j ≠ i_k*)".into()
         }
     }
@@ -74,7 +74,7 @@ fn theorem(protocol: Protocol, reading: TodReading) -> String {
 
 /// The problem for these gains and knobs; a refused knob names its flag.
 fn build_problem(
-    protocol: Protocol,
+    protocol: ProtocolKind,
     gains: Gains,
     solver: &SolverArgs,
     weights: Option<Vec<nalgebra::DMatrix<f64>>>,

@@ -2,7 +2,7 @@
 
 use serde::Serialize;
 use teleop_certify::{
-    Certificate, MadBound, MatiBound, MaxMadError, MaxMatiError, Problem, Protocol, Search,
+    Certificate, MadBound, MatiBound, MaxMadError, MaxMatiError, Problem, ProtocolKind, Search,
     TodReading, Verdict,
 };
 
@@ -66,7 +66,7 @@ fn context(p: &Problem, certified: bool, refusal: Option<&Verdict>) -> Context {
         theorem: theorem(p.protocol(), p.tod_reading()),
         slaves: p.gains().slaves(),
         dof: p.gains().dof(),
-        reading: (p.protocol() == Protocol::TryOnceDiscard).then_some(p.tod_reading()),
+        reading: (p.protocol() == ProtocolKind::Tod).then_some(p.tod_reading()),
         margin: p.margin(),
         tolerance: p.tolerance(),
         verdict: if certified {

@@ -13,7 +13,7 @@ use std::path::{Path, PathBuf};
 
 use nalgebra::DMatrix;
 use serde::Serialize;
-use teleop_certify::{Gains, Problem, Protocol, Verdict};
+use teleop_certify::{DelayBounds, Gains, Problem, Verdict};
 use teleop_cli::ScenarioArgs;
 use teleop_common::config::{Gain, ProtocolKind, Scenario};
 use teleop_common::delay::DelayModel;
@@ -100,11 +100,8 @@ pub(super) fn run(a: CheckArgs) -> Result<(), CliError> {
         .scenario
         .load()
         .map_err(|e| CliError::BadInput(e.to_string()))?;
-    let protocol = match s.protocol {
-        ProtocolKind::Rr => Protocol::RoundRobin,
-        ProtocolKind::Tod => Protocol::TryOnceDiscard,
-    };
-    if a.write_weights.is_some() && protocol != Protocol::TryOnceDiscard {
+    let protocol = s.protocol;
+    if a.write_weights.is_some() && protocol != ProtocolKind::Tod {
         return Err(CliError::BadInput(format!(
             "--write-weights applies to TOD scenarios; scenario `{}` uses protocol rr (add --protocol tod)",
             s.name
@@ -117,18 +114,18 @@ pub(super) fn run(a: CheckArgs) -> Result<(), CliError> {
     )
     .map_err(|e| CliError::BadInput(format!("scenario `{}`: {e}", s.name)))?;
     let (h, mad) = (s.sampling, s.mad);
-    let bounds = protocol.delay_bounds(n, h, mad);
+    let bounds = DelayBounds::of(protocol, n, h, mad);
     let certify = |p: &Problem| {
         p.certify(h, mad)
             .map_err(|e| CliError::BadInput(format!("scenario `{}`: {e}", s.name)))
     };
 
     let (verdict, margin, free) = match protocol {
-        Protocol::RoundRobin => {
+        ProtocolKind::Rr => {
             let p = build_problem(protocol, gains, &a.solver, None)?;
             (certify(&p)?, margins(&p, h, mad)?, None)
         }
-        Protocol::TryOnceDiscard => {
+        ProtocolKind::Tod => {
             let weights: Vec<DMatrix<f64>> = (0..n).map(|i| s.tod_weight(i)).collect();
             let fixed = build_problem(protocol, gains.clone(), &a.solver, Some(weights))?;
             let free = build_problem(protocol, gains, &a.solver, None)?;

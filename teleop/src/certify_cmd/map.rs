@@ -9,10 +9,10 @@ use std::path::PathBuf;
 use std::sync::Mutex;
 
 use nalgebra::DMatrix;
+use teleop_certify::Gains;
 use teleop_certify::map::{
     CellDelay, Grid, MapResult, Progress, register_plot_font, render, run_map, to_csv,
 };
-use teleop_certify::{Gains, Protocol};
 use teleop_cli::ScenarioArgs;
 use teleop_common::config::ProtocolKind;
 
@@ -112,18 +112,15 @@ pub(super) fn run(a: MapArgs) -> Result<(), CliError> {
         (0..n).map(|i| s.kd(i)).collect(),
     )
     .map_err(|e| CliError::BadInput(format!("scenario `{}`: {e}", s.name)))?;
-    let (protocol, weights) = match s.protocol {
-        ProtocolKind::Rr => (Protocol::RoundRobin, None),
-        ProtocolKind::Tod => (
-            Protocol::TryOnceDiscard,
-            Some(
-                (0..n)
-                    .map(|i| s.tod_weight(i))
-                    .collect::<Vec<DMatrix<f64>>>(),
-            ),
+    let weights = match s.protocol {
+        ProtocolKind::Rr => None,
+        ProtocolKind::Tod => Some(
+            (0..n)
+                .map(|i| s.tod_weight(i))
+                .collect::<Vec<DMatrix<f64>>>(),
         ),
     };
-    let problem = build_problem(protocol, gains, &a.solver, weights)?;
+    let problem = build_problem(s.protocol, gains, &a.solver, weights)?;
     let delay = match a.delay {
         DelayArg::Max => CellDelay::Max,
         DelayArg::Uniform => CellDelay::Uniform { seed: 1 },
@@ -208,7 +205,7 @@ fn summarise(r: &MapResult) {
     println!(
         "{} / {}: {} cells (h ≤ {} s, MAD ≤ {} s, horizon {} s)",
         r.scenario,
-        r.protocol,
+        r.protocol.as_str().to_uppercase(),
         r.cells.len(),
         r.grid.sampling.last().copied().unwrap_or(0.0),
         r.grid.mad.last().copied().unwrap_or(0.0),

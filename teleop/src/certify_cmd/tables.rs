@@ -4,7 +4,7 @@ use std::time::Instant;
 
 use serde::Serialize;
 use teleop_certify::{
-    PAPER_PRECISION, PaperTables, Protocol, TableCell, TablesOptions, caption, paper_tables,
+    PAPER_PRECISION, PaperTables, ProtocolKind, TableCell, TablesOptions, caption, paper_tables,
 };
 
 use super::{ReadingArg, print_json};
@@ -82,8 +82,8 @@ pub(super) fn run(a: TablesArgs) -> Result<(), CliError> {
 
 fn row(c: &TableCell) -> String {
     let theorem = match c.protocol {
-        Protocol::RoundRobin => "Thm 1 (RR)",
-        Protocol::TryOnceDiscard => "Thm 2 (TOD)",
+        ProtocolKind::Rr => "Thm 1 (RR)",
+        ProtocolKind::Tod => "Thm 2 (TOD)",
     };
     let value = |v: Option<f64>, digits: usize| match v {
         Some(x) if digits == 5 => super::seconds(x),
