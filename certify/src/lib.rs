@@ -16,6 +16,9 @@
 //! anything the solver could not settle is [`Verdict::Inconclusive`], never rounded to
 //! either side.
 //!
+//! The crate also holds the command line of the `teleop-certify` binary ([`cmd`]), which
+//! `teleop certify …` runs: kept apart from `teleop`, only this binary links OpenBLAS.
+//!
 //! ```no_run
 //! use teleop_certify::{Gains, Problem, ProtocolKind};
 //! let gains = Gains::scalar(3, 2, &[20.0], &[20.0])?;
@@ -32,6 +35,7 @@ extern crate openblas_src as _;
 mod bisect;
 mod bound;
 pub mod closed_form;
+pub mod cmd;
 mod gains;
 mod lmi;
 pub mod map;

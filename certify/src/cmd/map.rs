@@ -9,15 +9,19 @@ use std::path::PathBuf;
 use std::sync::Mutex;
 
 use nalgebra::DMatrix;
-use teleop_certify::Gains;
-use teleop_certify::map::{
-    CellDelay, Grid, MapResult, Progress, register_plot_font, render, run_map, to_csv,
-};
-use teleop_cli::ScenarioArgs;
+use teleop_cli::{CliError, ScenarioArgs};
 use teleop_common::config::ProtocolKind;
 
-use super::{SolverArgs, build_problem, seconds};
-use teleop_cli::CliError;
+use super::flags::{SolverArgs, build_problem};
+use super::print::seconds;
+use crate::gains::Gains;
+use crate::map::{
+    CellDelay, Grid, MapResult, Progress, register_plot_font, render, run_map, to_csv,
+};
+
+/// The plot's font, the same file `teleop report` embeds for its figures (one copy in
+/// the repository, one in each binary that draws).
+static FONT_BYTES: &[u8] = include_bytes!("../../../teleop/assets/DejaVuSans.ttf");
 
 /// `--delay`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -176,8 +180,7 @@ pub(super) fn run(a: MapArgs) -> Result<(), CliError> {
     let json = serde_json::to_string_pretty(&result)
         .map_err(|e| CliError::Failed(format!("cannot encode JSON: {e}")))?;
     write("map.json", json)?;
-    // One embedded copy of the font serves every plot of the binary.
-    register_plot_font(crate::report_cmd::figure::FONT_BYTES);
+    register_plot_font(FONT_BYTES);
     let text = render(&result, &out.join("map.svg"), &out.join("map.png"))
         .map_err(|e| CliError::Failed(e.to_string()))?;
     summarise(&result);

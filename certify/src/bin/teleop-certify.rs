@@ -1,9 +1,9 @@
 //! `teleop-certify`: the certification subcommands, what `teleop certify …` runs
-//! (see [`teleop::certify_cmd`]).
+//! (see [`teleop_certify::cmd`]).
 
 use clap::Parser;
 use std::process::ExitCode;
-use teleop::certify_cmd::{self, CertifyArgs};
+use teleop_certify::cmd::{self, CertifyArgs};
 
 /// Certify a sampling interval and delay bound with the paper's LMIs.
 #[derive(Debug, Parser)]
@@ -20,5 +20,5 @@ struct Cli {
 }
 
 fn main() -> ExitCode {
-    teleop::main_with("teleop", || certify_cmd::run(Cli::parse().args))
+    teleop_cli::main_with("teleop", || cmd::run(Cli::parse().args))
 }

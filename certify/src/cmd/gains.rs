@@ -17,10 +17,10 @@ use std::path::{Path, PathBuf};
 
 use nalgebra::DMatrix;
 use serde::Deserialize;
-use teleop_certify::Gains;
+use teleop_cli::CliError;
 use teleop_common::config::Gain;
 
-use teleop_cli::CliError;
+use crate::gains::Gains;
 
 /// The gain flags shared by `mati` and `mad`.
 #[derive(Debug, Clone, clap::Args)]

@@ -1,14 +1,18 @@
 //! `teleop certify mati` and `teleop certify mad`.
 
+use nalgebra::DMatrix;
 use serde::Serialize;
-use teleop_certify::{
-    Certificate, MadBound, MatiBound, MaxMadError, MaxMatiError, Problem, ProtocolKind, Search,
-    TodReading, Verdict,
-};
-
-use super::gains::GainArgs;
-use super::{ProtocolArg, SolverArgs, build_problem, print_json, seconds, theorem};
 use teleop_cli::CliError;
+use teleop_common::config::ProtocolKind;
+
+use super::flags::{ProtocolArg, SolverArgs, build_problem};
+use super::gains::GainArgs;
+use super::print::{print_json, seconds, theorem};
+use crate::bisect::Search;
+use crate::bound::{MadBound, MatiBound, MaxMadError, MaxMatiError};
+use crate::problem::Problem;
+use crate::theorems::TodReading;
+use crate::verdict::{Certificate, Verdict};
 
 /// Arguments of `teleop certify mati`.
 #[derive(Debug, clap::Args)]
@@ -224,7 +228,7 @@ pub(super) fn print_certificate(c: &Certificate) {
 }
 
 /// A small matrix on one line, row by row.
-pub(super) fn matrix(m: &nalgebra::DMatrix<f64>) -> String {
+pub(super) fn matrix(m: &DMatrix<f64>) -> String {
     let rows: Vec<String> = (0..m.nrows())
         .map(|r| {
             let cells: Vec<String> = m.row(r).iter().map(|v| format!("{v:.6}")).collect();

@@ -3,12 +3,15 @@
 use std::time::Instant;
 
 use serde::Serialize;
-use teleop_certify::{
-    PAPER_PRECISION, PaperTables, ProtocolKind, TableCell, TablesOptions, caption, paper_tables,
-};
-
-use super::{ReadingArg, print_json};
 use teleop_cli::CliError;
+use teleop_common::config::ProtocolKind;
+
+use super::flags::ReadingArg;
+use super::print::{print_json, seconds};
+use crate::problem::DEFAULT_TOLERANCE;
+use crate::tables::{
+    PAPER_PRECISION, PaperTables, TableCell, TablesOptions, caption, paper_tables,
+};
 
 /// Arguments of `teleop certify tables`.
 #[derive(Debug, clap::Args)]
@@ -71,7 +74,7 @@ pub(super) fn run(a: TablesArgs) -> Result<(), CliError> {
     );
     println!(
         "Ours are certified lower bounds (bisection to {} s), truncated to 5 decimals; \"-\" means not certifiable.",
-        teleop_certify::DEFAULT_TOLERANCE
+        DEFAULT_TOLERANCE
     );
     println!(
         "Theorem 2 reading: {:?}. Computed in {:.3} s.",
@@ -86,7 +89,7 @@ fn row(c: &TableCell) -> String {
         ProtocolKind::Tod => "Thm 2 (TOD)",
     };
     let value = |v: Option<f64>, digits: usize| match v {
-        Some(x) if digits == 5 => super::seconds(x),
+        Some(x) if digits == 5 => seconds(x),
         Some(x) => format!("{x}"),
         None => "-".into(),
     };

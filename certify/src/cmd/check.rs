@@ -13,14 +13,16 @@ use std::path::{Path, PathBuf};
 
 use nalgebra::DMatrix;
 use serde::Serialize;
-use teleop_certify::{DelayBounds, Gains, Problem, Verdict};
-use teleop_cli::ScenarioArgs;
+use teleop_cli::{CliError, ScenarioArgs};
 use teleop_common::config::{Gain, ProtocolKind, Scenario};
 use teleop_common::delay::DelayModel;
 
 use super::bounds::{describe, matrix};
-use super::{SolverArgs, build_problem, print_json, seconds, theorem};
-use teleop_cli::CliError;
+use super::flags::{SolverArgs, build_problem};
+use super::print::{print_json, seconds, theorem};
+use crate::gains::Gains;
+use crate::problem::{DelayBounds, Problem};
+use crate::verdict::Verdict;
 
 /// Arguments of `teleop certify check`.
 #[derive(Debug, clap::Args)]
