@@ -2,7 +2,7 @@
 
 use teleop_certify::closed_form::round_robin_mati_sup;
 use teleop_certify::map::{CellDelay, Grid, MapError, render, run_map, to_csv};
-use teleop_certify::{Gains, Problem, ProtocolKind};
+use teleop_certify::{Gains, Problem};
 use teleop_common::config::{ProtocolKind, Scenario};
 
 fn scenario() -> Scenario {
