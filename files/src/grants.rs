@@ -213,47 +213,112 @@ pub const GRANTS_HEADER: &str = "k,s_k,slave,T_k,t_k,applied,fault,lost";
 /// The largest slave number [`parse_grant_line`] accepts when it is not told N.
 pub const MAX_SLAVE_NUMBER: usize = 1 << 16;
 
-/// One line of `grants.csv`, parsed back.
+/// Why a line of `grants.csv` does not parse: the field, and a message naming its
+/// value and what is allowed.
 #[derive(Debug, Clone, PartialEq)]
-pub struct GrantLine {
-    /// The grant, times in integer ns.
-    pub grant: Grant,
-    /// When it took effect (ns), if it did.
-    pub applied_ns: Option<i64>,
-    /// Robots lost at s_k (0 the master); as long as the largest index named + 1, or
-    /// N + 1 when N is known.
-    pub lost: Vec<bool>,
+pub struct GrantFieldError {
+    /// The column (`k`, `slave`, `lost`, …), or `line` when the field count is wrong.
+    pub field: &'static str,
+    /// What is wrong, with the value.
+    pub message: String,
 }
 
-/// Parses one line of `grants.csv`. Times go back to integer ns with
-/// [`secs_to_ns`], which inverts the `ns as f64 · 1e-9` of
-/// [`GrantLog::write_csv`] exactly for runs of days (f64 keeps ns well below half a
-/// unit there). With `slaves`, slave numbers are checked against 1..=N; with
-/// `expected_k`, k must be the line's index (the log is indexed by k, and a gap means
-/// lost lines). Errors name the field, the value and what is allowed.
+impl std::fmt::Display for GrantFieldError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.message)
+    }
+}
+
+impl std::error::Error for GrantFieldError {}
+
+impl GrantRecord {
+    /// s_k (s), as `grants.csv` writes it.
+    pub fn s_k(&self) -> f64 {
+        self.grant.s_k_ns as f64 * 1e-9
+    }
+    /// T_k as drawn (s).
+    pub fn delay(&self) -> f64 {
+        self.grant.delay_ns as f64 * 1e-9
+    }
+    /// The effective in-order arrival t_k (s).
+    pub fn t_k(&self) -> f64 {
+        self.grant.arrival_ns as f64 * 1e-9
+    }
+    /// When the packet took effect (s), if it did.
+    pub fn applied(&self) -> Option<f64> {
+        self.applied_ns.map(|a| a as f64 * 1e-9)
+    }
+    /// The granted slave, `None` when no slave was live at s_k.
+    pub fn slave_id(&self) -> Option<RobotId> {
+        self.grant.slave.map(RobotId::slave)
+    }
+    /// The granted slave's number i (1-based, as `grants.csv` writes it).
+    pub fn slave_number(&self) -> Option<usize> {
+        self.slave_id().map(RobotId::index)
+    }
+}
+
+impl GrantLog {
+    /// Appends a record read back, with the robots lost at its s_k.
+    pub fn push(&mut self, record: GrantRecord, lost: &[bool]) {
+        self.granted(record.grant, lost);
+        if let Some(r) = self.records.last_mut() {
+            r.applied_ns = record.applied_ns;
+        }
+    }
+
+    /// Parses one line of `grants.csv` and appends it (see [`parse_grant_line`]).
+    pub fn push_line(
+        &mut self,
+        line: &str,
+        slaves: Option<usize>,
+        expected_k: Option<u64>,
+    ) -> Result<(), GrantFieldError> {
+        let (record, lost) = parse_grant_line(line, slaves, expected_k)?;
+        self.push(record, &lost);
+        Ok(())
+    }
+}
+
+/// Parses one line of `grants.csv` into its record and the robots lost at its s_k
+/// (index 0 the master; as long as the largest index named + 1, or N + 1 when N is
+/// known). Times go back to integer ns with [`secs_to_ns`], which inverts the
+/// `ns as f64 · 1e-9` of [`GrantLog::write_csv`] exactly for runs of days (f64 keeps
+/// ns well below half a unit there). With `slaves`, slave numbers are checked against
+/// 1..=N; with `expected_k`, k must be the line's index (the log is indexed by k, and
+/// a gap means lost lines). Errors name the field, the value and what is allowed.
 pub fn parse_grant_line(
     line: &str,
     slaves: Option<usize>,
     expected_k: Option<u64>,
-) -> Result<GrantLine, String> {
+) -> Result<(GrantRecord, Vec<bool>), GrantFieldError> {
+    let err = |field: &'static str, message: String| GrantFieldError { field, message };
     let f: Vec<&str> = line.trim_end().split(',').collect();
     if f.len() != 8 {
-        return Err(format!("{} fields, expected 8 ({GRANTS_HEADER})", f.len()));
+        return Err(err(
+            "line",
+            format!("{} fields, expected 8 ({GRANTS_HEADER})", f.len()),
+        ));
     }
-    let secs = |i: usize, name: &str| -> Result<i64, String> {
+    let secs = |i: usize, name: &'static str| -> Result<i64, GrantFieldError> {
         f[i].parse::<f64>()
             .ok()
             .filter(|v| v.is_finite())
             .map(secs_to_ns)
-            .ok_or_else(|| format!("{name} = `{}` is not a time in seconds", f[i]))
+            .ok_or_else(|| {
+                err(
+                    name,
+                    format!("{name} = `{}` is not a time in seconds", f[i]),
+                )
+            })
     };
     let k: u64 = f[0]
         .parse()
-        .map_err(|_| format!("k = `{}` is not a sampling index", f[0]))?;
+        .map_err(|_| err("k", format!("k = `{}` is not a sampling index", f[0])))?;
     if let Some(e) = expected_k
         && k != e
     {
-        return Err(format!("k = {k} where {e} was expected"));
+        return Err(err("k", format!("k = {k} where {e} was expected")));
     }
     // Without N, a slave number is still bounded: a corrupt file must not make the
     // reader allocate flags for 10¹² robots.
@@ -264,15 +329,19 @@ pub fn parse_grant_line(
         "" => None,
         s => match s.parse::<usize>() {
             Ok(i) if in_range(i) => Some(i - 1),
-            _ => return Err(format!("slave = `{s}` is not {}", range())),
+            _ => return Err(err("slave", format!("slave = `{s}` is not {}", range()))),
         },
     };
     let applied_ns = match f[5] {
         "" => None,
         _ => Some(secs(5, "applied")?),
     };
-    let fault = Fault::parse(f[6])
-        .ok_or_else(|| format!("fault = `{}` is not loss, spike or empty", f[6]))?;
+    let fault = Fault::parse(f[6]).ok_or_else(|| {
+        err(
+            "fault",
+            format!("fault = `{}` is not loss, spike or empty", f[6]),
+        )
+    })?;
     let mut lost = vec![false; slaves.map_or(0, |n| n + 1)];
     for part in f[7].split(';').filter(|p| !p.is_empty()) {
         let r = match part {
@@ -282,10 +351,13 @@ pub fn parse_grant_line(
                 .ok()
                 .filter(|i| in_range(*i))
                 .ok_or_else(|| {
-                    format!(
-                        "lost = `{}`: `{part}` is neither m nor a slave {}",
-                        f[7],
-                        range()
+                    err(
+                        "lost",
+                        format!(
+                            "lost = `{}`: `{part}` is neither m nor a slave {}",
+                            f[7],
+                            range()
+                        ),
                     )
                 })?,
         };
@@ -294,7 +366,7 @@ pub fn parse_grant_line(
         }
         lost[r] = true;
     }
-    Ok(GrantLine {
+    let record = GrantRecord {
         grant: Grant {
             k,
             s_k_ns: secs(1, "s_k")?,
@@ -304,8 +376,8 @@ pub fn parse_grant_line(
             fault,
         },
         applied_ns,
-        lost,
-    })
+    };
+    Ok((record, lost))
 }
 
 /// A span of sampling instants in which the network counted a robot as lost.
@@ -335,6 +407,7 @@ mod tests {
             Some(3),
         )
         .expect("parses");
+        let (g, lost) = g;
         assert_eq!(
             (g.grant.k, g.grant.s_k_ns, g.grant.slave, g.grant.delay_ns),
             (3, 300_000_000, Some(1), 50_000_000)
@@ -344,19 +417,24 @@ mod tests {
             (350_000_000, Fault::None)
         );
         assert_eq!(g.applied_ns, Some(351_000_000));
-        assert_eq!(g.lost, vec![false; 4]);
-        let g = parse_grant_line("0,0,,0.04,0.04,,loss,m;3", Some(3), Some(0)).expect("parses");
+        assert_eq!(lost, vec![false; 4]);
+        let (g, lost) =
+            parse_grant_line("0,0,,0.04,0.04,,loss,m;3", Some(3), Some(0)).expect("parses");
         assert_eq!((g.grant.slave, g.applied_ns), (None, None));
         assert_eq!(
-            (g.grant.fault, g.lost),
+            (g.grant.fault, lost),
             (Fault::Loss, vec![true, false, false, true])
         );
-        let g = parse_grant_line("0,0,,0.04,0.04,,spike,2", None, None).expect("parses");
+        let (g, lost) = parse_grant_line("0,0,,0.04,0.04,,spike,2", None, None).expect("parses");
         assert_eq!(
-            (g.grant.fault, g.lost),
+            (g.grant.fault, lost),
             (Fault::Spike, vec![false, false, true])
         );
-        let bad = |l: &str| parse_grant_line(l, Some(3), Some(0)).expect_err(l);
+        let bad = |l: &str| {
+            parse_grant_line(l, Some(3), Some(0))
+                .expect_err(l)
+                .to_string()
+        };
         assert_eq!(bad("1,0,1,0,0,,,"), "k = 1 where 0 was expected");
         assert_eq!(bad("0,0,4,0,0,,,"), "slave = `4` is not in 1..=3");
         assert_eq!(
@@ -434,7 +512,7 @@ mod tests {
         let back = text
             .lines()
             .skip(1)
-            .map(|l| parse_grant_line(l, Some(2), None).expect("parses").lost)
+            .map(|l| parse_grant_line(l, Some(2), None).expect("parses").1)
             .collect::<Vec<_>>();
         assert_eq!(back[5], m_s2);
     }

@@ -173,15 +173,48 @@ pub fn write_cyclictest(path: &Path, h: &Histogram<u64>) -> std::io::Result<()> 
     w.flush()
 }
 
-/// Reads a `.hgrm` back as (value µs, quantile) rows.
+/// One row of a `.hgrm`: value (µs), percentile in [0, 1], total count up to it.
+pub type HgrmRow = (f64, f64, u64);
+
+/// Parses HdrHistogram's percentile-distribution text: a header line naming `Value`
+/// and `Percentile`, rows `value percentile total_count [1/(1-percentile)]`, and
+/// `#[…]` footer lines. Returns the rows, or why the text is not such a file (naming
+/// the line and the field).
+pub fn parse_hgrm(text: &str) -> Result<Vec<HgrmRow>, String> {
+    let mut rows = Vec::new();
+    for (i, l) in text.lines().enumerate() {
+        let l = l.trim();
+        if l.is_empty() || l.starts_with('#') || (l.contains("Value") && l.contains("Percentile")) {
+            continue;
+        }
+        let mut f = l.split_whitespace();
+        let mut next = || f.next().unwrap_or("");
+        let (v, p, c) = (next(), next(), next());
+        let value: f64 = v
+            .parse()
+            .map_err(|_| format!("line {}: value `{v}` is not a number", i + 1))?;
+        let pct: f64 = p
+            .parse()
+            .ok()
+            .filter(|p: &f64| (0.0..=1.0).contains(p))
+            .ok_or_else(|| format!("line {}: percentile `{p}` is not in [0, 1]", i + 1))?;
+        let count: u64 = c
+            .parse()
+            .map_err(|_| format!("line {}: total count `{c}` is not a count", i + 1))?;
+        rows.push((value, pct, count));
+    }
+    if rows.is_empty() {
+        return Err("no percentile rows (an empty histogram)".into());
+    }
+    Ok(rows)
+}
+
+/// Reads a `.hgrm` back as (value µs, quantile) rows; empty when it has none or does
+/// not parse (see [`parse_hgrm`] for why).
 pub fn read_hgrm(text: &str) -> Vec<(f64, f64)> {
-    text.lines()
-        .filter(|l| !l.starts_with('#'))
-        .filter_map(|l| {
-            let mut f = l.split_whitespace();
-            Some((f.next()?.parse().ok()?, f.next()?.parse().ok()?))
-        })
-        .collect()
+    parse_hgrm(text)
+        .map(|rows| rows.into_iter().map(|(v, q, _)| (v, q)).collect())
+        .unwrap_or_default()
 }
 
 /// Reads a `.hlog` back: the sum of the intervals tagged `tag`.

@@ -10,9 +10,12 @@
 //! | `<role>.stats.json`, `scheduler.stats.json` | [`stats`] |
 //! | `<role>.<metric>.hgrm`, `<role>.hlog`, `<role>.cyclictest` | [`hdr`] |
 //! | `scenario.toml` | [`teleop_common::config::Scenario`] |
+//!
+//! [`run_dir::RunDir`] reads them all back, typed.
 
 pub mod grants;
 pub mod hdr;
+pub mod run_dir;
 pub mod stats;
 pub mod summary;
 pub mod trace;

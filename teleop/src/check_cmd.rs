@@ -19,11 +19,12 @@
 //! read (no or invalid `scenario.toml` or `grants.csv` header).
 
 use crate::merge_cmd::{read_grants, read_scenario};
-use std::fs;
 use std::path::PathBuf;
 use teleop_cli::CliError;
+use teleop_common::RobotId;
 use teleop_common::config::ProtocolKind;
 use teleop_common::fault::Fault;
+use teleop_files::run_dir::RunDirError;
 
 /// Arguments of `teleop check`.
 #[derive(Debug, clap::Args)]
@@ -35,10 +36,12 @@ pub struct CheckArgs {
 
 /// Runs `teleop check`.
 pub fn run(a: CheckArgs) -> Result<(), CliError> {
-    let dir = a.run_dir.as_path();
-    let s = read_scenario(dir)?;
+    let (dir, s) = read_scenario(&a.run_dir)?;
     let n = s.n_slaves();
-    let grants = read_grants(dir, n)?;
+    let grants = read_grants(&dir, n)?;
+    // A scheduler stats file that cannot be read counts as a run not stopped early,
+    // with no rejoins: the grant checks still hold it to account.
+    let scheduler = dir.scheduler_stats().ok();
     let records = grants.log.records();
     let end_ns = s.total_steps() * s.dt_ns();
     let mut failures = Vec::new();
@@ -51,9 +54,9 @@ pub fn run(a: CheckArgs) -> Result<(), CliError> {
     };
 
     let expected = (end_ns / s.sampling_ns() + 1) as usize;
-    let stopped_early = stat_bool(dir, "scheduler", "stopped_early");
+    let stopped_early = scheduler.as_ref().is_some_and(|x| x.stopped_early);
     let mut counts = [0_usize; 4]; // granted+delivered, ungranted, lost, undelivered
-    let accounted = grants.problem.clone().or_else(|| {
+    let accounted = grants.problem.as_ref().map(RunDirError::why).or_else(|| {
         if records.len() != expected && !stopped_early {
             return Some(format!(
                 "{} sampling instants where the scenario has {expected}",
@@ -121,48 +124,29 @@ pub fn run(a: CheckArgs) -> Result<(), CliError> {
     report("never a lost slave", granted_lost);
 
     let mut stale = None;
-    let mut robots = 0;
-    if let Ok(rd) = fs::read_dir(dir) {
-        let mut names: Vec<String> = rd
-            .filter_map(|e| e.ok()?.file_name().into_string().ok())
-            .filter(|f| f.ends_with(".stats.json") && !f.starts_with("scheduler"))
-            .collect();
-        names.sort();
-        for name in names {
-            robots += 1;
-            let v = read_json(&dir.join(&name));
-            match v.as_ref().and_then(|v| v.get("stale_deliveries")?.as_u64()) {
-                Some(0) => {}
-                Some(c) => {
-                    stale.get_or_insert(format!("{name}: {c} stale deliveries"));
-                }
-                None => {
-                    stale.get_or_insert(format!("{name}: no stale_deliveries field"));
-                }
+    let names = dir.robot_stats_files();
+    let robots = names.len();
+    for name in names {
+        match dir.robot_stats_named(&name).map(|x| x.stale_deliveries) {
+            Ok(0) => {}
+            Ok(c) => {
+                stale.get_or_insert(format!("{name}: {c} stale deliveries"));
+            }
+            Err(_) => {
+                stale.get_or_insert(format!("{name}: no stale_deliveries field"));
             }
         }
     }
     report("no stale delivery", stale);
 
-    let rejoins = read_json(&dir.join("scheduler.stats.json"))
-        .and_then(|v| v.get("rejoins").cloned())
-        .and_then(|v| v.as_array().cloned())
-        .unwrap_or_default();
+    let rejoins = scheduler.map(|x| x.rejoins).unwrap_or_default();
     let mut late = None;
     if s.protocol == ProtocolKind::Rr {
         for j in &rejoins {
-            let (Some(robot), Some(k)) = (
-                j.get("robot").and_then(|r| r.as_str()),
-                j.get("k").and_then(|k| k.as_u64()),
-            ) else {
+            let Some(RobotId::Slave(i)) = RobotId::parse(&j.robot) else {
                 continue;
             };
-            let Some(i) = robot
-                .strip_prefix("slave")
-                .and_then(|i| i.parse::<usize>().ok())
-            else {
-                continue;
-            };
+            let (robot, k) = (&j.robot, j.k);
             let bound = k + n as u64 + 1;
             let next = records
                 .iter()
@@ -197,14 +181,4 @@ pub fn run(a: CheckArgs) -> Result<(), CliError> {
     } else {
         Err(CliError::Failed(format!("failed: {}", failures.join(", "))))
     }
-}
-
-fn read_json(path: &std::path::Path) -> Option<serde_json::Value> {
-    serde_json::from_str(&fs::read_to_string(path).ok()?).ok()
-}
-
-fn stat_bool(dir: &std::path::Path, role: &str, key: &str) -> bool {
-    read_json(&dir.join(format!("{role}.stats.json")))
-        .and_then(|v| v.get(key)?.as_bool())
-        .unwrap_or(false)
 }

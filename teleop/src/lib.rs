@@ -13,5 +13,6 @@ pub mod check_cmd;
 pub mod merge_cmd;
 pub mod report_cmd;
 pub mod sim_cmd;
+pub mod summary_print;
 
 pub use teleop_cli::main_with;

@@ -24,12 +24,15 @@ use std::fs;
 use std::io::{BufRead, BufReader, BufWriter};
 use std::path::{Path, PathBuf};
 use teleop_cli::CliError;
+use teleop_common::RobotId;
 use teleop_common::config::Scenario;
-use teleop_common::link::{RobotSafeHolds, SafeHoldSpan};
+use teleop_common::link::RobotSafeHolds;
 use teleop_common::sim::write_error;
 use teleop_common::time::step_time;
 use teleop_common::trace::{SummaryBuilder, TraceLayout};
-use teleop_files::grants::{GRANTS_HEADER, GrantLine, GrantLog, parse_grant_line};
+use teleop_files::grants::GrantLog;
+use teleop_files::run_dir::{Grants, Process, RunDir, RunDirError, TracePart};
+use teleop_files::stats::RobotStats;
 use teleop_files::summary::{FaultReport, GrantStats, RunSummary};
 use teleop_files::trace::TraceWriter;
 
@@ -71,12 +74,12 @@ impl TraceSource {
     /// (a process that died before writing) is a short file, not an error; a complete
     /// header naming other columns means the file belongs to another scenario.
     fn open(
-        dir: &Path,
+        dir: &RunDir,
         name: String,
         expected: &[String],
         offset: usize,
     ) -> Result<Self, CliError> {
-        let path = dir.join(&name);
+        let path = dir.file(&name);
         let mut src = TraceSource {
             name,
             reader: None,
@@ -228,13 +231,7 @@ impl RobotTraces {
 /// can leave a last line cut anywhere, even inside a number that still parses, so
 /// only a line ending in `\n` is trusted.
 fn read_full_line(r: &mut impl BufRead, line: &mut String) -> std::io::Result<bool> {
-    line.clear();
-    r.read_line(line)?;
-    let complete = line.ends_with('\n');
-    while line.ends_with('\n') || line.ends_with('\r') {
-        line.pop();
-    }
-    Ok(complete)
+    teleop_files::run_dir::read_line(r, line)
 }
 
 /// Parses a CSV line of exactly `width` numbers, handing each to `put(index, value)`.
@@ -282,119 +279,38 @@ fn header_mismatch(expected: &[String], found: &[&str]) -> String {
     )
 }
 
-/// `grants.csv` parsed back into a [`GrantLog`], with what was wrong with it.
-pub(crate) struct Grants {
-    pub(crate) log: GrantLog,
-    pub(crate) problem: Option<String>,
-}
-
-/// Parses `grants.csv` line by line with [`parse_grant_line`], whose times come back
+/// Reads `grants.csv` as the run's (N slaves, k contiguous), whose times come back
 /// to the simulator's integer ns, so the grant statistics equal the simulator's. A
-/// missing, cut-off or malformed file yields the grants before the problem.
-pub(crate) fn read_grants(dir: &Path, slaves: usize) -> Result<Grants, CliError> {
-    let path = dir.join("grants.csv");
-    let mut out = Grants {
-        log: GrantLog::default(),
-        problem: None,
-    };
-    let file = match fs::File::open(&path) {
-        Ok(f) => f,
-        Err(e) => {
-            out.problem = Some(format!("cannot open: {e}"));
-            return Ok(out);
-        }
-    };
-    let mut r = BufReader::new(file);
-    let mut line = String::new();
-    match read_full_line(&mut r, &mut line) {
-        Err(e) => out.problem = Some(format!("cannot read: {e}")),
-        Ok(false) => out.problem = Some("no header: the file is empty or cut off".into()),
-        Ok(true) if line != GRANTS_HEADER => {
-            return Err(CliError::BadInput(format!(
-                "{}: header `{line}` is not `{GRANTS_HEADER}`",
-                path.display()
-            )));
-        }
-        Ok(true) => loop {
-            let line_no = out.log.records().len() + 2;
-            let complete = match read_full_line(&mut r, &mut line) {
-                Ok(c) => c,
-                Err(e) => {
-                    out.problem = Some(format!("cannot read line {line_no}: {e}"));
-                    break;
-                }
-            };
-            if line.is_empty() && !complete {
-                break;
-            }
-            if !complete {
-                out.problem = Some(format!("line {line_no} is cut off (no end of line)"));
-                break;
-            }
-            let expected_k = out.log.records().len() as u64;
-            match parse_grant_line(&line, Some(slaves), Some(expected_k)) {
-                Ok(GrantLine {
-                    grant,
-                    applied_ns,
-                    lost,
-                }) => {
-                    out.log.granted(grant, &lost);
-                    if let Some(a) = applied_ns {
-                        out.log.applied(grant.k, a);
-                    }
-                }
-                Err(e) => {
-                    out.problem = Some(format!("line {line_no}: {e}"));
-                    break;
-                }
-            }
-        },
-    }
-    Ok(out)
+/// missing, cut-off or malformed file yields the grants before the problem; a header
+/// of another file is bad input.
+pub(crate) fn read_grants(dir: &RunDir, slaves: usize) -> Result<Grants, CliError> {
+    dir.grants(Some(slaves))
+        .map_err(|e| CliError::BadInput(e.to_string()))
 }
 
-/// The per-process statistics, in role order (master, slave1…slaveN, scheduler);
-/// `None` for a file that is missing or not a JSON object.
-struct Processes(Vec<(String, Option<serde_json::Value>)>);
+/// One process's `<stem>.stats.json`: whole, as `summary.json` copies it (`None`
+/// for a file that is missing or not a JSON object), and typed, for what merge
+/// reads of it: a robot's (`None` also for the scheduler and for a file of another
+/// build).
+struct ProcessEntry {
+    process: Process,
+    whole: Option<serde_json::Value>,
+    typed: Option<RobotStats>,
+}
+
+/// The per-process statistics, in process order (master, slave1…slaveN, scheduler,
+/// then the restarts).
+struct Processes(Vec<ProcessEntry>);
 
 impl Serialize for Processes {
-    /// A JSON object in role order (a map type would sort `slave10` before `slave2`).
+    /// A JSON object in process order (a map type would sort `slave10` before `slave2`).
     fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
         let mut m = s.serialize_map(Some(self.0.len()))?;
-        for (role, v) in &self.0 {
-            m.serialize_entry(role, v)?;
+        for p in &self.0 {
+            m.serialize_entry(&p.process.stem(), &p.whole)?;
         }
         m.end()
     }
-}
-
-/// `<role>.r<n>` of every restarted robot process found in `dir`, in role order
-/// and then by n.
-fn restarted_roles(dir: &Path, roles: &[String]) -> Vec<String> {
-    let names: Vec<String> = fs::read_dir(dir)
-        .map(|rd| {
-            rd.filter_map(|e| e.ok())
-                .filter_map(|e| e.file_name().into_string().ok())
-                .collect()
-        })
-        .unwrap_or_default();
-    let mut found = Vec::new();
-    for role in roles {
-        // A restart killed in turn left a trace but no stats: either file counts.
-        let mut ns: Vec<u32> = names
-            .iter()
-            .filter_map(|f| {
-                let rest = f.strip_prefix(&format!("{role}.r"))?;
-                rest.strip_suffix(".stats.json")
-                    .or_else(|| rest.strip_suffix(".trace.csv"))
-            })
-            .filter_map(|n| n.parse().ok())
-            .collect();
-        ns.sort_unstable();
-        ns.dedup();
-        found.extend(ns.into_iter().map(|n| format!("{role}.r{n}")));
-    }
-    found
 }
 
 impl Processes {
@@ -402,59 +318,66 @@ impl Processes {
     fn safe_holds(&self) -> Vec<RobotSafeHolds> {
         self.0
             .iter()
-            .filter_map(|(role, v)| {
-                let spans = v.as_ref()?.get("safe_holds")?.clone();
-                let spans: Vec<SafeHoldSpan> = serde_json::from_value(spans).ok()?;
-                Some(RobotSafeHolds {
-                    robot: role.clone(),
-                    spans,
+            .filter_map(|p| {
+                p.typed.as_ref().map(|r| RobotSafeHolds {
+                    robot: p.process.stem(),
+                    spans: r.safe_holds.clone(),
                 })
             })
             .collect()
     }
 
-    /// An integer field of a role's stats, for the table.
-    fn count(&self, role: &str, key: &str) -> Option<u64> {
+    /// A robot process's typed stats.
+    fn robot(&self, process: Process) -> Option<&RobotStats> {
         self.0
             .iter()
-            .find(|(r, _)| r == role)
-            .and_then(|(_, v)| v.as_ref())
-            .and_then(|v| v.get(key))
-            .and_then(serde_json::Value::as_u64)
+            .find(|p| p.process == process)
+            .and_then(|p| p.typed.as_ref())
     }
 }
 
-/// Reads `<role>.stats.json` for every role; problems are appended to `incomplete`.
-fn read_stats(dir: &Path, roles: &[String], incomplete: &mut Vec<(String, String)>) -> Processes {
-    let mut out = Vec::with_capacity(roles.len());
-    for role in roles {
-        let name = format!("{role}.stats.json");
-        let parsed = fs::read_to_string(dir.join(&name))
-            .map_err(|e| format!("cannot read: {e}"))
-            .and_then(|text| {
-                serde_json::from_str::<serde_json::Value>(&text)
-                    .map_err(|e| format!("not JSON ({e}): the process stopped mid-write?"))
-            })
-            .and_then(|v| {
-                if v.is_object() {
-                    Ok(v)
-                } else {
-                    Err("not a JSON object".to_string())
-                }
-            });
-        match parsed {
+/// Reads `<stem>.stats.json` of every process; problems are appended to `incomplete`.
+fn read_stats(
+    dir: &RunDir,
+    processes: &[Process],
+    incomplete: &mut Vec<(String, String)>,
+) -> Processes {
+    let mut out = Vec::with_capacity(processes.len());
+    for &process in processes {
+        let name = RunDir::stats_name(process);
+        match dir.stats_json(process) {
             Ok(v) => {
-                let base = role.split_once(".r").map_or(role.as_str(), |(b, _)| b);
-                if let Some(r) = v.get("role").and_then(serde_json::Value::as_str)
-                    && r != base
+                let (typed, role) = match process {
+                    Process::Robot(robot, _) => match dir.robot_stats(process) {
+                        Ok(r) => {
+                            let role = (r.role.clone(), robot.name());
+                            (Some(r), Some(role))
+                        }
+                        Err(_) => (None, None),
+                    },
+                    Process::Scheduler => {
+                        let role = dir.scheduler_stats().ok().map(|r| (r.role, process.stem()));
+                        (None, role)
+                    }
+                };
+                if let Some((found, own)) = role
+                    && found != own
                 {
-                    eprintln!("teleop merge: warning: {name} says role `{r}`");
+                    eprintln!("teleop merge: warning: {name} says role `{found}`");
                 }
-                out.push((role.clone(), Some(v)));
+                out.push(ProcessEntry {
+                    process,
+                    whole: Some(v),
+                    typed,
+                });
             }
-            Err(why) => {
-                incomplete.push((name, why));
-                out.push((role.clone(), None));
+            Err(e) => {
+                incomplete.push((name, e.why()));
+                out.push(ProcessEntry {
+                    process,
+                    whole: None,
+                    typed: None,
+                });
             }
         }
     }
@@ -478,24 +401,12 @@ fn io_failed(path: &Path, e: impl std::fmt::Display) -> CliError {
     CliError::Failed(format!("cannot write {}: {e}", path.display()))
 }
 
-/// Reads the effective scenario the processes wrote; relative paths in it (a CSV
-/// delay file) resolve against the run directory.
-pub(crate) fn read_scenario(dir: &Path) -> Result<Scenario, CliError> {
-    if !dir.is_dir() {
-        return Err(CliError::BadInput(format!(
-            "RUN_DIR {}: not a directory",
-            dir.display()
-        )));
-    }
-    let path = dir.join("scenario.toml");
-    let text = fs::read_to_string(&path)
-        .map_err(|e| CliError::BadInput(format!("cannot read {}: {e}", path.display())))?;
-    let mut s = Scenario::from_toml(&text, &path.display().to_string())
-        .map_err(|e| CliError::BadInput(e.to_string()))?;
-    s.base_dir = dir.to_path_buf();
-    s.validate()
-        .map_err(|e| CliError::BadInput(format!("{}: {e}", path.display())))?;
-    Ok(s)
+/// Opens the run directory and reads the effective scenario the processes wrote.
+pub(crate) fn read_scenario(dir: &Path) -> Result<(RunDir, Scenario), CliError> {
+    let bad = |e: RunDirError| CliError::BadInput(e.to_string());
+    let run = RunDir::open(dir).map_err(bad)?;
+    let s = run.scenario().map_err(bad)?;
+    Ok((run, s))
 }
 
 /// How far [`merge_rows`] got.
@@ -562,8 +473,8 @@ fn merge_rows<W: std::io::Write>(
 
 /// Runs `teleop merge`.
 pub fn run(a: MergeArgs) -> Result<(), CliError> {
-    let dir = a.run_dir.as_path();
-    let s = read_scenario(dir)?;
+    let (run_dir, s) = read_scenario(&a.run_dir)?;
+    let dir = run_dir.path();
     let n = s.n_slaves();
     let layout = TraceLayout {
         dof: s.dof,
@@ -578,36 +489,21 @@ pub fn run(a: MergeArgs) -> Result<(), CliError> {
             .chain(header[off..off + block].iter().cloned())
             .collect()
     };
-    let mut roles: Vec<String> = std::iter::once("master".to_string())
-        .chain((1..=n).map(|i| format!("slave{i}")))
-        .collect();
     // Restarted robots wrote `<role>.r<n>.*`: their traces continue the robot's, and
     // their stats join the processes, but are never required.
-    let restarts = restarted_roles(dir, &roles);
     let mut robots = Vec::with_capacity(n + 1);
-    for (r, role) in roles.iter().enumerate() {
-        let offset = if r == 0 {
-            layout.master()
-        } else {
-            layout.slave(r - 1)
+    for robot in RobotId::all(n) {
+        let offset = match robot.slave_index() {
+            None => layout.master(),
+            Some(i) => layout.slave(i),
         };
-        let mut parts = vec![TraceSource::open(
-            dir,
-            format!("{role}.trace.csv"),
-            &expected(offset),
-            offset,
-        )?];
-        for again in restarts
-            .iter()
-            .filter(|x| x.starts_with(&format!("{role}.r")))
-        {
-            parts.push(TraceSource::open(
-                dir,
-                format!("{again}.trace.csv"),
-                &expected(offset),
-                offset,
-            )?);
-        }
+        let parts = run_dir
+            .trace_parts(robot)
+            .into_iter()
+            .map(|TracePart { name, .. }| {
+                TraceSource::open(&run_dir, name, &expected(offset), offset)
+            })
+            .collect::<Result<Vec<_>, _>>()?;
         robots.push(RobotTraces {
             parts,
             current: 0,
@@ -615,7 +511,7 @@ pub fn run(a: MergeArgs) -> Result<(), CliError> {
             scratch: vec![0.0; layout.width()],
         });
     }
-    let grants = read_grants(dir, n)?;
+    let grants = read_grants(&run_dir, n)?;
 
     let trace_path = dir.join("trace.csv");
     let file = fs::File::create(&trace_path).map_err(|e| io_failed(&trace_path, e))?;
@@ -671,10 +567,7 @@ pub fn run(a: MergeArgs) -> Result<(), CliError> {
     let mut log = GrantLog::default();
     for r in grants.log.records() {
         if merged_steps > 0 && r.grant.s_k_ns <= last_ns {
-            log.granted(r.grant, grants.log.lost_at(r.grant.k));
-            if let Some(a) = r.applied_ns {
-                log.applied(r.grant.k, a);
-            }
+            log.push(*r, grants.log.lost_at(r.grant.k));
         }
     }
     let needed_grants = if merged_steps > 0 {
@@ -684,7 +577,10 @@ pub fn run(a: MergeArgs) -> Result<(), CliError> {
     };
     // A problem even past the merged span means the scheduler did not finish cleanly.
     if log.records().len() < needed_grants || grants.problem.is_some() {
-        let why = grants.problem.as_deref().unwrap_or("ends early");
+        let why = grants
+            .problem
+            .as_ref()
+            .map_or("ends early".to_string(), RunDirError::why);
         incomplete.push((
             "grants.csv".into(),
             format!(
@@ -694,11 +590,15 @@ pub fn run(a: MergeArgs) -> Result<(), CliError> {
         ));
     }
 
-    roles.push("scheduler".into());
-    let mut processes = read_stats(dir, &roles, &mut incomplete);
-    processes
-        .0
-        .extend(read_stats(dir, &restarts, &mut incomplete).0);
+    let mut processes: Vec<Process> = RobotId::all(n).map(|r| Process::Robot(r, 0)).collect();
+    processes.push(Process::Scheduler);
+    processes.extend(
+        run_dir
+            .robot_processes(n)
+            .into_iter()
+            .filter(|p| !matches!(p, Process::Robot(_, 0))),
+    );
+    let processes = read_stats(&run_dir, &processes, &mut incomplete);
     let holds = processes.safe_holds();
     // Faults are the whole run's, not only the merged span's: a run cut short by a
     // dead robot is exactly the one whose outages matter.
@@ -714,7 +614,7 @@ pub fn run(a: MergeArgs) -> Result<(), CliError> {
     let text = serde_json::to_string_pretty(&merged).map_err(|e| io_failed(&summary_path, e))?;
     fs::write(&summary_path, text + "\n").map_err(|e| io_failed(&summary_path, e))?;
 
-    print_table(&s, &run, &processes, &roles, merged_steps);
+    print_table(&s, &run, &processes, merged_steps);
     for (file, why) in &incomplete {
         println!("  incomplete: {file}: {why}");
     }
@@ -740,28 +640,9 @@ pub fn run(a: MergeArgs) -> Result<(), CliError> {
 }
 
 /// The short table `scripts/run.sh` ends with.
-fn print_table(s: &Scenario, r: &RunSummary, p: &Processes, roles: &[String], rows: i64) {
+fn print_table(s: &Scenario, r: &RunSummary, p: &Processes, rows: i64) {
+    crate::summary_print::print_summary(s, r, crate::summary_print::Source::Merged { rows });
     let m = &r.summary;
-    println!(
-        "{} / {}: N = {}, h = {} s, MAD = {} s; {rows} rows merged, up to t = {:.3} s of {} s",
-        s.name,
-        s.protocol,
-        s.n_slaves(),
-        s.sampling,
-        s.mad,
-        m.end_time,
-        s.duration
-    );
-    let settle = m
-        .settling_time
-        .map_or("not settled".to_string(), |t| format!("{t:.3} s"));
-    let diverged = m
-        .diverged_at
-        .map_or("no".to_string(), |t| format!("YES at t = {t} s"));
-    println!(
-        "  settling (max |e_i| < {} rad): {settle}; cost = {:.6}; diverged: {diverged}",
-        m.settling_threshold, m.cost
-    );
     println!(
         "  {:<8} {:>22} {:>8}",
         "slave", "max |e| last 1 s (rad)", "grants"
@@ -775,11 +656,14 @@ fn print_table(s: &Scenario, r: &RunSummary, p: &Processes, roles: &[String], ro
         "process", "overruns", "missed steps"
     );
     let show = |v: Option<u64>| v.map_or("-".to_string(), |x| x.to_string());
-    for role in roles {
+    let first = RobotId::all(s.n_slaves()).map(|r| Process::Robot(r, 0));
+    for process in first.chain([Process::Scheduler]) {
+        let stats = p.robot(process);
         println!(
-            "  {role:<10} {:>9} {:>13}",
-            show(p.count(role, "overruns")),
-            show(p.count(role, "missed_steps"))
+            "  {:<10} {:>9} {:>13}",
+            process.stem(),
+            show(stats.map(|x| x.overruns)),
+            show(stats.map(|x| x.missed_steps))
         );
     }
 }

@@ -127,26 +127,8 @@ pub fn run_sim(a: SimArgs) -> Result<(), CliError> {
 }
 
 fn print_summary(s: &Scenario, r: &RunSummary, wall: f64) {
-    let m = &r.summary;
-    println!(
-        "{} / {}: N = {}, h = {} s, MAD = {} s, {} s simulated in {:.3} s ({:.0}× real time)",
-        s.name,
-        s.protocol,
-        s.n_slaves(),
-        s.sampling,
-        s.mad,
-        m.end_time,
-        wall,
-        m.end_time / wall.max(1e-9)
-    );
-    let settle = m
-        .settling_time
-        .map_or("not settled".to_string(), |t| format!("{t:.3} s"));
-    println!(
-        "  settling (max |e_i| < {} rad): {settle}; cost ∫Σ|e_i|² dt = {:.6}; force residual = {:.4} N·m; diverged: {}",
-        m.settling_threshold, m.cost, m.force_residual, m.diverged
-    );
-    for (i, e) in m.max_error_last_second.iter().enumerate() {
+    crate::summary_print::print_summary(s, r, crate::summary_print::Source::Simulated { wall });
+    for (i, e) in r.summary.max_error_last_second.iter().enumerate() {
         println!(
             "  slave {}: max |e| over the last second = {e:.3e} rad, grants = {}",
             i + 1,

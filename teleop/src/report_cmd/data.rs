@@ -12,8 +12,9 @@ use std::fs;
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use teleop_cli::CliError;
-use teleop_common::fault::Fault;
-use teleop_files::grants::{GRANTS_HEADER, parse_grant_line};
+use teleop_files::grants::GrantRecord;
+use teleop_files::hdr::HgrmRow;
+use teleop_files::run_dir::{Process, RunDir, RunDirError};
 
 /// At most this many buckets per series (two points each) are kept from the trace:
 /// more than a 1200 px wide plot can show.
@@ -356,64 +357,16 @@ impl Trace {
     }
 }
 
-/// One row of `grants.csv`.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct GrantRow {
-    /// Sampling index k.
-    pub k: u64,
-    /// s_k (s).
-    pub s_k: f64,
-    /// The granted slave (from 1); `None` when no slave was granted at s_k.
-    pub slave: Option<usize>,
-    /// T_k as drawn (s).
-    pub delay: f64,
-    /// Effective arrival t_k (s).
-    pub t_k: f64,
-    /// When the packet took effect (s); `None` if it never did.
-    pub applied: Option<f64>,
-    /// The injected fault, if any.
-    pub fault: Fault,
-}
-
-/// Reads `grants.csv`. Errors name the file, the line and the field.
-pub fn read_grants(path: &Path) -> Result<Vec<GrantRow>, CliError> {
-    let text = fs::read_to_string(path)
-        .map_err(|e| CliError::BadInput(format!("cannot read {}: {e}", path.display())))?;
-    parse_grants(&text, &path.display().to_string())
-}
-
-/// Parses the text of a `grants.csv` with the parser `teleop merge` uses; `what`
-/// names it in errors.
-pub fn parse_grants(text: &str, what: &str) -> Result<Vec<GrantRow>, CliError> {
-    let bad = |m: String| CliError::BadInput(format!("{what}: {m}"));
-    let mut lines = text.lines();
-    match lines.next().map(str::trim_end) {
-        Some(GRANTS_HEADER) => {}
-        other => {
-            return Err(bad(format!(
-                "header `{}`, expected `{GRANTS_HEADER}`",
-                other.unwrap_or("")
-            )));
-        }
+/// Reads `grants.csv` as any run's (see [`RunDir::grants`]); any problem is bad
+/// input. Errors name the file, the line and the field.
+pub fn read_grants(dir: &RunDir) -> Result<Vec<GrantRecord>, CliError> {
+    let g = dir
+        .grants(None)
+        .map_err(|e| CliError::BadInput(e.to_string()))?;
+    match g.problem {
+        Some(e) => Err(CliError::BadInput(e.to_string())),
+        None => Ok(g.log.records().to_vec()),
     }
-    let secs = |ns: i64| ns as f64 * 1e-9;
-    let mut out = Vec::new();
-    for (i, l) in lines.enumerate() {
-        if l.trim().is_empty() {
-            continue;
-        }
-        let g = parse_grant_line(l, None, None).map_err(|e| bad(format!("line {}: {e}", i + 2)))?;
-        out.push(GrantRow {
-            k: g.grant.k,
-            s_k: secs(g.grant.s_k_ns),
-            slave: g.grant.slave.map(|s| s + 1),
-            delay: secs(g.grant.delay_ns),
-            t_k: secs(g.grant.arrival_ns),
-            applied: g.applied_ns.map(secs),
-            fault: g.grant.fault,
-        });
-    }
-    Ok(out)
 }
 
 /// One latency percentile distribution (`.hgrm`), values in µs.
@@ -426,7 +379,7 @@ pub struct Hgrm {
     /// The file it came from.
     pub file: PathBuf,
     /// (value µs, percentile in [0, 1], total count up to it) per row.
-    pub rows: Vec<(f64, f64, u64)>,
+    pub rows: Vec<HgrmRow>,
 }
 
 impl Hgrm {
@@ -451,48 +404,14 @@ impl Hgrm {
     }
 }
 
-/// Parses HdrHistogram's percentile-distribution text: a header line naming `Value`
-/// and `Percentile`, rows `value percentile total_count [1/(1-percentile)]`, and
-/// `#[…]` footer lines. Returns the rows, or why the text is not such a file.
-pub fn parse_hgrm(text: &str) -> Result<Vec<(f64, f64, u64)>, String> {
-    let mut rows = Vec::new();
-    for (i, l) in text.lines().enumerate() {
-        let l = l.trim();
-        if l.is_empty() || l.starts_with('#') || (l.contains("Value") && l.contains("Percentile")) {
-            continue;
-        }
-        let mut f = l.split_whitespace();
-        let mut next = || f.next().unwrap_or("");
-        let (v, p, c) = (next(), next(), next());
-        let value: f64 = v
-            .parse()
-            .map_err(|_| format!("line {}: value `{v}` is not a number", i + 1))?;
-        let pct: f64 = p
-            .parse()
-            .ok()
-            .filter(|p: &f64| (0.0..=1.0).contains(p))
-            .ok_or_else(|| format!("line {}: percentile `{p}` is not in [0, 1]", i + 1))?;
-        let count: u64 = c
-            .parse()
-            .map_err(|_| format!("line {}: total count `{c}` is not a count", i + 1))?;
-        rows.push((value, pct, count));
-    }
-    if rows.is_empty() {
-        return Err("no percentile rows (an empty histogram)".into());
-    }
-    Ok(rows)
-}
-
-/// Order of roles in tables and legends: master, slaves by number, scheduler, rest.
+/// Order of roles in tables and legends: master, slaves by number, scheduler, rest
+/// (restarted processes among them) by name.
 pub fn role_key(role: &str) -> (u8, u64, String) {
-    if role == "master" {
-        (0, 0, String::new())
-    } else if let Some(i) = role.strip_prefix("slave").and_then(|s| s.parse().ok()) {
-        (1, i, String::new())
-    } else if role == "scheduler" {
-        (2, 0, String::new())
-    } else {
-        (3, 0, role.to_string())
+    match Process::parse(role) {
+        Some(Process::Robot(teleop_common::RobotId::Master, 0)) => (0, 0, String::new()),
+        Some(Process::Robot(teleop_common::RobotId::Slave(i), 0)) => (1, i as u64, String::new()),
+        Some(Process::Scheduler) => (2, 0, String::new()),
+        _ => (3, 0, role.to_string()),
     }
 }
 
@@ -542,40 +461,31 @@ impl Latencies {
 /// testbed only, so their absence is normal; a file that cannot be read or parsed is
 /// skipped with a note rather than failing the report, since the trace figures do not
 /// depend on it.
-pub fn read_latencies(dir: &Path) -> Result<Latencies, CliError> {
-    let entries = fs::read_dir(dir)
-        .map_err(|e| CliError::BadInput(format!("cannot list {}: {e}", dir.display())))?;
+pub fn read_latencies(dir: &RunDir) -> Result<Latencies, CliError> {
+    let files = dir.hgrm_files().map_err(|e| match e {
+        RunDirError::Open { file, source } => {
+            CliError::BadInput(format!("cannot list {}: {source}", file.display()))
+        }
+        e => CliError::BadInput(e.to_string()),
+    })?;
     let mut out = Latencies::default();
-    let mut names: Vec<String> = entries
-        .filter_map(Result::ok)
-        .filter_map(|e| e.file_name().into_string().ok())
-        .filter(|n| n.ends_with(".hgrm"))
-        .collect();
-    names.sort();
-    for name in names {
-        let stem = &name[..name.len() - ".hgrm".len()];
-        // A restarted process is `<role>.r<n>`; metrics have no dot.
-        let (role, metric) = match stem.rsplit_once('.') {
-            Some((r, m)) if !r.is_empty() && !m.is_empty() => (r.to_string(), m.to_string()),
-            None if stem == "cyclictest" => (stem.to_string(), String::new()),
-            _ => {
+    for f in files {
+        let f = match f {
+            Ok(f) => f,
+            Err(name) => {
                 out.skipped.push((
-                    name.clone(),
+                    name,
                     "not named `<role>.<metric>.hgrm` or `cyclictest.hgrm`".into(),
                 ));
                 continue;
             }
         };
-        let file = dir.join(&name);
-        let rows = fs::read_to_string(&file)
-            .map_err(|e| format!("cannot read: {e}"))
-            .and_then(|t| parse_hgrm(&t));
-        match rows {
+        match dir.hgrm(&f.name) {
             Ok(rows) => {
                 let h = Hgrm {
-                    role,
-                    metric,
-                    file,
+                    role: f.stem,
+                    metric: f.metric,
+                    file: dir.file(&f.name),
                     rows,
                 };
                 if h.metric.is_empty() {
@@ -584,7 +494,7 @@ pub fn read_latencies(dir: &Path) -> Result<Latencies, CliError> {
                     out.processes.push(h);
                 }
             }
-            Err(why) => out.skipped.push((name, why)),
+            Err(e) => out.skipped.push((f.name, e.why())),
         }
     }
     out.processes
@@ -602,7 +512,7 @@ pub struct Run {
     /// `trace.csv`, if present.
     pub trace: Option<Trace>,
     /// `grants.csv`, if present.
-    pub grants: Option<Vec<GrantRow>>,
+    pub grants: Option<Vec<GrantRecord>>,
     /// Latency histograms.
     pub latencies: Latencies,
     /// What was absent, for the report.
@@ -652,14 +562,15 @@ impl Run {
             absent.push("trace.csv".to_string());
             None
         };
+        let run_dir = RunDir::open(dir).map_err(|e| CliError::BadInput(e.to_string()))?;
         let grants_path = dir.join("grants.csv");
         let grants = if grants_path.is_file() {
-            Some(read_grants(&grants_path)?)
+            Some(read_grants(&run_dir)?)
         } else {
             absent.push("grants.csv".to_string());
             None
         };
-        let latencies = read_latencies(dir)?;
+        let latencies = read_latencies(&run_dir)?;
         if summary.is_none()
             && trace.is_none()
             && grants.is_none()
@@ -767,7 +678,7 @@ mod tests {
     }
 
     #[test]
-    fn hgrm_rows_parse_with_header_and_footer() {
+    fn hgrm_rows_answer_percentiles() {
         let text = "       Value     Percentile TotalCount 1/(1-Percentile)\n\n\
                     \x20     1.000 0.000000000000          1           1.00\n\
                     \x20     5.000 0.500000000000         50           2.00\n\
@@ -775,7 +686,7 @@ mod tests {
                     \x20    40.000 1.000000000000        100\n\
                     #[Mean    =        6.000, StdDeviation   =        3.000]\n\
                     #[Max     =       40.000, Total count    =          100]\n";
-        let rows = parse_hgrm(text).expect("parses");
+        let rows = teleop_files::hdr::parse_hgrm(text).expect("parses");
         assert_eq!(rows.len(), 4);
         let h = Hgrm {
             role: "master".into(),
@@ -789,27 +700,14 @@ mod tests {
         assert_eq!(h.max(), Some(40.0));
     }
 
+    /// Restarted processes sort after the scheduler, by name, as they always did.
     #[test]
-    fn hgrm_rejects_garbage_and_empty_files() {
-        assert!(parse_hgrm("Value Percentile\n").is_err());
-        assert!(parse_hgrm("1.0 2.0 3\n").is_err(), "percentile above 1");
-        assert!(parse_hgrm("abc 0.5 3\n").is_err());
-    }
-
-    #[test]
-    fn grants_parse_with_missing_slave_and_applied() {
-        let text = "k,s_k,slave,T_k,t_k,applied,fault,lost\n0,0,1,0.04,0.04,0.04,,\n1,0.1,,0.05,0.15,,loss,2\n";
-        let g = parse_grants(text, "g").expect("parses");
-        assert_eq!(g[0].slave, Some(1));
-        assert_eq!(g[1].slave, None);
-        assert_eq!(g[1].applied, None);
-        assert!(parse_grants("k,s_k\n", "g").is_err());
-        assert!(
-            parse_grants(
-                "k,s_k,slave,T_k,t_k,applied,fault,lost\n0,0,0,1,1,1,,\n",
-                "g"
-            )
-            .is_err()
+    fn roles_sort_master_slaves_scheduler_then_restarts() {
+        let mut roles = ["slave2.r1", "scheduler", "slave10", "slave2", "master"];
+        roles.sort_by_key(|r| role_key(r));
+        assert_eq!(
+            roles,
+            ["master", "slave2", "slave10", "scheduler", "slave2.r1"]
         );
     }
 

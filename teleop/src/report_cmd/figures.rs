@@ -1,9 +1,10 @@
 //! The report's figures, built from a run's data: the paper's figures from the trace,
 //! the grant timeline, the latency percentile curves, and the comparison of two runs.
 
-use super::data::{GrantRow, Hgrm, Latencies, MAX_ERROR, Run, Trace, mean_qs, neg_mean_fs};
+use super::data::{Hgrm, Latencies, MAX_ERROR, Run, Trace, mean_qs, neg_mean_fs};
 use super::figure::{Bar, Figure, Legend, Panel, Scale, Series, Style};
 use plotters::style::RGBColor;
+use teleop_files::grants::GrantRecord;
 
 /// The master's colour in every figure.
 const MASTER: RGBColor = RGBColor(0, 0, 0);
@@ -193,7 +194,7 @@ pub fn trace_figures(t: &Trace, label: &str, prefix: &str) -> Vec<Figure> {
 /// the delays T_k (drawn) and t_k − s_k (effective, after the in-order rule) against
 /// MAD.
 pub fn grant_figure(
-    g: &[GrantRow],
+    g: &[GrantRecord],
     slaves: usize,
     mad: Option<f64>,
     label: &str,
@@ -201,7 +202,7 @@ pub fn grant_figure(
 ) -> Figure {
     let n = g
         .iter()
-        .filter_map(|r| r.slave)
+        .filter_map(|r| r.slave_number())
         .max()
         .unwrap_or(0)
         .max(slaves);
@@ -213,7 +214,7 @@ pub fn grant_figure(
     let mut names = vec!["none".to_string()];
     names.extend((1..=n).map(|i| format!("slave {i}")));
     top.y_names = Some(names);
-    let ungranted = g.iter().any(|r| r.slave.is_none());
+    let ungranted = g.iter().any(|r| r.slave_number().is_none());
     // The `none` row only when some instant had no grant.
     top.y_range = Some((if ungranted { -0.6 } else { 0.4 }, n as f64 + 0.6));
     let half = 0.3;
@@ -224,9 +225,14 @@ pub fn grant_figure(
         _ => 1,
     };
     for r in g {
-        if let Some(i) = r.slave {
+        if let Some(i) = r.slave_number() {
             top.bars.push(Bar {
-                rect: (r.s_k, r.t_k.max(r.s_k), i as f64 - half, i as f64 + half),
+                rect: (
+                    r.s_k(),
+                    r.t_k().max(r.s_k()),
+                    i as f64 - half,
+                    i as f64 + half,
+                ),
                 color: slave_color(i),
             });
         }
@@ -234,8 +240,8 @@ pub fn grant_figure(
     for i in 1..=n {
         let points: Vec<(f64, f64)> = g
             .iter()
-            .filter(|r| r.slave == Some(i))
-            .map(|r| (r.s_k, i as f64))
+            .filter(|r| r.slave_number() == Some(i))
+            .map(|r| (r.s_k(), i as f64))
             .collect();
         top.series.push(Series {
             label: None,
@@ -246,8 +252,8 @@ pub fn grant_figure(
     }
     let none: Vec<(f64, f64)> = g
         .iter()
-        .filter(|r| r.slave.is_none())
-        .map(|r| (r.s_k, 0.0))
+        .filter(|r| r.slave_number().is_none())
+        .map(|r| (r.s_k(), 0.0))
         .collect();
     if !none.is_empty() {
         top.series.push(Series::new(
@@ -263,7 +269,7 @@ pub fn grant_figure(
         top.series.push(Series::new(
             "granted slave",
             g.iter()
-                .map(|r| (r.s_k, r.slave.map_or(0.0, |i| i as f64)))
+                .map(|r| (r.s_k(), r.slave_number().map_or(0.0, |i| i as f64)))
                 .collect(),
             RGBColor(150, 150, 150),
             Style::Step(1),
@@ -278,13 +284,13 @@ pub fn grant_figure(
     );
     bottom.series.push(Series::new(
         "T_k as drawn",
-        g.iter().map(|r| (r.s_k, ms(r.delay))).collect(),
+        g.iter().map(|r| (r.s_k(), ms(r.delay()))).collect(),
         RGBColor(31, 119, 180),
         Style::Line(2),
     ));
     let applied: Vec<(f64, f64)> = g
         .iter()
-        .filter_map(|r| r.applied.map(|a| (r.s_k, ms(a - r.s_k))))
+        .filter_map(|r| r.applied().map(|a| (r.s_k(), ms(a - r.s_k()))))
         .collect();
     if !applied.is_empty() {
         bottom.series.push(Series::new(
@@ -298,26 +304,26 @@ pub fn grant_figure(
     // usual case) stays visible around the other marks.
     bottom.series.push(Series::new(
         "t_k − s_k effective",
-        g.iter().map(|r| (r.s_k, ms(r.t_k - r.s_k))).collect(),
+        g.iter().map(|r| (r.s_k(), ms(r.t_k() - r.s_k()))).collect(),
         RGBColor(255, 127, 14),
         Style::Rings(dot + 1),
     ));
     if let (Some(mad), Some(first), Some(last)) = (mad, g.first(), g.last()) {
         bottom.series.push(Series::new(
             "MAD",
-            vec![(first.s_k, ms(mad)), (last.s_k, ms(mad))],
+            vec![(first.s_k(), ms(mad)), (last.s_k(), ms(mad))],
             MASTER,
             Style::Dashed(1),
         ));
     }
-    let lo = 0.0f64.min(g.iter().map(|r| ms(r.delay)).fold(0.0, f64::min));
+    let lo = 0.0f64.min(g.iter().map(|r| ms(r.delay())).fold(0.0, f64::min));
     let hi = g
         .iter()
         .flat_map(|r| {
             [
-                ms(r.delay),
-                ms(r.t_k - r.s_k),
-                r.applied.map_or(0.0, |a| ms(a - r.s_k)),
+                ms(r.delay()),
+                ms(r.t_k() - r.s_k()),
+                r.applied().map_or(0.0, |a| ms(a - r.s_k())),
             ]
         })
         .chain(mad.map(ms))

@@ -1,0 +1,65 @@
+//! The first two lines `teleop sim` and `teleop merge` print of a run: what ran, and
+//! how it settled.
+
+use teleop_common::config::Scenario;
+use teleop_files::summary::RunSummary;
+
+/// Where the summary came from, which decides the details each line carries.
+#[derive(Debug, Clone, Copy)]
+pub enum Source {
+    /// `teleop sim`, which took `wall` seconds.
+    Simulated {
+        /// Wall-clock time of the simulation (s).
+        wall: f64,
+    },
+    /// `teleop merge`, which merged `rows` rows.
+    Merged {
+        /// Rows merged.
+        rows: i64,
+    },
+}
+
+/// Prints the run's line (scenario, protocol, N, h, MAD, how much ran) and its
+/// settling line (settling time, cost, divergence).
+pub fn print_summary(s: &Scenario, r: &RunSummary, source: Source) {
+    let m = &r.summary;
+    let ran = match source {
+        Source::Simulated { wall } => format!(
+            ", {} s simulated in {:.3} s ({:.0}× real time)",
+            m.end_time,
+            wall,
+            m.end_time / wall.max(1e-9)
+        ),
+        Source::Merged { rows } => format!(
+            "; {rows} rows merged, up to t = {:.3} s of {} s",
+            m.end_time, s.duration
+        ),
+    };
+    println!(
+        "{} / {}: N = {}, h = {} s, MAD = {} s{ran}",
+        s.name,
+        s.protocol,
+        s.n_slaves(),
+        s.sampling,
+        s.mad,
+    );
+    let settle = m
+        .settling_time
+        .map_or("not settled".to_string(), |t| format!("{t:.3} s"));
+    let tail = match source {
+        Source::Simulated { .. } => format!(
+            "cost ∫Σ|e_i|² dt = {:.6}; force residual = {:.4} N·m; diverged: {}",
+            m.cost, m.force_residual, m.diverged
+        ),
+        Source::Merged { .. } => format!(
+            "cost = {:.6}; diverged: {}",
+            m.cost,
+            m.diverged_at
+                .map_or("no".to_string(), |t| format!("YES at t = {t} s"))
+        ),
+    };
+    println!(
+        "  settling (max |e_i| < {} rad): {settle}; {tail}",
+        m.settling_threshold
+    );
+}
