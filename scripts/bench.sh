@@ -62,76 +62,8 @@ for load in idle loaded; do
   stop_load
 done
 
-python3 - "$work" "$out" "$duration" "$policy" <<'PY'
-import json, os, sys
-work, out, duration, policy = sys.argv[1:5]
-
-def hgrm_q(path, q):
-    rows = []
-    for line in open(path):
-        f = line.split()
-        if len(f) >= 2 and not line.startswith('#'):
-            try: rows.append((float(f[0]), float(f[1])))
-            except ValueError: pass
-    for v, p in rows:
-        if p >= q: return v
-    return rows[-1][0] if rows else float('nan')
-
-def run(name):
-    p = os.path.join(work, name, 'summary.json')
-    if not os.path.exists(p): return None
-    return json.load(open(p))
-
-def robots(s):
-    return {k: v for k, v in (s.get('processes') or {}).items() if k != 'scheduler' and v}
-
-def pooled(s, metric, key):
-    vals = [v['latency'][metric][key] / 1000 for v in robots(s).values() if metric in v.get('latency', {})]
-    return sorted(vals)[len(vals) // 2] if vals else float('nan')
-
-def overrun_pct(s):
-    r = robots(s).values()
-    steps = sum(v.get('steps', 0) for v in r)
-    return 100.0 * sum(v.get('overruns', 0) for v in r) / steps if steps else float('nan')
-
-def transport(s, key):
-    sch = (s.get('processes') or {}).get('scheduler') or {}
-    t = sch.get('latency', {}).get('transport')
-    return t[key] / 1000 if t else float('nan')
-
-lines = ["# Benchmarks", "",
-         f"`scripts/bench.sh --duration {duration}`, policy {policy}, on this machine "
-         "(a 2-core VM whose host pauses it: tails past p99 belong to the VM). "
-         "Latencies in µs. Wake-up: the median over the robot processes of each one's "
-         "percentile; transport: robot → scheduler sample latency (send timestamp to "
-         "receive), the scheduler spinning from s_k while it waits for the samples.", "",
-         "## N = 3, idle and loaded", "",
-         "| case | wake p50 | wake p99 | cyclictest p50 | cyclictest p99 | wake p50 ratio | wake p99 ratio | transport p50 | transport p99 | UDP p50 | UDP p99 | UDP/iox p50 | overruns % |",
-         "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
-for load in ['idle', 'loaded']:
-    iox, udp = run(f'iox-{load}'), run(f'udp-{load}')
-    ct = os.path.join(work, f'ct-{load}', 'cyclictest.hgrm')
-    if not iox or not os.path.exists(ct):
-        lines.append(f"| {load} | run failed, see logs | | | | | | | | | | | |"); continue
-    c50, c99 = hgrm_q(ct, 0.5), hgrm_q(ct, 0.99)
-    w50, w99 = pooled(iox, 'wake', 'p50'), pooled(iox, 'wake', 'p99')
-    t50, t99 = transport(iox, 'p50'), transport(iox, 'p99')
-    u50, u99 = (transport(udp, 'p50'), transport(udp, 'p99')) if udp else (float('nan'),) * 2
-    lines.append(f"| {load} | {w50:.1f} | {w99:.1f} | {c50:.1f} | {c99:.1f} | {w50/c50:.2f}× | {w99/c99:.2f}× | "
-                 f"{t50:.1f} | {t99:.1f} | {u50:.1f} | {u99:.1f} | {u50/t50:.2f}× | {overrun_pct(iox):.2f} |")
-lines += ["", "## Scaling with N (iceoryx2)", "",
-          "| load | N | wake p50 | wake p99 | transport p50 | transport p99 | overruns % | missed steps |", "|---|---|---|---|---|---|---|---|"]
-for load in ['idle', 'loaded']:
-    for n in [2, 3, 8, 16, 32]:
-        s = run(f'iox-n{n}-{load}') if n != 3 else run(f'iox-{load}')
-        if not s:
-            lines.append(f"| {load} | {n} | run failed | | | | | |"); continue
-        missed = sum(v.get('missed_steps', 0) for v in robots(s).values())
-        lines.append(f"| {load} | {n} | {pooled(s,'wake','p50'):.1f} | {pooled(s,'wake','p99'):.1f} | {transport(s,'p50'):.1f} | "
-                     f"{transport(s,'p99'):.1f} | {overrun_pct(s):.2f} | {missed} |")
-lines += ["", "Targets (benchmark, never a test): wake p50 and p99 within 1.2× of cyclictest's; "
-          "iceoryx2 transport p50 at least 2× lower than UDP's; N = 32 with overruns below 1 %."]
-open(out, 'w').write("\n".join(lines) + "\n")
-print("\n".join(lines))
-PY
+# The tables, read from the run directories through the same typed reader as
+# `teleop merge` and `teleop report`.
+"$bin/teleop" bench-table "$work" --duration "$duration" --policy "$policy" >"$out"
+cat "$out"
 echo "raw runs in $work"

@@ -8,6 +8,7 @@
 //! Exit codes of both: 0 success, 1 failure, 2 bad input (see [`error`]).
 
 pub mod baseline_cmd;
+pub mod bench_cmd;
 pub mod certify_cmd;
 pub mod check_cmd;
 pub mod merge_cmd;

@@ -6,7 +6,7 @@
 use clap::{Parser, Subcommand};
 use std::ffi::OsString;
 use std::process::ExitCode;
-use teleop::{baseline_cmd, check_cmd, merge_cmd, report_cmd, sim_cmd};
+use teleop::{baseline_cmd, bench_cmd, check_cmd, merge_cmd, report_cmd, sim_cmd};
 use teleop_cli::CliError;
 
 /// Networked teleoperation of one master and N slaves under RR/TOD scheduling.
@@ -40,6 +40,8 @@ enum Command {
     /// Check a testbed run's invariants: every grant accounted for, in order, none to
     /// a lost slave, no stale delivery, rejoins granted within one RR cycle.
     Check(check_cmd::CheckArgs),
+    /// Print BENCHMARKS.md from the run directories scripts/bench.sh leaves.
+    BenchTable(bench_cmd::BenchTableArgs),
 }
 
 fn run(cli: Cli) -> Result<(), CliError> {
@@ -51,6 +53,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
         Command::CyclictestHgrm(a) => baseline_cmd::run(a),
         Command::Report(a) => report_cmd::run(a),
         Command::Check(a) => check_cmd::run(a),
+        Command::BenchTable(a) => bench_cmd::run(a),
     }
 }
 
