@@ -258,3 +258,20 @@ pub fn read_cyclictest(text: &str) -> (Vec<(u64, u64)>, u64) {
     }
     (rows, overflows)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// What is not a percentile distribution is refused, naming the line and field.
+    #[test]
+    fn hgrm_rejects_garbage_and_empty_files() {
+        assert!(parse_hgrm("Value Percentile\n").is_err());
+        assert_eq!(
+            parse_hgrm("1.0 2.0 3\n"),
+            Err("line 1: percentile `2.0` is not in [0, 1]".to_string())
+        );
+        assert!(parse_hgrm("abc 0.5 3\n").is_err());
+        assert_eq!(read_hgrm("Value Percentile\n"), Vec::new());
+    }
+}

@@ -585,3 +585,237 @@ pub fn read_line(r: &mut impl BufRead, line: &mut String) -> std::io::Result<boo
     }
     Ok(complete)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::hdr::{histogram, write_hgrm};
+    use crate::stats::Rejoin;
+    use teleop_common::network::Grant;
+    use teleop_common::sim::{Observer, Simulation};
+
+    /// A fresh directory under the system's temporary directory, removed on drop.
+    struct Temp(PathBuf);
+
+    impl Temp {
+        fn new(name: &str) -> Self {
+            let p = std::env::temp_dir().join(format!("run-dir-{name}-{}", std::process::id()));
+            let _ = fs::remove_dir_all(&p);
+            fs::create_dir_all(&p).expect("mkdir");
+            Temp(p)
+        }
+    }
+
+    impl Drop for Temp {
+        fn drop(&mut self) {
+            let _ = fs::remove_dir_all(&self.0);
+        }
+    }
+
+    struct Grants(GrantLog, i64);
+
+    impl Observer for Grants {
+        fn grant(&mut self, g: &Grant, lost: &[bool]) {
+            self.0.granted(*g, lost);
+        }
+        fn delivered(&mut self, g: &Grant, step: i64) {
+            self.0.applied(g.k, step * self.1);
+        }
+    }
+
+    /// Writes what `teleop sim` writes of a short free-motion run (scenario.toml,
+    /// grants.csv), plus hand-written stats, traces and a histogram; returns the
+    /// scenario and the grants written.
+    fn sim_run(dir: &Path) -> (Scenario, GrantLog) {
+        let mut s = Scenario::builtin("free-motion").expect("built-in");
+        s.duration = 0.5;
+        let mut sim = Simulation::new(&s).expect("simulation");
+        let mut g = Grants(GrantLog::default(), s.dt_ns());
+        sim.run(&mut g);
+        g.0.write_csv(&dir.join("grants.csv")).expect("grants");
+        fs::write(dir.join("scenario.toml"), s.to_toml()).expect("scenario");
+        let robot = |role: &str, incarnation: u32| RobotStats {
+            role: role.into(),
+            clock: "lockstep".into(),
+            incarnation,
+            overruns: 4,
+            stale_deliveries: 1,
+            ..RobotStats::default()
+        };
+        crate::write_json(&dir.join("master.stats.json"), &robot("master", 0)).expect("w");
+        crate::write_json(&dir.join("slave2.r1.stats.json"), &robot("slave2", 1)).expect("w");
+        // A restart killed in turn: a trace, no stats.
+        fs::write(dir.join("slave2.r3.trace.csv"), "t\n").expect("w");
+        let sch = SchedulerStats {
+            role: "scheduler".into(),
+            rejoins: vec![Rejoin {
+                robot: "slave2".into(),
+                pid: 7,
+                incarnation: 1,
+                k: 3,
+            }],
+            ..SchedulerStats::default()
+        };
+        crate::write_json(&dir.join("scheduler.stats.json"), &sch).expect("w");
+        let mut h = histogram();
+        h.record_n(5_000, 10).expect("record");
+        write_hgrm(&dir.join("master.wake.hgrm"), &h).expect("hgrm");
+        fs::write(dir.join("slave1.oops.hgrm.txt"), "").expect("w");
+        fs::write(dir.join("odd.hgrm"), "").expect("w");
+        (s, g.0)
+    }
+
+    /// Every file comes back typed as it was written: the scenario, each grant with
+    /// its times in ns, the stats, the restarts found from either file, a histogram.
+    #[test]
+    fn a_simulated_run_reads_back_typed() {
+        let tmp = Temp::new("typed");
+        let (s, log) = sim_run(&tmp.0);
+        let dir = RunDir::open(&tmp.0).expect("open");
+        let back = dir.scenario().expect("scenario");
+        assert_eq!(back.fingerprint(), s.fingerprint());
+        assert_eq!(back.base_dir, tmp.0);
+        let g = dir.grants(Some(s.n_slaves())).expect("grants");
+        assert!(g.problem.is_none(), "{:?}", g.problem);
+        assert_eq!(g.log.records(), log.records());
+        let lenient = dir.grants(None).expect("grants");
+        assert_eq!(lenient.log.records(), log.records());
+
+        let m = dir
+            .robot_stats(Process::Robot(RobotId::Master, 0))
+            .expect("master stats");
+        assert_eq!(
+            (m.role.as_str(), m.overruns, m.stale_deliveries),
+            ("master", 4, 1)
+        );
+        let r = dir
+            .robot_stats(Process::Robot(RobotId::Slave(2), 1))
+            .expect("restart stats");
+        assert_eq!(r.incarnation, 1);
+        assert_eq!(dir.scheduler_stats().expect("scheduler").rejoins[0].k, 3);
+        assert_eq!(dir.restarts(RobotId::Slave(2)), [1, 3]);
+        let parts: Vec<String> = dir
+            .trace_parts(RobotId::Slave(2))
+            .into_iter()
+            .map(|p| p.name)
+            .collect();
+        assert_eq!(
+            parts,
+            [
+                "slave2.trace.csv",
+                "slave2.r1.trace.csv",
+                "slave2.r3.trace.csv"
+            ]
+        );
+        let stems: Vec<String> = dir.robot_processes(3).iter().map(|p| p.stem()).collect();
+        assert_eq!(
+            stems,
+            [
+                "master",
+                "slave1",
+                "slave2",
+                "slave3",
+                "slave2.r1",
+                "slave2.r3"
+            ]
+        );
+        assert_eq!(
+            dir.robot_stats_files(),
+            ["master.stats.json", "slave2.r1.stats.json"]
+        );
+        assert!(matches!(
+            dir.robot_stats(Process::Robot(RobotId::Slave(1), 0)),
+            Err(RunDirError::Read { line: None, .. })
+        ));
+
+        let files = dir.hgrm_files().expect("list");
+        assert_eq!(files.len(), 2, "{files:?}");
+        assert_eq!(files[1], Err("odd.hgrm".to_string()));
+        let wake = files[0].as_ref().expect("master.wake.hgrm");
+        assert_eq!(
+            (wake.stem.as_str(), wake.metric.as_str()),
+            ("master", "wake")
+        );
+        let rows = dir.hgrm(&wake.name).expect("rows");
+        assert_eq!(rows.last().map(|r| r.2), Some(10));
+    }
+
+    /// A bad line names the file, the line and the field; the lines before it are
+    /// kept. A header of another file is an error, not a problem.
+    #[test]
+    fn a_bad_grant_line_names_file_line_and_field() {
+        let tmp = Temp::new("bad");
+        sim_run(&tmp.0);
+        let path = tmp.0.join("grants.csv");
+        let text = fs::read_to_string(&path).expect("read");
+        let mut lines: Vec<String> = text.lines().map(str::to_string).collect();
+        let mut fields: Vec<&str> = lines[4].split(',').collect();
+        fields[6] = "drop";
+        lines[4] = fields.join(",");
+        fs::write(&path, lines.join("\n") + "\n").expect("write");
+        let dir = RunDir::open(&tmp.0).expect("open");
+        let g = dir.grants(Some(3)).expect("grants");
+        assert_eq!(g.log.records().len(), 3, "the lines before the bad one");
+        let e = g.problem.expect("a problem");
+        match &e {
+            RunDirError::Field { file, line, source } => {
+                assert_eq!(
+                    (file.as_path(), *line, source.field),
+                    (path.as_path(), 5, "fault")
+                );
+            }
+            other => panic!("{other:?}"),
+        }
+        assert_eq!(
+            e.to_string(),
+            format!(
+                "{}: line 5: fault = `drop` is not loss, spike or empty",
+                path.display()
+            )
+        );
+
+        fs::write(&path, "k,s_k\n").expect("write");
+        let e = dir.grants(Some(3)).expect_err("another file");
+        assert_eq!(
+            e.to_string(),
+            format!(
+                "{}: header `k,s_k` is not `k,s_k,slave,T_k,t_k,applied,fault,lost`",
+                path.display()
+            )
+        );
+        // Cut off mid-line: the run's reader does not trust it; any run's takes it.
+        fs::write(&path, format!("{GRANTS_HEADER}\n0,0,1,0,0,0,,")).expect("write");
+        let g = dir.grants(Some(3)).expect("grants");
+        assert!(matches!(
+            g.problem,
+            Some(RunDirError::CutOff { line: 2, .. })
+        ));
+        assert_eq!(dir.grants(None).expect("grants").log.records().len(), 1);
+
+        fs::write(tmp.0.join("slave1.stats.json"), r#"{"role": "slave1""#).expect("w");
+        let e = dir
+            .robot_stats(Process::Robot(RobotId::Slave(1), 0))
+            .expect_err("cut off");
+        assert!(e.why().starts_with("not JSON ("), "{e}");
+        fs::write(tmp.0.join("slave1.stats.json"), r#"{"role": 3}"#).expect("w");
+        let e = dir
+            .robot_stats(Process::Robot(RobotId::Slave(1), 0))
+            .expect_err("mistyped");
+        assert!(e.to_string().contains("slave1.stats.json"), "{e}");
+        assert!(matches!(e, RunDirError::Json { .. }));
+    }
+
+    /// Stems parse back to the process that writes them.
+    #[test]
+    fn process_stems_round_trip() {
+        for p in [
+            Process::Robot(RobotId::Master, 0),
+            Process::Robot(RobotId::Slave(12), 3),
+            Process::Scheduler,
+        ] {
+            assert_eq!(Process::parse(&p.stem()), Some(p));
+        }
+        assert_eq!(Process::parse("slave2.r0"), None);
+        assert_eq!(Process::parse("cyclictest"), None);
+    }
+}
