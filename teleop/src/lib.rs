@@ -4,12 +4,14 @@
 //! `teleop-certify`: the certification links OpenBLAS, whose loading alone costs a
 //! `teleop sim` run a few milliseconds of its ~20, so nothing here links it.
 //!
-//! Exit codes: 0 success, 1 failure, 2 bad input (see [`error`]).
+//! Exit codes: 0 success, 1 failure, 2 bad input (see [`teleop_cli::error`]).
 
 pub mod baseline_cmd;
+pub mod bench_cmd;
 pub mod check_cmd;
 pub mod merge_cmd;
 pub mod report_cmd;
 pub mod sim_cmd;
+pub mod summary_print;
 
 pub use teleop_cli::main_with;
