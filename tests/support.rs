@@ -154,109 +154,87 @@ pub fn read_json(path: &Path) -> serde_json::Value {
     serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
 }
 
-/// One robot or scheduler process of a [`Testbed`].
-pub struct Proc {
-    /// `scheduler`, `master`, `slave<i>` (a restarted slave has its role again).
-    pub role: String,
-    /// The process.
-    pub child: std::process::Child,
-}
+/// The launcher's process table, for tests that reach into it (`tb.procs`).
+pub use teleop_launch::testbed::Proc;
 
 /// A run of the process testbed, started process by process so that a test can kill,
 /// stall and restart them; every process shares `--prefix`, `--out run` and the
-/// test's flags.
-pub struct Testbed {
-    dir: PathBuf,
-    common: Vec<String>,
-    /// Every process started, in order (restarts appended).
-    pub procs: Vec<Proc>,
+/// test's flags. The launcher's [`teleop_launch::Testbed`] underneath (it derefs to
+/// it): this facade only panics instead of returning errors, builds missing binaries,
+/// and gives the tests their (role, code, stderr, hung) tuples.
+pub struct Testbed(teleop_launch::Testbed);
+
+impl std::ops::Deref for Testbed {
+    type Target = teleop_launch::Testbed;
+    fn deref(&self) -> &teleop_launch::Testbed {
+        &self.0
+    }
+}
+
+impl std::ops::DerefMut for Testbed {
+    fn deref_mut(&mut self) -> &mut teleop_launch::Testbed {
+        &mut self.0
+    }
 }
 
 impl Testbed {
     /// Starts the scheduler, the master and `slaves` slaves in `dir`.
     pub fn start(dir: &Path, prefix: &str, slaves: usize, flags: &[&str]) -> Testbed {
-        let mut common: Vec<String> = ["--prefix", prefix, "--out", "run"]
-            .iter()
-            .map(|s| s.to_string())
-            .collect();
-        common.extend(flags.iter().map(|s| s.to_string()));
-        let mut t = Testbed {
-            dir: dir.to_path_buf(),
-            common,
-            procs: Vec::new(),
-        };
-        t.spawn("scheduler", &[]);
-        t.spawn("master", &[]);
-        for i in 1..=slaves {
-            t.spawn_slave(i);
+        for name in ["scheduler", "master", "slave"] {
+            bin(name);
         }
-        t
-    }
-
-    fn spawn(&mut self, name: &str, extra: &[String]) -> usize {
-        let child = Command::new(bin(name))
-            .args(extra)
-            .args(&self.common)
-            .current_dir(&self.dir)
-            .env("IOX2_LOG_LEVEL", "Warn")
-            .stdout(std::process::Stdio::null())
-            .stderr(std::process::Stdio::piped())
-            .spawn()
-            .unwrap_or_else(|e| panic!("cannot start {name}: {e}"));
-        let role = match extra {
-            [id_flag, i] if id_flag == "--id" => format!("slave{i}"),
-            _ => name.to_string(),
+        let mut common: Vec<std::ffi::OsString> = ["--prefix", prefix, "--out", "run"]
+            .iter()
+            .map(Into::into)
+            .collect();
+        common.extend(flags.iter().map(Into::into));
+        let spec = teleop_launch::Spec {
+            bin_dir: profile_dir(),
+            cwd: Some(dir.to_path_buf()),
+            flags: common,
+            output: teleop_launch::Output::Capture,
+            env: vec![("IOX2_LOG_LEVEL".into(), "Warn".into())],
         };
-        self.procs.push(Proc { role, child });
-        self.procs.len() - 1
+        Testbed(teleop_launch::Testbed::start(spec, slaves).unwrap_or_else(|e| panic!("{e}")))
     }
 
     /// Starts (or restarts) slave i; returns its index in [`Testbed::procs`].
     pub fn spawn_slave(&mut self, i: usize) -> usize {
-        self.spawn("slave", &["--id".into(), i.to_string()])
+        self.0.spawn_slave(i).unwrap_or_else(|e| panic!("{e}"))
     }
 
     /// Index of the latest process of `role`.
     pub fn index(&self, role: &str) -> usize {
-        self.procs
-            .iter()
-            .rposition(|p| p.role == role)
+        teleop_launch::Role::parse(role)
+            .and_then(|r| self.0.latest(r))
             .unwrap_or_else(|| panic!("no process {role}"))
     }
 
-    /// Sends `signal` (`KILL`, `STOP`, `CONT`, `TERM`) to the latest process of `role`.
+    /// Sends `signal` (`KILL`, `STOP`, `CONT`, `TERM`, `INT`) to the latest process
+    /// of `role`, which must still be running.
     pub fn signal(&self, role: &str, signal: &str) {
-        let pid = self.procs[self.index(role)].child.id().to_string();
-        let ok = Command::new("kill")
-            .args([format!("-{signal}"), pid])
-            .status()
-            .is_ok_and(|s| s.success());
-        assert!(ok, "kill -{signal} {role}");
+        let sig = teleop_launch::Signal::parse(signal)
+            .unwrap_or_else(|| panic!("unknown signal {signal}"));
+        let sent = self.0.procs[self.index(role)]
+            .signal(sig)
+            .unwrap_or_else(|e| panic!("{e}"));
+        assert!(sent, "kill -{signal} {role}: it has ended");
     }
 
     /// Waits for every process, killing any still running after `limit` (a hung
     /// process fails the test rather than the CI job); returns each one's role, exit
     /// code (−1 for a signal), stderr and whether the watchdog had to kill it.
     pub fn wait(self, limit: std::time::Duration) -> Vec<(String, i32, String, bool)> {
-        let deadline = std::time::Instant::now() + limit;
-        self.procs
+        self.0
+            .wait(limit)
+            .unwrap_or_else(|e| panic!("{e}"))
             .into_iter()
-            .map(|mut p| {
-                let mut hung = false;
-                while p.child.try_wait().ok().flatten().is_none() {
-                    if std::time::Instant::now() > deadline {
-                        let _ = p.child.kill();
-                        hung = true;
-                        break;
-                    }
-                    std::thread::sleep(std::time::Duration::from_millis(20));
-                }
-                let out = p.child.wait_with_output().expect("wait");
+            .map(|r| {
                 (
-                    p.role,
-                    out.status.code().unwrap_or(-1),
-                    String::from_utf8_lossy(&out.stderr).into_owned(),
-                    hung,
+                    r.role.to_string(),
+                    r.exit_code(),
+                    r.stderr().to_string(),
+                    r.hung,
                 )
             })
             .collect()

@@ -1,0 +1,670 @@
+//! `teleop-launch run` (behind `scripts/run.sh`): one scenario on the process
+//! testbed end to end. Resolves the scenario, runs the certification pre-flight,
+//! starts the scheduler, the master and N slaves with logs in the run directory,
+//! forwards Ctrl-C and SIGTERM, supervises them with a watchdog, names every process
+//! that failed, cleans up shared memory, merges and reports.
+//!
+//! Exit code: 0 when every process exited 0 and the merged run is complete and did
+//! not diverge (the merge's own code otherwise); 1 when a process failed, the
+//! watchdog fired or the run was refused as uncertified; 2 for bad options;
+//! 130/143 after SIGINT/SIGTERM.
+
+use crate::layout::{self, Layout};
+use crate::signal::{self, Signal};
+use crate::testbed::{self, LaunchError, LogNaming, Output, Spec, Testbed};
+use clap::Parser;
+use std::ffi::OsString;
+use std::fmt;
+use std::path::{Path, PathBuf};
+use std::process::{Command, ExitCode, Stdio};
+use std::time::{Duration, Instant};
+use teleop_cli::{ExitStatus, ScenarioArgs};
+use teleop_common::config::{BUILTIN_NAMES, ConfigError};
+
+/// The name messages start with: the command users type.
+const NAME: &str = "run.sh";
+/// Processes flush and exit on a signal; ones that have not within this are killed.
+const STOP_GRACE: Duration = Duration::from_secs(15);
+/// After the watchdog's SIGTERM, SIGKILL this much later.
+const TERM_GRACE: Duration = Duration::from_secs(5);
+/// How often the supervision loop looks at its processes and signals.
+const POLL: Duration = Duration::from_millis(100);
+
+/// `teleop-launch run`: the flags of `scripts/run.sh`. Values are passed to the
+/// processes exactly as given, so each process parses them itself.
+#[derive(Debug, Clone, clap::Args)]
+pub struct RunArgs {
+    /// Built-in scenario (free-motion, bounded-force, wall-contact) or a TOML file
+    /// (relative to the working directory; a built-in name wins).
+    #[arg(long, default_value = "free-motion", value_name = "NAME|FILE")]
+    pub scenario: String,
+    /// Scheduling protocol.
+    #[arg(long, value_name = "rr|tod", allow_hyphen_values = true)]
+    pub protocol: Option<String>,
+    /// Sampling interval h in seconds.
+    #[arg(long, value_name = "S", allow_hyphen_values = true)]
+    pub sampling: Option<String>,
+    /// Duration in seconds (the scenario's when not given).
+    #[arg(long, value_name = "S", allow_hyphen_values = true)]
+    pub duration: Option<String>,
+    /// Number of slaves N (the scenario's when not given).
+    #[arg(long, value_name = "N", allow_hyphen_values = true)]
+    pub slaves: Option<String>,
+    /// realtime or lockstep.
+    #[arg(long, default_value = "realtime", value_name = "realtime|lockstep")]
+    pub clock: String,
+    /// iceoryx2 service prefix of the run (default run-<date>-<time>-<pid>).
+    #[arg(long, value_name = "P", allow_hyphen_values = true)]
+    pub prefix: Option<String>,
+    /// Run directory (relative to the working directory; default runs/<prefix> in
+    /// the repository).
+    #[arg(long, value_name = "DIR", allow_hyphen_values = true)]
+    pub out: Option<PathBuf>,
+    /// Run a configuration the certification check does not certify (with a warning).
+    #[arg(long)]
+    pub uncertified: bool,
+    /// No plots or report.md.
+    #[arg(long)]
+    pub no_report: bool,
+    /// Process flag: iceoryx2 or udp.
+    #[arg(long, value_name = "iceoryx2|udp", allow_hyphen_values = true)]
+    pub transport: Option<String>,
+    /// Process flag: SCHED_FIFO priority.
+    #[arg(long, value_name = "PRIO", allow_hyphen_values = true)]
+    pub fifo: Option<String>,
+    /// Process flag: CPU to pin to.
+    #[arg(long, value_name = "N", allow_hyphen_values = true)]
+    pub cpu: Option<String>,
+    /// Process flag: lock memory.
+    #[arg(long)]
+    pub mlockall: bool,
+    /// Process flag: hold /dev/cpu_dma_latency at 0.
+    #[arg(long)]
+    pub dma_latency: bool,
+    /// Process flag: no live status line.
+    #[arg(long)]
+    pub quiet: bool,
+    /// Process flag: seconds to wait for every process to join.
+    #[arg(long, value_name = "S", allow_hyphen_values = true)]
+    pub join_timeout: Option<String>,
+    /// Fault: loss probability.
+    #[arg(long, value_name = "P", allow_hyphen_values = true)]
+    pub loss: Option<String>,
+    /// Fault: delay spikes.
+    #[arg(long, value_name = "P:DELAY", allow_hyphen_values = true)]
+    pub spike: Option<String>,
+    /// Fault: a slave's link down.
+    #[arg(long, value_name = "I:FROM:TO", allow_hyphen_values = true)]
+    pub outage: Option<String>,
+    /// Fault: seed of the loss and spike draws.
+    #[arg(long, value_name = "S", allow_hyphen_values = true)]
+    pub fault_seed: Option<String>,
+    /// Link supervision: sampling intervals of silence after which a link is lost.
+    #[arg(long, value_name = "N", allow_hyphen_values = true)]
+    pub link_timeout: Option<String>,
+}
+
+/// Why `run` stopped before or around its processes.
+#[derive(Debug)]
+pub enum RunError {
+    /// A flag's value is not allowed (exit 2).
+    BadOption(String),
+    /// The scenario with its overrides does not load (exit 2).
+    Scenario { spec: String, source: ConfigError },
+    /// The pre-flight could not be started (exit 2).
+    CertifyStart(std::io::Error),
+    /// The pre-flight failed other than by refusing (exit 2).
+    CertifyFailed(String),
+    /// The configuration is not certified and --uncertified was not given (exit 1).
+    Uncertified,
+    /// The run directory could not be created (exit 1).
+    OutDir {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    /// The launcher's own set-up (its path, its signal handlers) failed (exit 1).
+    Setup(std::io::Error),
+    /// A process could not be started or waited for (exit 1).
+    Launch(LaunchError),
+}
+
+impl fmt::Display for RunError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            RunError::BadOption(m) => f.write_str(m),
+            RunError::Scenario { spec, source } => {
+                write!(f, "cannot read scenario '{spec}': {source}")
+            }
+            RunError::CertifyStart(e) => write!(f, "cannot run the certification check: {e}"),
+            RunError::CertifyFailed(code) => {
+                write!(f, "the certification check failed (exit {code})")
+            }
+            RunError::Uncertified => f.write_str(
+                "refusing an uncertified configuration; pass --uncertified to run it anyway",
+            ),
+            RunError::OutDir { path, source } => {
+                write!(f, "cannot create {}: {source}", path.display())
+            }
+            RunError::Setup(e) => write!(f, "{e}"),
+            RunError::Launch(e) => write!(f, "{e}"),
+        }
+    }
+}
+
+impl std::error::Error for RunError {
+    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+        match self {
+            RunError::Scenario { source, .. } => Some(source),
+            RunError::CertifyStart(e) | RunError::Setup(e) | RunError::OutDir { source: e, .. } => {
+                Some(e)
+            }
+            RunError::Launch(e) => Some(e),
+            RunError::BadOption(_) | RunError::CertifyFailed(_) | RunError::Uncertified => None,
+        }
+    }
+}
+
+impl ExitStatus for RunError {
+    fn exit_code(&self) -> u8 {
+        match self {
+            RunError::BadOption(_)
+            | RunError::Scenario { .. }
+            | RunError::CertifyStart(_)
+            | RunError::CertifyFailed(_) => 2,
+            RunError::Uncertified
+            | RunError::OutDir { .. }
+            | RunError::Setup(_)
+            | RunError::Launch(_) => 1,
+        }
+    }
+}
+
+impl From<LaunchError> for RunError {
+    fn from(e: LaunchError) -> RunError {
+        RunError::Launch(e)
+    }
+}
+
+/// `--scenario` and its overrides alone, parsed exactly as every process parses them.
+#[derive(Debug, Parser)]
+#[command(no_binary_name = true)]
+struct ScenarioOnly {
+    #[command(flatten)]
+    scenario: ScenarioArgs,
+}
+
+fn push(flags: &mut Vec<String>, name: &str, value: &Option<String>) {
+    if let Some(v) = value {
+        flags.extend([name.to_string(), v.clone()]);
+    }
+}
+
+impl RunArgs {
+    /// `--protocol`, `--sampling`, `--slaves` as given (the pre-flight's overrides).
+    fn certify_overrides(&self) -> Vec<String> {
+        let mut f = Vec::new();
+        push(&mut f, "--protocol", &self.protocol);
+        push(&mut f, "--sampling", &self.sampling);
+        push(&mut f, "--slaves", &self.slaves);
+        f
+    }
+
+    /// The scenario overrides every process gets.
+    fn overrides(&self) -> Vec<String> {
+        let mut f = Vec::new();
+        push(&mut f, "--protocol", &self.protocol);
+        push(&mut f, "--sampling", &self.sampling);
+        push(&mut f, "--duration", &self.duration);
+        push(&mut f, "--slaves", &self.slaves);
+        f
+    }
+
+    /// Fault injection and link supervision: they change the scenario, so every
+    /// process and the pre-flight get them and the fingerprints agree.
+    fn faults(&self) -> Vec<String> {
+        let mut f = Vec::new();
+        push(&mut f, "--loss", &self.loss);
+        push(&mut f, "--spike", &self.spike);
+        push(&mut f, "--outage", &self.outage);
+        push(&mut f, "--fault-seed", &self.fault_seed);
+        push(&mut f, "--link-timeout", &self.link_timeout);
+        f
+    }
+
+    /// The process flags passed through unchanged (see `scheduler --help`).
+    fn passthrough(&self) -> Vec<String> {
+        let mut f = Vec::new();
+        push(&mut f, "--transport", &self.transport);
+        push(&mut f, "--fifo", &self.fifo);
+        push(&mut f, "--cpu", &self.cpu);
+        push(&mut f, "--join-timeout", &self.join_timeout);
+        for (on, name) in [
+            (self.mlockall, "--mlockall"),
+            (self.dma_latency, "--dma-latency"),
+            (self.quiet, "--quiet"),
+        ] {
+            if on {
+                f.push(name.to_string());
+            }
+        }
+        f
+    }
+
+    fn validate(&self) -> Result<(), RunError> {
+        if !matches!(self.clock.as_str(), "realtime" | "lockstep") {
+            return Err(RunError::BadOption(format!(
+                "--clock '{}': allowed are realtime, lockstep",
+                self.clock
+            )));
+        }
+        if let Some(n) = &self.slaves
+            && (n.is_empty() || !n.bytes().all(|b| b.is_ascii_digit()))
+        {
+            return Err(RunError::BadOption(format!(
+                "--slaves '{n}': a whole number of slaves (at least 2) is allowed"
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// A scenario file named relative to the caller: every process gets its absolute
+/// path (they run from the repository root). A built-in name wins over a file of
+/// the same name, as in `teleop sim`.
+fn resolve_scenario(spec: &str, caller: &Path) -> String {
+    let path = Path::new(spec);
+    if !path.is_absolute() && !BUILTIN_NAMES.contains(&spec) && caller.join(path).exists() {
+        caller.join(path).display().to_string()
+    } else {
+        spec.to_string()
+    }
+}
+
+/// Seconds after which something hangs: the run's duration and a minute more.
+fn watchdog_limit(duration: f64) -> u64 {
+    (duration.max(0.0) + 60.999).floor() as u64
+}
+
+/// The certification pre-flight: Theorems 1 and 2 for the scenario's protocol, h and
+/// MAD. An uncertified run is refused unless --uncertified, which warns and goes on.
+fn preflight(lay: &Layout, args: &RunArgs, scenario: &str) -> Result<(), RunError> {
+    let status = Command::new(lay.bin("teleop"))
+        .args(["certify", "check", "--scenario", scenario])
+        .args(args.certify_overrides())
+        .args(args.faults())
+        .status()
+        .map_err(RunError::CertifyStart)?;
+    match status.code() {
+        Some(0) => Ok(()),
+        Some(1) if args.uncertified => {
+            eprintln!("{NAME}: WARNING: running an uncertified configuration (--uncertified)");
+            Ok(())
+        }
+        Some(1) => Err(RunError::Uncertified),
+        Some(c) => Err(RunError::CertifyFailed(c.to_string())),
+        None => Err(RunError::CertifyFailed(testbed::describe(status))),
+    }
+}
+
+/// The runs's exit code from how it went.
+fn exit_code(interrupted: Option<Signal>, failed: bool, merge: i32) -> u8 {
+    match interrupted {
+        Some(Signal::Int) => 130,
+        Some(_) => 143,
+        None if failed => 1,
+        None => u8::try_from(merge).unwrap_or(1),
+    }
+}
+
+/// `teleop-launch run`: the exit code as documented above.
+pub fn main(args: RunArgs) -> ExitCode {
+    match run(args) {
+        Ok(code) => ExitCode::from(code),
+        Err(e) => {
+            eprintln!("{NAME}: {e}");
+            ExitCode::from(e.exit_code())
+        }
+    }
+}
+
+fn run(args: RunArgs) -> Result<u8, RunError> {
+    args.validate()?;
+    let lay = Layout::discover().map_err(RunError::Setup)?;
+    let prefix = match args.prefix.as_deref() {
+        Some(p) if !p.is_empty() => p.to_string(),
+        _ => layout::default_prefix("run"),
+    };
+    let out = lay.out_dir(
+        args.out.as_deref().filter(|p| !p.as_os_str().is_empty()),
+        &prefix,
+    );
+
+    let scenario = resolve_scenario(&args.scenario, &lay.caller);
+    let mut scenario_flags = vec!["--scenario".to_string(), scenario.clone()];
+    scenario_flags.extend(args.overrides());
+    scenario_flags.extend(args.faults());
+    let parsed = ScenarioOnly::try_parse_from(&scenario_flags).map_err(|e| {
+        let text = e.to_string();
+        let first = text.lines().next().unwrap_or_default();
+        RunError::BadOption(first.trim_start_matches("error: ").to_string())
+    })?;
+    let loaded = parsed
+        .scenario
+        .load()
+        .map_err(|source| RunError::Scenario {
+            spec: scenario.clone(),
+            source,
+        })?;
+    let n = loaded.n_slaves();
+    let limit = watchdog_limit(loaded.duration);
+
+    preflight(&lay, &args, &scenario)?;
+
+    let mut flags: Vec<String> = vec![
+        "--prefix".into(),
+        prefix.clone(),
+        "--out".into(),
+        out.display().to_string(),
+        "--clock".into(),
+        args.clock.clone(),
+        "--scenario".into(),
+        scenario.clone(),
+    ];
+    flags.extend(args.overrides());
+    flags.extend(args.passthrough());
+    flags.extend(args.faults());
+    std::fs::create_dir_all(&out).map_err(|source| RunError::OutDir {
+        path: out.clone(),
+        source,
+    })?;
+
+    signal::catch_stop_signals().map_err(RunError::Setup)?;
+    let spec = Spec {
+        bin_dir: lay.bin_dir.clone(),
+        cwd: Some(lay.root.clone()),
+        flags: flags.into_iter().map(OsString::from).collect(),
+        output: Output::Logs {
+            dir: out.clone(),
+            naming: LogNaming::Role,
+        },
+        env: Vec::new(),
+    };
+    let mut tb = Testbed::start(spec, n)?;
+    eprintln!(
+        "{NAME}: {scenario}, N = {n}, clock {}, prefix {prefix}: {} processes started; logs in {}",
+        args.clock,
+        tb.procs.len(),
+        out.display()
+    );
+
+    let mut sup = Supervisor::new(limit);
+    sup.watch(&mut tb);
+    let mut failed = sup.failed;
+    for r in tb.results()? {
+        let how = match (r.code, r.signal) {
+            (_, Some(sig)) => format!("died by signal {}", signal::name_of(sig)),
+            (Some(0), None) => continue,
+            (Some(c), None) => format!("exited with status {c}"),
+            (None, None) => "ended".to_string(),
+        };
+        let log = out.join(format!("{}.log", r.role));
+        eprintln!("{NAME}: {} {how} (see {})", r.role, log.display());
+        failed = true;
+        for line in layout::last_lines(&log, 3) {
+            eprintln!("    {line}");
+        }
+    }
+
+    let cleanup = cleanup(&lay, &prefix, &out);
+    if !cleanup {
+        eprintln!(
+            "{NAME}: warning: 'scheduler cleanup --prefix {prefix}' failed (see {}); iceoryx2 resources may be left in /dev/shm",
+            out.join("cleanup.log").display()
+        );
+    }
+    let merge = match Command::new(lay.bin("teleop"))
+        .arg("merge")
+        .arg(&out)
+        .status()
+    {
+        Ok(st) => st.code().unwrap_or(1),
+        Err(e) => {
+            eprintln!("{NAME}: cannot run teleop merge: {e}");
+            1
+        }
+    };
+    // Plots and report.md; a failure here does not hide the run's own result.
+    if !args.no_report && out.join("trace.csv").is_file() {
+        let ok = Command::new(lay.bin("teleop"))
+            .arg("report")
+            .arg(&out)
+            .stdout(Stdio::null())
+            .status()
+            .is_ok_and(|s| s.success());
+        if !ok {
+            eprintln!("{NAME}: warning: teleop report failed");
+        }
+    }
+    println!("run directory: {}", out.display());
+    // A signal during the merge is honoured too: the caller asked to stop.
+    sup.forward(None);
+    Ok(exit_code(sup.interrupted, failed, merge))
+}
+
+/// `scheduler cleanup --prefix P >> OUT/cleanup.log`; whether it succeeded.
+fn cleanup(lay: &Layout, prefix: &str, out: &Path) -> bool {
+    let log = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(out.join("cleanup.log"));
+    let Ok(log) = log else { return false };
+    let Ok(err) = log.try_clone() else {
+        return false;
+    };
+    Command::new(lay.bin("scheduler"))
+        .args(["cleanup", "--prefix", prefix])
+        .stdout(log)
+        .stderr(err)
+        .status()
+        .is_ok_and(|s| s.success())
+}
+
+/// The watchdog's state: armed → SIGTERM sent → SIGKILL sent.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Watchdog {
+    Armed,
+    Termed(Instant),
+    Killed,
+}
+
+/// The deadline after a forwarded stop signal.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum StopDeadline {
+    None,
+    At(Instant),
+    Fired,
+}
+
+/// The supervision loop's state.
+struct Supervisor {
+    limit_s: u64,
+    deadline: Instant,
+    watchdog: Watchdog,
+    stop: StopDeadline,
+    /// The last stop signal received.
+    interrupted: Option<Signal>,
+    /// A watchdog or the stop deadline had to intervene.
+    failed: bool,
+}
+
+fn roles(r: &[testbed::Role]) -> String {
+    r.iter()
+        .map(|r| r.to_string())
+        .collect::<Vec<_>>()
+        .join(" ")
+}
+
+impl Supervisor {
+    fn new(limit_s: u64) -> Supervisor {
+        Supervisor {
+            limit_s,
+            deadline: Instant::now() + Duration::from_secs(limit_s),
+            watchdog: Watchdog::Armed,
+            stop: StopDeadline::None,
+            interrupted: None,
+            failed: false,
+        }
+    }
+
+    /// Forwards the stop signals received since the last call to every process
+    /// still running (none once the testbed is gone).
+    fn forward(&mut self, mut tb: Option<&mut Testbed>) {
+        for sig in signal::take_pending() {
+            self.interrupted = Some(sig);
+            let who = tb.as_mut().map(|t| roles(&t.signal_running(sig)));
+            let who = who.unwrap_or_default();
+            let who = if who.is_empty() { "nobody" } else { &who };
+            eprintln!(
+                "{NAME}: {}: forwarded to {who}; waiting for them to flush",
+                sig.name()
+            );
+            if self.stop == StopDeadline::None {
+                self.stop = StopDeadline::At(Instant::now() + STOP_GRACE);
+            }
+        }
+    }
+
+    /// Until every process has ended: forward signals, fire the watchdog, enforce
+    /// the stop deadline.
+    fn watch(&mut self, tb: &mut Testbed) {
+        loop {
+            self.forward(Some(tb));
+            if tb.reap() == 0 {
+                return;
+            }
+            let now = Instant::now();
+            match (self.watchdog, self.stop) {
+                (Watchdog::Armed, _) if now >= self.deadline => {
+                    let who = roles(&tb.signal_running(Signal::Term));
+                    eprintln!(
+                        "{NAME}: watchdog: still running after {} s (duration + 60 s): {who}; sent SIGTERM",
+                        self.limit_s
+                    );
+                    self.watchdog = Watchdog::Termed(now);
+                    self.failed = true;
+                }
+                (Watchdog::Termed(at), _) if now >= at + TERM_GRACE => {
+                    let who = roles(&tb.signal_running(Signal::Kill));
+                    eprintln!(
+                        "{NAME}: watchdog: still running 5 s after SIGTERM: {who}; sent SIGKILL"
+                    );
+                    self.watchdog = Watchdog::Killed;
+                }
+                (_, StopDeadline::At(at)) if now >= at => {
+                    let sig = self.interrupted.map_or("SIGINT", Signal::name);
+                    let who = roles(&tb.signal_running(Signal::Kill));
+                    eprintln!("{NAME}: not stopped 15 s after {sig}: {who}; sent SIGKILL");
+                    self.stop = StopDeadline::Fired;
+                    self.failed = true;
+                }
+                _ => {}
+            }
+            std::thread::sleep(POLL);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn args(extra: &[&str]) -> RunArgs {
+        #[derive(Parser)]
+        struct Cli {
+            #[command(flatten)]
+            run: RunArgs,
+        }
+        let mut argv = vec!["run"];
+        argv.extend(extra);
+        Cli::try_parse_from(argv).expect("parse").run
+    }
+
+    /// The limit is the duration plus a minute, rounded as run.sh did.
+    #[test]
+    fn watchdog_limit_is_duration_plus_a_minute() {
+        assert_eq!(watchdog_limit(3.0), 63);
+        assert_eq!(watchdog_limit(2.5), 63);
+        assert_eq!(watchdog_limit(20.0), 80);
+        assert_eq!(watchdog_limit(-1.0), 60);
+    }
+
+    /// Exit codes: a signal wins, then a failure, then the merge's own code.
+    #[test]
+    fn exit_codes_as_documented() {
+        assert_eq!(exit_code(Some(Signal::Int), true, 0), 130);
+        assert_eq!(exit_code(Some(Signal::Term), false, 1), 143);
+        assert_eq!(exit_code(None, true, 0), 1);
+        assert_eq!(exit_code(None, false, 0), 0);
+        assert_eq!(exit_code(None, false, 1), 1);
+    }
+
+    /// Bad --clock and --slaves values are refused with the field, value and what
+    /// is allowed, exit 2.
+    #[test]
+    fn bad_options_are_named() {
+        let e = args(&["--clock", "wall"]).validate().expect_err("clock");
+        assert_eq!(
+            e.to_string(),
+            "--clock 'wall': allowed are realtime, lockstep"
+        );
+        assert_eq!(e.exit_code(), 2);
+        let e = args(&["--slaves", "3x"]).validate().expect_err("slaves");
+        assert_eq!(
+            e.to_string(),
+            "--slaves '3x': a whole number of slaves (at least 2) is allowed"
+        );
+        assert!(
+            args(&["--slaves", "3", "--clock=lockstep"])
+                .validate()
+                .is_ok()
+        );
+    }
+
+    /// Flags reach the processes as given, in groups: overrides, pass-through, faults.
+    #[test]
+    fn flags_pass_through_unchanged() {
+        let a = args(&[
+            "--sampling=0.10",
+            "--duration",
+            "3",
+            "--quiet",
+            "--transport",
+            "udp",
+            "--outage",
+            "2:5:8",
+            "--loss",
+            "0.1",
+        ]);
+        assert_eq!(a.overrides(), ["--sampling", "0.10", "--duration", "3"]);
+        assert_eq!(a.certify_overrides(), ["--sampling", "0.10"]);
+        assert_eq!(a.passthrough(), ["--transport", "udp", "--quiet"]);
+        assert_eq!(a.faults(), ["--loss", "0.1", "--outage", "2:5:8"]);
+    }
+
+    /// A file in the caller's directory is made absolute; a built-in name wins over
+    /// a file of that name; a missing file is left for the loader to name.
+    #[test]
+    fn scenario_resolution() {
+        let dir = std::env::temp_dir().join(format!("teleop-launch-sc-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("dir");
+        std::fs::write(dir.join("mine.toml"), "").expect("write");
+        std::fs::write(dir.join("free-motion"), "").expect("write");
+        assert_eq!(
+            resolve_scenario("mine.toml", &dir),
+            dir.join("mine.toml").display().to_string()
+        );
+        assert_eq!(resolve_scenario("free-motion", &dir), "free-motion");
+        assert_eq!(resolve_scenario("absent.toml", &dir), "absent.toml");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
