@@ -14,7 +14,8 @@
 # target/release as they are (a long soak while the tree is being rebuilt).
 #
 # Writes DIR/soak.json (the figures and the schedule) and DIR/rss.csv. Exit code: 0
-# when every check holds, 1 when one fails, 2 for bad options.
+# when every check holds, 1 when one fails, 2 for bad options, 130/143 after
+# Ctrl-C/SIGTERM (every process killed, no checks).
 set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 build=1

@@ -18,10 +18,12 @@ enum Cmd {
     /// and report (scripts/run.sh). Exit 0 ok, 1 a process failed, the watchdog
     /// fired, or the run is incomplete, diverged or uncertified; 2 bad options;
     /// 130/143 after SIGINT/SIGTERM.
+    #[command(override_usage = "scripts/run.sh [OPTIONS]   (teleop-launch run [OPTIONS])")]
     Run(Box<run::RunArgs>),
     /// A real-time session with slaves killed, stalled and restarted on a seeded
     /// schedule, then its checks (scripts/soak.sh). Exit 0 every check holds, 1 one
-    /// failed, 2 bad options.
+    /// failed, 2 bad options; 130/143 after SIGINT/SIGTERM (every process killed).
+    #[command(override_usage = "scripts/soak.sh --duration S [OPTIONS]   (teleop-launch soak …)")]
     Soak(soak::SoakArgs),
 }
 

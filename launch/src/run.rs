@@ -667,4 +667,53 @@ mod tests {
         assert_eq!(resolve_scenario("absent.toml", &dir), "absent.toml");
         let _ = std::fs::remove_dir_all(&dir);
     }
+
+    /// The watchdog SIGTERMs what outlives the limit, SIGKILLs what ignores that 5 s
+    /// later, and marks the run failed; a process that ends in time is left alone.
+    #[test]
+    fn watchdog_terms_then_kills() {
+        let dir = std::env::temp_dir().join(format!("teleop-launch-wd-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).expect("dir");
+        // `sh` plays every role; the scheduler ignores SIGTERM, the master does not.
+        std::fs::write(
+            dir.join("scheduler"),
+            "#!/bin/sh\ntrap '' TERM\nwhile :; do sleep 0.1; done\n",
+        )
+        .expect("write");
+        std::fs::write(dir.join("master"), "#!/bin/sh\nexec sleep 30\n").expect("write");
+        std::fs::write(dir.join("slave"), "#!/bin/sh\nexit 0\n").expect("write");
+        for b in ["scheduler", "master", "slave"] {
+            use std::os::unix::fs::PermissionsExt;
+            std::fs::set_permissions(dir.join(b), std::fs::Permissions::from_mode(0o755))
+                .expect("chmod");
+        }
+        let spec = Spec {
+            bin_dir: dir.clone(),
+            cwd: None,
+            flags: vec![],
+            output: Output::Logs {
+                dir: dir.clone(),
+                naming: LogNaming::Role,
+            },
+            env: vec![],
+        };
+        let mut tb = Testbed::start(spec, 1).expect("start");
+        let begin = Instant::now();
+        let mut sup = Supervisor::new(1);
+        sup.watch(&mut tb);
+        let took = begin.elapsed();
+        assert!(sup.failed);
+        assert_eq!(sup.watchdog, Watchdog::Killed);
+        assert!(sup.interrupted.is_none());
+        assert!(
+            took >= Duration::from_secs(6) && took < Duration::from_secs(9),
+            "{took:?}"
+        );
+        let r = tb.results().expect("results");
+        assert_eq!(r[0].signal, Some(libc::SIGKILL), "{r:?}");
+        assert_eq!(r[1].signal, Some(libc::SIGTERM), "{r:?}");
+        assert_eq!(r[2].code, Some(0), "{r:?}");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }

@@ -12,7 +12,8 @@
 //!   - nothing of the run is left in shared memory.
 //!
 //! Writes DIR/soak.json (the figures and the schedule) and DIR/rss.csv. Exit code: 0
-//! when every check holds, 1 when one fails, 2 for bad options.
+//! when every check holds, 1 when one fails, 2 for bad options, 130/143 after
+//! SIGINT/SIGTERM (every process killed, no checks).
 
 use crate::layout::{self, Layout};
 use crate::rss::{self, RssGrowth, RssSample};
@@ -122,6 +123,8 @@ pub enum SoakError {
     Setup(std::io::Error),
     /// A process could not be started or waited for (exit 1).
     Launch(LaunchError),
+    /// SIGINT or SIGTERM: every process was killed (exit 130 or 143).
+    Interrupted(Signal),
 }
 
 impl fmt::Display for SoakError {
@@ -141,6 +144,13 @@ impl fmt::Display for SoakError {
             }
             SoakError::Setup(e) => write!(f, "{e}"),
             SoakError::Launch(e) => write!(f, "{e}"),
+            SoakError::Interrupted(sig) => {
+                write!(
+                    f,
+                    "{}: stopped; every process of the soak killed",
+                    sig.name()
+                )
+            }
         }
     }
 }
@@ -160,6 +170,8 @@ impl teleop_cli::ExitStatus for SoakError {
         match self {
             SoakError::BadOption(_) | SoakError::OutNotEmpty(_) | SoakError::MissingBinary(_) => 2,
             SoakError::Write { .. } | SoakError::Setup(_) | SoakError::Launch(_) => 1,
+            SoakError::Interrupted(Signal::Int) => 130,
+            SoakError::Interrupted(_) => 143,
         }
     }
 }
@@ -442,6 +454,7 @@ impl Session<'_> {
         let mut next = schedule.iter().peekable();
         let mut next_rss = 0;
         while self.now() < self.set.duration {
+            interrupted()?;
             let now = self.now();
             if now >= next_rss {
                 self.rss.sample(&mut self.tb, now)?;
@@ -467,6 +480,7 @@ impl Session<'_> {
         let mut hung = Vec::new();
         for idx in 0..self.tb.procs.len() {
             while self.tb.procs[idx].status().is_none() && Instant::now() < deadline {
+                interrupted()?;
                 let t = self.now();
                 self.rss.sample(&mut self.tb, t)?;
                 std::thread::sleep(Duration::from_millis(500));
@@ -478,6 +492,15 @@ impl Session<'_> {
             }
         }
         Ok(hung)
+    }
+}
+
+/// A soak stops on SIGINT or SIGTERM: its checks would be meaningless, and the
+/// [`Testbed`]'s drop kills and reaps every process (none is left behind).
+fn interrupted() -> Result<(), SoakError> {
+    match signal::take_pending().last() {
+        Some(&sig) => Err(SoakError::Interrupted(sig)),
+        None => Ok(()),
     }
 }
 
@@ -535,6 +558,7 @@ fn soak(args: SoakArgs) -> Result<bool, SoakError> {
         "100".into(),
         "--quiet".into(),
     ];
+    signal::catch_stop_signals().map_err(SoakError::Setup)?;
     let spec = Spec {
         bin_dir: lay.bin_dir.clone(),
         cwd: Some(lay.root.clone()),
