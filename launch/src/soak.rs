@@ -628,7 +628,7 @@ fn soak(args: SoakArgs) -> Result<bool, SoakError> {
         .output()
         .map(|o| String::from_utf8_lossy(&o.stderr).trim_end().to_string())
         .unwrap_or_else(|e| format!("scheduler cleanup: cannot run: {e}"));
-    let left = teleop_runtime::ipc::services_of_run(&prefix);
+    let left = teleop_runtime::transport::services_of_run(&prefix);
     if !left.is_empty() {
         failed.push(format!("leftovers: {}", left.join(" ")));
     }

@@ -276,13 +276,15 @@ impl RobotClock for Lockstep {
         if j % self.steps_per_sample != 0 {
             host.report(Status::Ack, j)?;
         }
-        // Watch the clock only as a watchdog: nothing computed depends on it.
-        let waited_from = now_ns();
+        // Watch the clock only as a watchdog (nothing computed depends on it): any
+        // word from the scheduler, even one for another robot, restarts it.
+        let mut waited_from = now_ns();
         loop {
             if host.stop_requested() {
                 return Ok(Tick::Stop { early: true });
             }
             if let Some(c) = host.next_control()? {
+                waited_from = now_ns();
                 match c.command() {
                     Some(Command::Stop) => {
                         return Ok(Tick::Stop {
