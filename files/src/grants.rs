@@ -124,86 +124,171 @@ impl GrantLog {
         c
     }
 
-    /// Writes `grants.csv` whole: see [`GrantCsv`] for the columns.
+    /// Writes `grants.csv` whole. Columns: `k,s_k,slave,T_k,t_k,applied,fault,lost`
+    /// (s; slave 1-based, empty when none was live; t_k the effective in-order
+    /// arrival; `applied` empty when the run ended first or the packet was lost;
+    /// `fault` `loss`, `spike` or empty; `lost` the robots lost at s_k, `m` for the
+    /// master and i for slave i, separated by `;`). Formatting goes straight into the
+    /// buffer: nothing allocates per line.
     pub fn write_csv(&self, path: &Path) -> std::io::Result<()> {
-        let csv = GrantCsv::create(path)?;
-        csv.finish(self)
+        let mut w = std::io::BufWriter::new(std::fs::File::create(path)?);
+        writeln!(w, "{GRANTS_HEADER}")?;
+        for i in 0..self.records.len() {
+            self.write_line(&mut w, i)?;
+        }
+        w.flush()
     }
 
     /// Writes record `i`'s line.
     fn write_line(&self, w: &mut impl Write, i: usize) -> std::io::Result<()> {
-        let s = |ns: i64| ns as f64 * 1e-9;
         let r = &self.records[i];
-        let g = r.grant;
-        write!(w, "{},{},", g.k, s(g.s_k_ns))?;
-        if let Some(i) = g.slave {
-            write!(w, "{}", i + 1)?;
-        }
-        write!(w, ",{},{},", s(g.delay_ns), s(g.arrival_ns))?;
-        if let Some(a) = r.applied_ns {
-            write!(w, "{}", s(a))?;
-        }
-        write!(w, ",{},", g.fault.as_str())?;
-        let mut first = true;
-        for (i, _) in self.lost_at(g.k).iter().enumerate().filter(|(_, l)| **l) {
-            if !first {
-                w.write_all(b";")?;
-            }
-            first = false;
-            match RobotId::from_index(i) {
-                RobotId::Master => w.write_all(b"m")?,
-                RobotId::Slave(i) => write!(w, "{i}")?,
-            }
-        }
-        w.write_all(b"\n")
+        write_record(w, r, self.lost_at(r.grant.k).iter().copied())
     }
 }
 
-/// `grants.csv`, written as the run goes so that a scheduler killed mid-run leaves
-/// every line that was final: a record is written once its packet was applied or
-/// lost, in order of k (arrivals keep their order, so lines are final in order), and
-/// [`GrantCsv::finish`] writes the rest. Columns: `k,s_k,slave,T_k,t_k,applied,fault,
-/// lost` (s; slave 1-based, empty when none was live; t_k the effective in-order
-/// arrival; `applied` empty when the run ended first or the packet was lost; `fault`
-/// `loss`, `spike` or empty; `lost` the robots lost at s_k, `m` for the master and i
-/// for slave i, separated by `;`). Formatting goes straight into the buffer: nothing
-/// allocates per line.
-pub struct GrantCsv {
-    w: std::io::BufWriter<std::fs::File>,
-    written: usize,
+/// Writes one line of `grants.csv`: `r` and the robots lost at its s_k (`lost`, one
+/// flag per robot, the master first). The one place the line's format is written.
+fn write_record(
+    w: &mut impl Write,
+    r: &GrantRecord,
+    lost: impl Iterator<Item = bool>,
+) -> std::io::Result<()> {
+    let s = |ns: i64| ns as f64 * 1e-9;
+    let g = r.grant;
+    write!(w, "{},{},", g.k, s(g.s_k_ns))?;
+    if let Some(i) = g.slave {
+        write!(w, "{}", i + 1)?;
+    }
+    write!(w, ",{},{},", s(g.delay_ns), s(g.arrival_ns))?;
+    if let Some(a) = r.applied_ns {
+        write!(w, "{}", s(a))?;
+    }
+    write!(w, ",{},", g.fault.as_str())?;
+    let mut first = true;
+    for (i, _) in lost.enumerate().filter(|(_, l)| *l) {
+        if !first {
+            w.write_all(b";")?;
+        }
+        first = false;
+        match RobotId::from_index(i) {
+            RobotId::Master => w.write_all(b"m")?,
+            RobotId::Slave(i) => write!(w, "{i}")?,
+        }
+    }
+    w.write_all(b"\n")
 }
 
-impl GrantCsv {
-    /// Creates the file and writes the header.
+/// The robots lost at one s_k as a bit set (bit r: robot r, the master 0), so that a
+/// line can be handed to a writer thread by value, without allocating. Holds up to
+/// 128 robots: the process testbed runs at most 64 slaves.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct LostSet(u128);
+
+impl LostSet {
+    /// The robots flagged in `lost` (flags past the 128th are ignored).
+    pub fn of(lost: &[bool]) -> Self {
+        LostSet(
+            lost.iter()
+                .take(128)
+                .enumerate()
+                .filter(|(_, l)| **l)
+                .fold(0, |acc, (r, _)| acc | 1 << r),
+        )
+    }
+
+    /// One flag per robot, through the highest robot lost.
+    fn flags(self) -> impl Iterator<Item = bool> {
+        let n = 128 - self.0.leading_zeros() as usize;
+        (0..n).map(move |r| self.0 >> r & 1 == 1)
+    }
+}
+
+/// `grants.csv` written by a thread of its own, so that a real-time loop never
+/// formats or writes a line (the scheduler's): the loop hands each final record by
+/// value through a bounded, preallocated channel ([`GrantWriter::hand_final`]), and
+/// the thread writes it and flushes once a second, so that a scheduler killed by
+/// SIGKILL leaves every line up to about a second before. A record is final once its
+/// packet was applied or lost; arrivals keep their order, so lines are final in
+/// order of k. The columns are [`GrantLog::write_csv`]'s.
+pub struct GrantWriter {
+    tx: Option<std::sync::mpsc::SyncSender<(GrantRecord, LostSet)>>,
+    written: usize,
+    thread: Option<std::thread::JoinHandle<std::io::Result<()>>>,
+}
+
+/// Lines the loop can hand over before the writer must have taken one: ten
+/// seconds of instants at h = 10 ms; a full channel only delays the hand-over to
+/// the next event, it never blocks the loop.
+const GRANT_CHANNEL: usize = 1024;
+
+impl GrantWriter {
+    /// Creates the file, writes the header and starts the writer thread.
     pub fn create(path: &Path) -> std::io::Result<Self> {
         let mut w = std::io::BufWriter::new(std::fs::File::create(path)?);
         writeln!(w, "{GRANTS_HEADER}")?;
-        Ok(GrantCsv { w, written: 0 })
+        w.flush()?;
+        let (tx, rx) = std::sync::mpsc::sync_channel::<(GrantRecord, LostSet)>(GRANT_CHANNEL);
+        let thread = std::thread::Builder::new()
+            .name("grants-writer".into())
+            .spawn(move || -> std::io::Result<()> {
+                use std::sync::mpsc::RecvTimeoutError;
+                let second = std::time::Duration::from_secs(1);
+                let mut flushed = std::time::Instant::now();
+                loop {
+                    match rx.recv_timeout(second) {
+                        Ok((r, lost)) => write_record(&mut w, &r, lost.flags())?,
+                        Err(RecvTimeoutError::Timeout) => {}
+                        Err(RecvTimeoutError::Disconnected) => return w.flush(),
+                    }
+                    if flushed.elapsed() >= second {
+                        w.flush()?;
+                        flushed = std::time::Instant::now();
+                    }
+                }
+            })?;
+        Ok(GrantWriter {
+            tx: Some(tx),
+            written: 0,
+            thread: Some(thread),
+        })
     }
 
-    /// Writes the lines of the records that are final by now.
-    pub fn write_final(&mut self, log: &GrantLog) -> std::io::Result<()> {
+    /// Hands the writer the records that are final by now, in order of k; never
+    /// blocks (a full channel, or a writer that failed, leaves them for later: the
+    /// error is [`GrantWriter::finish`]'s to report).
+    pub fn hand_final(&mut self, log: &GrantLog) {
+        let Some(tx) = &self.tx else { return };
         while let Some(r) = log.records.get(self.written)
             && (r.applied_ns.is_some() || r.grant.fault == Fault::Loss)
         {
-            log.write_line(&mut self.w, self.written)?;
+            if tx
+                .try_send((*r, LostSet::of(log.lost_at(r.grant.k))))
+                .is_err()
+            {
+                return;
+            }
             self.written += 1;
         }
-        Ok(())
     }
 
-    /// Hands what is buffered to the file.
-    pub fn flush(&mut self) -> std::io::Result<()> {
-        self.w.flush()
-    }
-
-    /// Writes every remaining line (packets never applied) and flushes.
+    /// Writes every remaining line (packets never applied), flushes, stops the
+    /// thread and reports its I/O result.
     pub fn finish(mut self, log: &GrantLog) -> std::io::Result<()> {
-        while self.written < log.records.len() {
-            log.write_line(&mut self.w, self.written)?;
-            self.written += 1;
+        if let Some(tx) = self.tx.take() {
+            for r in &log.records[self.written.min(log.records.len())..] {
+                // A send fails only once the writer has stopped on an error, which
+                // its join reports.
+                if tx.send((*r, LostSet::of(log.lost_at(r.grant.k)))).is_err() {
+                    break;
+                }
+            }
         }
-        self.w.flush()
+        match self.thread.take() {
+            Some(h) => h
+                .join()
+                .unwrap_or_else(|_| Err(std::io::Error::other("grants writer panicked"))),
+            None => Ok(()),
+        }
     }
 }
 

@@ -4,10 +4,11 @@
 //! sample to every slave — the same [`Network`] the reference simulator drives.
 
 use crate::args::ProcessArgs;
+use crate::clock::network::{Lockstep, NetworkClock, NetworkHost, Realtime, Waited};
 use crate::error::ProcessError;
 use crate::jitter::JitterRecorder;
 use crate::robot::{check_testbed_limits, stop_flag, write_json};
-use crate::timing::{now_ns, sleep_for, sleep_until};
+use crate::timing::{now_ns, sleep_for};
 use crate::transport::{
     SchedulerPorts, ServiceNames, alive_nodes, cleanup_dead_nodes, services_of_run,
 };
@@ -22,7 +23,7 @@ use teleop_common::config::Scenario;
 use teleop_common::network::{Network, Packet};
 use teleop_common::sim::build_network;
 use teleop_common::time::step_at_or_after;
-use teleop_files::grants::{GrantCsv, GrantLog};
+use teleop_files::grants::{GrantLog, GrantWriter};
 use teleop_files::hdr::LatencyFiles;
 use teleop_files::stats::{Refused, Rejoin, SchedulerStats};
 
@@ -37,9 +38,11 @@ pub struct Scheduler {
     ports: SchedulerPorts,
     network: Network,
     log: GrantLog,
-    /// `grants.csv`, written line by line as grants become final.
-    csv: GrantCsv,
+    /// `grants.csv`, written by its own thread as grants become final.
+    grants: GrantWriter,
     grants_path: std::path::PathBuf,
+    /// The last step each robot acknowledged (lockstep).
+    acks: Vec<i64>,
     stats: SchedulerStats,
     /// Latest sample per robot: (k, q).
     latest: Vec<Option<(u64, [f64; MAX_DOF])>>,
@@ -166,7 +169,7 @@ impl Scheduler {
     }
 
     /// Drains status messages: hellos are checked, acks and done recorded.
-    fn drain_status(&mut self, acks: &mut [i64]) -> Result<(), ProcessError> {
+    fn take_status(&mut self) -> Result<(), ProcessError> {
         while let Some(m) = self.ports.status.try_recv()? {
             match self.check_robot(&m) {
                 Ok(()) => {}
@@ -187,7 +190,7 @@ impl Scheduler {
             }
             let i = m.sender as usize;
             match m.kind() {
-                Some(Status::Ack) => acks[i] = acks[i].max(m.step),
+                Some(Status::Ack) => self.acks[i] = self.acks[i].max(m.step),
                 Some(Status::Done) => self.done[i] = true,
                 Some(Status::Hello) if self.running => self.rejoin(&m)?,
                 _ => {}
@@ -196,7 +199,7 @@ impl Scheduler {
         Ok(())
     }
 
-    fn drain_samples(&mut self) -> Result<(), ProcessError> {
+    fn take_samples(&mut self) -> Result<(), ProcessError> {
         while let Some(m) = self.ports.samples.try_recv()? {
             if let Some(j) = self.jitter.as_mut() {
                 j.record(TRANSPORT, now_ns() - m.header.send_ns);
@@ -271,23 +274,6 @@ impl Scheduler {
         self.log.granted(g, self.network.lost());
     }
 
-    /// Writes the lines of `grants.csv` that are final (`flush`: and hands them to
-    /// the file, so that a SIGKILL loses at most the last second).
-    fn write_grants(&mut self, flush: bool) -> Result<(), ProcessError> {
-        let written = self.csv.write_final(&self.log);
-        let flushed = if flush { self.csv.flush() } else { Ok(()) };
-        written.and(flushed).map_err(|e| {
-            ProcessError::io(format!("cannot write {}", self.grants_path.display()), e)
-        })
-    }
-
-    /// Whether every robot the network still counts as present has sent its sample
-    /// of k: a lost robot is not waited for.
-    fn samples_in(&self, k: u64) -> bool {
-        let lost = self.network.lost();
-        (0..self.robots()).all(|r| lost[r] || self.has_sample(r, k))
-    }
-
     fn deliver(&mut self, p: &Packet, apply_step: i64) -> Result<(), ProcessError> {
         let now = now_ns();
         let to_master = DeliveryMsg::from_packet(p, Receivers::Master, apply_step, now);
@@ -297,164 +283,44 @@ impl Scheduler {
         Ok(())
     }
 
-    fn run_lockstep(&mut self) -> Result<(), ProcessError> {
-        let dt_ns = self.s.dt_ns();
-        let sps = self.s.steps_per_sample();
-        let total = self.s.total_steps();
-        let robots = self.robots();
-        let mut acks = vec![-1_i64; robots];
-        let mut through: Option<u64> = None;
-        let mut next_sample_step = 0;
-        loop {
-            let arrival = self
-                .network
-                .next_arrival_ns()
-                .map(|a| step_at_or_after(a, dt_ns));
-            let mut event = total + 1;
-            if next_sample_step <= total {
-                event = event.min(next_sample_step);
-            }
-            if let Some(a) = arrival.filter(|a| *a <= total) {
-                event = event.min(a);
-            }
-            self.advance(event, through)?;
-            if event > total {
-                return self.wait_done();
-            }
-            let sampling = event == next_sample_step;
-            let k = (event / sps) as u64;
-            let started = now_ns();
-            loop {
-                if self.stop.load(Ordering::SeqCst) {
-                    self.stats.stopped_early = true;
-                    return Ok(());
-                }
-                self.drain_status(&mut acks)?;
-                let ready = if sampling {
-                    self.drain_samples()?;
-                    (0..robots).all(|r| self.has_sample(r, k))
-                } else {
-                    acks.iter().all(|a| *a >= event)
-                };
-                if ready {
-                    break;
-                }
-                if now_ns() - started > self.timeout_ns {
-                    let late: Vec<String> = (0..robots)
-                        .filter(|r| {
-                            if sampling {
-                                !self.has_sample(*r, k)
-                            } else {
-                                acks[*r] < event
-                            }
-                        })
-                        .map(|r| role_name(r as u32))
-                        .collect();
-                    return Err(ProcessError::Timeout(format!(
-                        "lockstep: step {event}: no answer from {} within {:.1} s",
-                        late.join(", "),
-                        self.timeout_ns as f64 * 1e-9
-                    )));
-                }
-                sleep_for(10_000);
-            }
-            if sampling {
-                self.grant(k);
-                next_sample_step += sps;
-            }
-            while let Some(p) = self.network.pop_arrived(event * dt_ns) {
-                self.deliver(&p, event)?;
-                self.log.applied(p.grant.k, event * dt_ns);
-                through = Some(p.grant.k);
-                self.network.recycle(p);
-            }
-            self.write_grants(false)?;
-        }
-    }
-
-    fn run_realtime(&mut self, epoch: i64) -> Result<(), ProcessError> {
+    /// The session's one loop, whatever the clock: at each event, wait as the clock
+    /// says, grant the sampling instant if it is one, deliver what is due, and hand
+    /// the final grants to the writer.
+    fn run_loop(&mut self, clock: &mut dyn NetworkClock) -> Result<(), ProcessError> {
         let h = self.s.sampling_ns();
         let dt_ns = self.s.dt_ns();
         let end = self.s.total_steps() * dt_ns;
-        // Robots publish at s_k plus their wake-up latency. We start looking at s_k,
-        // spinning (with sched_yield, so a robot of equal SCHED_FIFO priority on our
-        // core still runs) for the first `spin` ns so that a sample's measured
-        // transport latency is the transport's, not our polling period's; after that
-        // we poll every 20 µs, at most half a sampling interval (or 20 ms) in all.
-        let spin = 2_000_000.min(h / 4);
-        let patience = (h / 2).min(20_000_000);
-        let robots = self.robots();
-        let mut k: u64 = 0;
-        let mut acks = vec![-1_i64; robots];
         let grace_instants = (self.s.link.grace * 1e9) as i64 / h;
         let mut all_lost = 0_i64;
-        self.epoch = epoch;
-        self.running = true;
-        let files = LatencyFiles {
-            dir: self.out.clone(),
-            role: "scheduler".into(),
-        };
-        self.jitter = Some(
-            JitterRecorder::new(&SCHEDULER_METRICS, epoch, files)
-                .map_err(|e| ProcessError::io("scheduler: latency log", e))?,
-        );
+        let mut k: u64 = 0;
+        let mut through: Option<u64> = None;
         // The live line, like cyclictest's: delivery lateness in µs this second.
         let mut line = StatusLine::default();
-        let mut next_line = epoch + 1_000_000_000;
+        let mut next_line = self.epoch + 1_000_000_000;
         loop {
             if self.stop.load(Ordering::SeqCst) {
                 self.stats.stopped_early = true;
-                self.stop_all(ClockMode::Realtime)?;
                 return Ok(());
             }
             let s_k = k as i64 * h;
-            let next_sample = (s_k <= end).then_some(s_k);
+            let next_sample = (s_k <= end).then_some((k, s_k));
             // A packet landing after the robots' last step has no one to apply it.
             let next_arrival = self.network.next_arrival_ns().filter(|a| *a <= end);
-            let (at, is_arrival) = match (next_sample, next_arrival) {
-                (None, None) => break,
-                (Some(s), Some(a)) if a <= s => (a, true),
-                (None, Some(a)) => (a, true),
-                (Some(s), _) => (s, false),
+            let Some(ev) = clock.next_event(next_sample, next_arrival) else {
+                break;
             };
-            sleep_until(epoch + at);
-            if is_arrival {
-                let now = now_ns() - epoch;
-                while let Some(p) = self.network.pop_arrived(now) {
-                    self.deliver(&p, step_at_or_after(p.grant.arrival_ns, dt_ns))?;
-                    let actual = now_ns() - epoch;
-                    self.log.applied(p.grant.k, actual);
-                    let late = actual - p.grant.arrival_ns;
-                    self.stats.max_delivery_lateness_ns =
-                        self.stats.max_delivery_lateness_ns.max(late);
-                    line.add(late);
-                    if let Some(j) = self.jitter.as_mut() {
-                        j.record(LATENESS, late);
-                    }
-                    self.network.recycle(p);
-                }
-            } else {
-                let give_up = epoch + s_k + patience;
-                loop {
-                    self.drain_samples()?;
-                    let now = now_ns();
-                    if self.samples_in(k) || now >= give_up {
-                        break;
-                    }
-                    if now < epoch + s_k + spin {
-                        std::thread::yield_now();
-                    } else {
-                        sleep_for(20_000);
-                    }
-                }
-                self.grant(k);
+            if clock.wait(&ev, through, self)? == Waited::Stopped {
+                self.stats.stopped_early = true;
+                return Ok(());
+            }
+            if let Some(k_now) = ev.sample {
+                self.grant(k_now);
                 k += 1;
-                all_lost = if self.network.lost().iter().all(|l| *l) {
-                    all_lost + 1
-                } else {
-                    0
+                all_lost = match self.network.lost().iter().all(|l| *l) {
+                    true => all_lost + 1,
+                    false => 0,
                 };
-                if all_lost > grace_instants {
+                if clock.gives_up_on_lost_link() && all_lost > grace_instants {
                     return Err(ProcessError::LinkLost(format!(
                         "every robot lost for the grace period ({} s) at s_k = {} s",
                         self.s.link.grace,
@@ -462,20 +328,39 @@ impl Scheduler {
                     )));
                 }
             }
-            self.drain_status(&mut acks)?;
-            let now = now_ns();
-            if let Some(j) = self.jitter.as_mut() {
-                j.tick(now);
-            }
-            let second = now >= next_line;
-            self.write_grants(second)?;
-            if second {
-                if !self.quiet {
-                    line.print(self.log.records().len());
+            let due = clock.now(&ev);
+            while let Some(p) = self.network.pop_arrived(due) {
+                self.deliver(&p, step_at_or_after(p.grant.arrival_ns, dt_ns))?;
+                let applied = clock.now(&ev);
+                self.log.applied(p.grant.k, applied);
+                if clock.measures_latency() {
+                    let late = applied - p.grant.arrival_ns;
+                    self.stats.max_delivery_lateness_ns =
+                        self.stats.max_delivery_lateness_ns.max(late);
+                    line.add(late);
+                    if let Some(j) = self.jitter.as_mut() {
+                        j.record(LATENESS, late);
+                    }
                 }
-                next_line += 1_000_000_000;
+                through = Some(p.grant.k);
+                self.network.recycle(p);
+            }
+            NetworkHost::drain_status(self)?;
+            self.grants.hand_final(&self.log);
+            if clock.measures_latency() {
+                let now = now_ns();
+                if let Some(j) = self.jitter.as_mut() {
+                    j.tick(now);
+                }
+                if now >= next_line {
+                    if !self.quiet {
+                        line.print(self.log.records().len());
+                    }
+                    next_line += 1_000_000_000;
+                }
             }
         }
+        clock.finish(through, self)?;
         self.wait_done()
     }
 
@@ -493,7 +378,6 @@ impl Scheduler {
 
     /// Waits (bounded) for every robot's Done.
     fn wait_done(&mut self) -> Result<(), ProcessError> {
-        let mut acks = vec![-1_i64; self.robots()];
         let deadline = now_ns() + self.timeout_ns.min(10_000_000_000);
         // Lost, or killed too close to the end for the network to have noticed: a
         // robot whose process is gone will never say Done.
@@ -506,7 +390,7 @@ impl Scheduler {
             if waited || now_ns() >= deadline || self.stop.load(Ordering::SeqCst) {
                 break;
             }
-            self.drain_status(&mut acks)?;
+            self.take_status()?;
             sleep_for(1_000_000);
         }
         self.stats.unfinished = (0..self.robots())
@@ -518,6 +402,40 @@ impl Scheduler {
             .map(|r| role_name(r as u32))
             .collect();
         Ok(())
+    }
+}
+
+impl NetworkHost for Scheduler {
+    fn stop_requested(&self) -> bool {
+        self.stop.load(Ordering::SeqCst)
+    }
+
+    fn drain_samples(&mut self) -> Result<(), ProcessError> {
+        self.take_samples()
+    }
+
+    fn drain_status(&mut self) -> Result<(), ProcessError> {
+        self.take_status()
+    }
+
+    /// A lost robot is not waited for.
+    fn samples_in(&self, k: u64) -> bool {
+        let lost = self.network.lost();
+        (0..self.robots()).all(|r| lost[r] || self.has_sample(r, k))
+    }
+
+    fn missing(&self, sample: Option<u64>, step: i64) -> Vec<String> {
+        (0..self.robots())
+            .filter(|r| match sample {
+                Some(k) => !self.has_sample(*r, k),
+                None => self.acks[*r] < step,
+            })
+            .map(|r| role_name(r as u32))
+            .collect()
+    }
+
+    fn advance(&mut self, to_step: i64, through: Option<u64>) -> Result<(), ProcessError> {
+        Scheduler::advance(self, to_step, through)
     }
 }
 
@@ -619,15 +537,16 @@ pub fn run(a: &ProcessArgs) -> Result<(), ProcessError> {
     std::fs::write(&scenario_path, standalone.to_toml())
         .map_err(|e| ProcessError::io(format!("cannot write {}", scenario_path.display()), e))?;
     let grants_path = a.out.join("grants.csv");
-    let csv = GrantCsv::create(&grants_path)
+    let grants = GrantWriter::create(&grants_path)
         .map_err(|e| ProcessError::io(format!("cannot write {}", grants_path.display()), e))?;
     let n = s.n_slaves();
     let mut sch = Scheduler {
         ports,
         network,
         log: GrantLog::with_capacity((s.duration / s.sampling) as usize + 2),
-        csv,
+        grants,
         grants_path,
+        acks: vec![-1; n + 1],
         stats: SchedulerStats {
             role: "scheduler".into(),
             clock: a.clock.name().into(),
@@ -652,18 +571,30 @@ pub fn run(a: &ProcessArgs) -> Result<(), ProcessError> {
         mode: a.clock,
         s,
     };
-    let result = sch.join().and_then(|()| match a.clock {
-        ClockMode::Lockstep => {
-            sch.start(ClockMode::Lockstep, 0)?;
-            sch.running = true;
-            sch.run_lockstep()
-        }
-        ClockMode::Realtime => {
-            // Leave the robots time to see Start before step 0.
-            let epoch = now_ns() + 300_000_000;
-            sch.start(ClockMode::Realtime, epoch)?;
-            sch.run_realtime(epoch)
-        }
+    let result = sch.join().and_then(|()| {
+        let mut clock: Box<dyn NetworkClock> = match a.clock {
+            ClockMode::Lockstep => {
+                sch.start(ClockMode::Lockstep, 0)?;
+                let (dt, total) = (sch.s.dt_ns(), sch.s.total_steps());
+                Box::new(Lockstep::new(dt, total, sch.timeout_ns))
+            }
+            ClockMode::Realtime => {
+                // Leave the robots time to see Start before step 0.
+                let epoch = now_ns() + 300_000_000;
+                sch.start(ClockMode::Realtime, epoch)?;
+                sch.epoch = epoch;
+                let files = LatencyFiles {
+                    dir: sch.out.clone(),
+                    role: "scheduler".into(),
+                };
+                let recorder = JitterRecorder::new(&SCHEDULER_METRICS, epoch, files)
+                    .map_err(|e| ProcessError::io("scheduler: latency log", e))?;
+                sch.jitter = Some(recorder);
+                Box::new(Realtime::new(epoch, sch.s.sampling_ns()))
+            }
+        };
+        sch.running = true;
+        sch.run_loop(clock.as_mut())
     });
     if result.is_err() || sch.stats.stopped_early {
         // Tell the robots to flush and leave rather than wait for their timeouts.
@@ -672,13 +603,13 @@ pub fn run(a: &ProcessArgs) -> Result<(), ProcessError> {
     let jitter = sch.finish_jitter();
     sch.stats.grants = sch.log.records().len();
     let Scheduler {
-        csv,
+        grants,
         log,
         grants_path,
         stats,
         ..
     } = sch;
-    let written = csv
+    let written = grants
         .finish(&log)
         .map_err(|e| ProcessError::io(format!("cannot write {}", grants_path.display()), e))
         .and_then(|()| write_json(&a.out.join("scheduler.stats.json"), &stats));

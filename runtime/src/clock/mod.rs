@@ -1,4 +1,6 @@
-//! The clock seam: how a robot's loop gets from one integration step to the next.
+//! The clock seam: how a robot's loop gets from one integration step to the next
+//! ([`RobotClock`]), and how the scheduler's loop gets from one event to the next
+//! ([`network::NetworkClock`]).
 //!
 //! The robot runtime has one loop ([`crate::robot`]): at every step j it asks its
 //! [`RobotClock`] to [`wait`](RobotClock::wait) for step j, then applies what the
@@ -20,6 +22,8 @@ use crate::error::ProcessError;
 use crate::timing::{now_ns, sleep_for, sleep_until};
 use crate::wire::{ClockMode, Command, ControlMsg, Status};
 use teleop_common::time::step_at_or_after;
+
+pub mod network;
 
 /// The metrics a robot records, in the recorder's order.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
