@@ -1,8 +1,57 @@
 //! The run's services over iceoryx2: the node, the services with their QoS, ports,
 //! and the clean-up of what dead processes left.
 
-use super::{NodeError, PortError, Pub, ServiceError, Sub, TransportError};
+use super::{
+    NodeError, PortError, Pub, Publish, ReceiveFailure, SendFailure, ServiceError, Sub, Subscribe,
+    TransportError,
+};
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
+
+/// A publisher of `T` on an iceoryx2 service.
+pub struct IoxPub<T: std::fmt::Debug + ZeroCopySend + 'static> {
+    port: Publisher<ipc::Service, T, ()>,
+    /// Service name, for errors.
+    name: String,
+}
+
+impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Publish<T> for IoxPub<T> {
+    fn send(&self, msg: T) -> Result<usize, TransportError> {
+        let failed = |source| TransportError::Send {
+            name: self.name.clone(),
+            source,
+        };
+        let sample = self
+            .port
+            .loan_uninit()
+            .map_err(|e| failed(SendFailure::Loan(e)))?;
+        sample
+            .write_payload(msg)
+            .send()
+            .map_err(|e| failed(SendFailure::Send(e)))
+    }
+}
+
+/// A subscriber of `T` on an iceoryx2 service.
+pub struct IoxSub<T: std::fmt::Debug + ZeroCopySend + 'static> {
+    port: Subscriber<ipc::Service, T, ()>,
+    /// Service name, for errors.
+    name: String,
+}
+
+impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Subscribe<T> for IoxSub<T> {
+    fn try_recv(&self) -> Result<Option<T>, TransportError> {
+        match self.port.receive() {
+            Ok(Some(s)) => Ok(Some(*s.payload())),
+            Ok(None) => Ok(None),
+            Err(e) => Err(TransportError::Receive {
+                name: self.name.clone(),
+                source: ReceiveFailure::Iceoryx2(e),
+            }),
+        }
+    }
+}
 
 /// Subscriber slots kept free on every service for outside readers (`iox2`, tools).
 pub const SPARE_SUBSCRIBERS: usize = 4;
@@ -133,7 +182,7 @@ pub(crate) fn publisher<T: std::fmt::Debug + ZeroCopySend + Copy + 'static>(
             name: name.clone(),
             source: PortError::Publisher(e),
         })?;
-    Ok(Pub::Iox { port, name })
+    Ok(Box::new(IoxPub { port, name }))
 }
 
 pub(crate) fn subscriber<T: std::fmt::Debug + ZeroCopySend + Copy + 'static>(
@@ -149,7 +198,7 @@ pub(crate) fn subscriber<T: std::fmt::Debug + ZeroCopySend + Copy + 'static>(
             name: name.clone(),
             source: PortError::Subscriber(e),
         })?;
-    Ok(Sub::Iox { port, name })
+    Ok(Box::new(IoxSub { port, name }))
 }
 
 /// Services' QoS for N slaves.

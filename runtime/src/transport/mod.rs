@@ -17,10 +17,10 @@ pub use iox::{ServiceNames, alive_nodes, cleanup_dead_nodes, services_of_run};
 pub use ports::{RobotPorts, SchedulerPorts};
 
 use iceoryx2::node::NodeCreationFailure;
-use iceoryx2::port::publisher::{Publisher, PublisherCreateError};
-use iceoryx2::port::subscriber::{Subscriber, SubscriberCreateError};
+use iceoryx2::port::publisher::PublisherCreateError;
+use iceoryx2::port::subscriber::SubscriberCreateError;
 use iceoryx2::port::{LoanError, ReceiveError, SendError};
-use iceoryx2::prelude::*;
+use iceoryx2::prelude::SemanticStringError;
 use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateError;
 use iceoryx2::service::service_name::ServiceNameError;
 use std::fmt;
@@ -179,102 +179,28 @@ impl std::error::Error for TransportError {
 /// as the baseline it is measured against.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Transport {
-    /// Zero-copy shared memory (the testbed's transport).
+    /// Zero-copy shared memory.
     Iceoryx2,
-    /// Datagrams on 127.0.0.1 (the baseline).
+    /// UDP on 127.0.0.1.
     Udp,
 }
 
-/// Views a payload as its bytes. Payloads are `#[repr(C)]` with explicit
-/// `reserved` fields, so they have no padding and every byte is initialised.
-fn bytes_of<T: Copy>(msg: &T) -> &[u8] {
-    // SAFETY: T is a padding-free repr(C) payload (see above); the slice covers
-    // exactly the value and lives as long as the borrow.
-    unsafe { std::slice::from_raw_parts((msg as *const T).cast::<u8>(), std::mem::size_of::<T>()) }
-}
-
-/// A publisher of `T`.
-pub enum Pub<T: std::fmt::Debug + ZeroCopySend + 'static> {
-    /// Over iceoryx2.
-    Iox {
-        /// The port.
-        port: Publisher<ipc::Service, T, ()>,
-        /// Service name, for errors.
-        name: String,
-    },
-    /// Over UDP loopback.
-    Udp(udp::UdpPub),
-}
-
-impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Pub<T> {
+/// Publishes `T` to the subscribers of one service: iceoryx2's
+/// ([`iox::IoxPub`]) or UDP's ([`udp::UdpPub`]), picked once at start.
+pub trait Publish<T> {
     /// Publishes `msg` to every subscriber; returns how many received it.
-    pub fn send(&self, msg: T) -> Result<usize, TransportError> {
-        match self {
-            Pub::Iox { port, name } => {
-                let failed = |source| TransportError::Send {
-                    name: name.clone(),
-                    source,
-                };
-                let sample = port
-                    .loan_uninit()
-                    .map_err(|e| failed(SendFailure::Loan(e)))?;
-                sample
-                    .write_payload(msg)
-                    .send()
-                    .map_err(|e| failed(SendFailure::Send(e)))
-            }
-            Pub::Udp(p) => Ok(p.send(bytes_of(&msg))),
-        }
-    }
+    fn send(&self, msg: T) -> Result<usize, TransportError>;
 }
 
-/// A subscriber of `T`.
-pub enum Sub<T: std::fmt::Debug + ZeroCopySend + 'static> {
-    /// Over iceoryx2.
-    Iox {
-        /// The port.
-        port: Subscriber<ipc::Service, T, ()>,
-        /// Service name, for errors.
-        name: String,
-    },
-    /// Over UDP loopback.
-    Udp(udp::UdpSub),
+/// Takes `T` from one service, never blocking: iceoryx2's ([`iox::IoxSub`]) or
+/// UDP's ([`udp::UdpSub`]).
+pub trait Subscribe<T> {
+    /// The next message, if any.
+    fn try_recv(&self) -> Result<Option<T>, TransportError>;
 }
 
-impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Sub<T> {
-    /// The next message, if any; never blocks.
-    pub fn try_recv(&self) -> Result<Option<T>, TransportError> {
-        match self {
-            Sub::Iox { port, name } => match port.receive() {
-                Ok(Some(s)) => Ok(Some(*s.payload())),
-                Ok(None) => Ok(None),
-                Err(e) => Err(TransportError::Receive {
-                    name: name.clone(),
-                    source: ReceiveFailure::Iceoryx2(e),
-                }),
-            },
-            Sub::Udp(u) => loop {
-                let mut buf = [0u8; 256];
-                match u.try_recv(&mut buf) {
-                    Ok(Some(n)) if n == std::mem::size_of::<T>() => {
-                        // SAFETY: exactly size_of::<T>() bytes of a T sent by a
-                        // process of the same build (the layout is checked at join);
-                        // every bit pattern of our payloads is a valid value.
-                        return Ok(Some(unsafe {
-                            std::ptr::read_unaligned(buf.as_ptr().cast::<T>())
-                        }));
-                    }
-                    // A datagram of another size is not ours: skip it.
-                    Ok(Some(_)) => continue,
-                    Ok(None) => return Ok(None),
-                    Err(e) => {
-                        return Err(TransportError::Receive {
-                            name: "udp".into(),
-                            source: ReceiveFailure::Udp(e),
-                        });
-                    }
-                }
-            },
-        }
-    }
-}
+/// A publisher of `T` over whichever transport the run uses.
+pub type Pub<T> = Box<dyn Publish<T>>;
+
+/// A subscriber of `T` over whichever transport the run uses.
+pub type Sub<T> = Box<dyn Subscribe<T>>;

@@ -6,22 +6,18 @@ use crate::wire::{ControlMsg, DeliveryMsg, SampleMsg, StatusMsg};
 use iceoryx2::prelude::*;
 use teleop_common::RobotId;
 
-fn udp_pub<T: std::fmt::Debug + ZeroCopySend + 'static>(
-    ports: Vec<u16>,
-) -> Result<Pub<T>, TransportError> {
+fn udp_pub<T: Copy + 'static>(ports: Vec<u16>) -> Result<Pub<T>, TransportError> {
     udp::UdpPub::new(ports)
-        .map(Pub::Udp)
+        .map(|p| Box::new(p) as Pub<T>)
         .map_err(|e| TransportError::Port {
             name: "udp".into(),
             source: PortError::Udp(e),
         })
 }
 
-fn udp_sub<T: std::fmt::Debug + ZeroCopySend + 'static>(
-    port: u16,
-) -> Result<Sub<T>, TransportError> {
+fn udp_sub<T: Copy + 'static>(port: u16) -> Result<Sub<T>, TransportError> {
     udp::UdpSub::bind(port)
-        .map(Sub::Udp)
+        .map(|s| Box::new(s) as Sub<T>)
         .map_err(|e| TransportError::Port {
             name: format!("udp 127.0.0.1:{port}"),
             source: PortError::Udp(e),

@@ -1,12 +1,13 @@
 //! The UDP loopback transport: the baseline that iceoryx2's transport latency is
 //! measured against (`--transport udp`), carrying the same `#[repr(C)]` payloads as
 //! datagrams. It never touches the iceoryx2 path: [`super::Pub`] and
-//! [`super::Sub`] pick one or the other once, at start.
+//! [`super::Sub`] are one or the other, picked once at start.
 //!
 //! Every subscriber binds 127.0.0.1 at a port derived from the run prefix and its
 //! role, and publishers send one datagram per subscriber, so two runs with
 //! different prefixes use different ports.
 
+use super::{Publish, ReceiveFailure, Subscribe, TransportError};
 use std::net::{Ipv4Addr, SocketAddrV4, UdpSocket};
 
 /// Base port of run `prefix`: 300 ports per run, between 20000 and 65000.
@@ -65,11 +66,52 @@ impl UdpSub {
     }
 
     /// The next datagram into `buf`, if one is waiting; `Ok(None)` when none is.
-    pub fn try_recv(&self, buf: &mut [u8]) -> std::io::Result<Option<usize>> {
+    pub fn recv_into(&self, buf: &mut [u8]) -> std::io::Result<Option<usize>> {
         match self.socket.recv(buf) {
             Ok(n) => Ok(Some(n)),
             Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => Ok(None),
             Err(e) => Err(e),
+        }
+    }
+}
+
+/// Views a payload as its bytes. Payloads are `#[repr(C)]` with explicit
+/// `reserved` fields, so they have no padding and every byte is initialised.
+fn bytes_of<T: Copy>(msg: &T) -> &[u8] {
+    // SAFETY: T is a padding-free repr(C) payload (see above); the slice covers
+    // exactly the value and lives as long as the borrow.
+    unsafe { std::slice::from_raw_parts((msg as *const T).cast::<u8>(), std::mem::size_of::<T>()) }
+}
+
+impl<T: Copy> Publish<T> for UdpPub {
+    fn send(&self, msg: T) -> Result<usize, TransportError> {
+        Ok(UdpPub::send(self, bytes_of(&msg)))
+    }
+}
+
+impl<T: Copy> Subscribe<T> for UdpSub {
+    fn try_recv(&self) -> Result<Option<T>, TransportError> {
+        loop {
+            let mut buf = [0u8; 256];
+            match self.recv_into(&mut buf) {
+                Ok(Some(n)) if n == std::mem::size_of::<T>() => {
+                    // SAFETY: exactly size_of::<T>() bytes of a T sent by a process
+                    // of the same build (the layout is checked at join); every bit
+                    // pattern of our payloads is a valid value.
+                    return Ok(Some(unsafe {
+                        std::ptr::read_unaligned(buf.as_ptr().cast::<T>())
+                    }));
+                }
+                // A datagram of another size is not ours: skip it.
+                Ok(Some(_)) => continue,
+                Ok(None) => return Ok(None),
+                Err(e) => {
+                    return Err(TransportError::Receive {
+                        name: "udp".into(),
+                        source: ReceiveFailure::Udp(e),
+                    });
+                }
+            }
         }
     }
 }
