@@ -6,7 +6,7 @@
 
 use crate::control::MasterLaw;
 use crate::delay::DelayModel;
-use crate::fault::{Faults, Outage};
+use crate::fault::{Faults, InvalidFaults, Outage};
 use crate::force::{ForceProfile, Wall};
 use crate::link::LinkConfig;
 use crate::model::PlanarArm;
@@ -268,6 +268,18 @@ impl fmt::Display for ConfigError {
 }
 
 impl std::error::Error for ConfigError {}
+
+impl From<InvalidFaults> for ConfigError {
+    /// The same field, value and allowed text, so the message is the one every other
+    /// invalid field gives.
+    fn from(e: InvalidFaults) -> Self {
+        ConfigError::Invalid {
+            field: e.field,
+            value: e.value,
+            allowed: e.allowed,
+        }
+    }
+}
 
 fn invalid(
     field: impl Into<String>,
@@ -674,13 +686,7 @@ impl Scenario {
                 "a finite time ≥ 0 s",
             ));
         }
-        self.faults
-            .check(ns)
-            .map_err(|(field, value, allowed)| ConfigError::Invalid {
-                field,
-                value,
-                allowed,
-            })?;
+        self.faults.check(ns)?;
         Ok(())
     }
 

@@ -82,10 +82,15 @@ impl Faults {
         }
     }
 
-    /// Why the table is invalid for a run with `slaves` slaves: (field, value,
-    /// allowed).
-    pub fn check(&self, slaves: usize) -> Result<(), (String, String, String)> {
-        let bad = |f: &str, v: String, a: &str| Err((format!("faults.{f}"), v, a.to_string()));
+    /// Why the table is invalid for a run with `slaves` slaves, if it is.
+    pub fn check(&self, slaves: usize) -> Result<(), InvalidFaults> {
+        let bad = |f: &str, v: String, a: &str| {
+            Err(InvalidFaults {
+                field: format!("faults.{f}"),
+                value: v,
+                allowed: a.to_string(),
+            })
+        };
         if !(self.loss.is_finite() && (0.0..1.0).contains(&self.loss)) {
             return bad(
                 "loss",
@@ -127,6 +132,27 @@ impl Faults {
         Ok(())
     }
 }
+
+/// A `[faults]` field outside what is allowed ([`Faults::check`]). The scenario's
+/// validation reports it as [`crate::config::ConfigError::Invalid`] (the `From`
+/// lives there, so that this module does not import the one that imports it).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct InvalidFaults {
+    /// Dotted path of the field, e.g. `faults.outage.slave`.
+    pub field: String,
+    /// The offending value as written.
+    pub value: String,
+    /// What is allowed.
+    pub allowed: String,
+}
+
+impl std::fmt::Display for InvalidFaults {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "`{}` = {}: {}", self.field, self.value, self.allowed)
+    }
+}
+
+impl std::error::Error for InvalidFaults {}
 
 /// What the injector decided for one instant.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -257,6 +283,13 @@ mod tests {
         assert!(!inj.in_outage(1, 2_000_000_000));
         assert_eq!(inj.cut_at(1_500_000_000), Some(1));
         assert_eq!(f.check(3), Ok(()));
-        assert!(f.check(1).is_err());
+        assert_eq!(
+            f.check(1),
+            Err(InvalidFaults {
+                field: "faults.outage.slave".into(),
+                value: "2".into(),
+                allowed: "a slave of 1..=1".into(),
+            })
+        );
     }
 }

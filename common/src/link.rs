@@ -151,6 +151,10 @@ impl LinkWatch {
     fn enter(&mut self, step: i64) {
         if self.lost_since.is_none() {
             self.lost_since = Some(step);
+            // The loop's one allocation left on purpose: past the 8 spans reserved in
+            // `new` this push grows the Vec. It runs only when the link is lost (a
+            // fault transition, not every step), and a bounded list would have to drop
+            // spans that `summary.json` must report.
             self.spans.push(SafeHoldSpan {
                 from: crate::time::step_time(step, self.dt_ns),
                 to: None,
