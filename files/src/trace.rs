@@ -2,8 +2,10 @@
 //! columns are [`TraceLayout`]'s) and the off-loop sink the real-time loops hand
 //! their rows to.
 
+use std::collections::VecDeque;
 use std::fmt::Write as _;
 use std::io::Write;
+use std::sync::mpsc;
 use teleop_common::trace::TraceLayout;
 
 /// Writes trace rows as CSV with Rust's shortest round-trip float format, so that
@@ -54,32 +56,67 @@ impl<W: Write> TraceWriter<W> {
     }
 }
 
+/// Rows per block: a quarter of a second at 1 kHz, written and flushed as a whole, so
+/// a process killed by SIGKILL loses at most its last half second or so.
+const ROWS_PER_BLOCK: usize = 256;
+
+/// Blocks in circulation in steady state: the loop's current one and the four spares
+/// made at start (enough for one being written, one queued behind it and two ready
+/// to swap in). Both channels are sized to hold all of them; see [`RowSink`].
+const BLOCKS: usize = 5;
+
 /// Rows handed from a real-time loop to a writer thread in fixed blocks, so the loop
 /// never formats, writes or (in steady state) allocates: blocks come back to it
 /// through a return channel once written.
+///
+/// Both channels are `sync_channel(BLOCKS)`: the array flavour, whose slots are
+/// allocated once here (the unbounded `channel` allocates a block of slots every
+/// 31 sends). The loop always holds its current block, so at most `BLOCKS - 1`
+/// are anywhere else and either channel has room for all of them: in steady state
+/// neither the loop's `try_send` nor the writer's is ever refused.
+///
+/// When the writer lags (a slow disk) and no spare has come back, the loop
+/// allocates a fresh block rather than lose rows, as it always has. Only then can
+/// more blocks exist than the channel holds, so the channel can fill; sizing it
+/// never to be full would mean bounding those allocations, that is dropping rows.
+/// Instead the loop never waits on it: a block the channel refuses waits in the
+/// loop's backlog, in order, and is sent at the next hand-over (or, at the end, by
+/// `finish`, which may wait). The writer drops a written block the return channel
+/// has no room for: a surplus from the lag, freed off the loop, which brings the
+/// circulation back to `BLOCKS`.
 pub struct RowSink {
     width: usize,
     rows_per_block: usize,
     block: Vec<f64>,
-    full: std::sync::mpsc::Sender<Vec<f64>>,
-    empty: std::sync::mpsc::Receiver<Vec<f64>>,
+    full: Handoff<Vec<f64>>,
+    empty: mpsc::Receiver<Vec<f64>>,
     writer: Option<std::thread::JoinHandle<std::io::Result<()>>>,
 }
 
 impl RowSink {
     /// Starts a writer thread writing `header` and then the rows to `path`.
     pub fn create(path: &std::path::Path, header: &[String]) -> std::io::Result<Self> {
-        let width = header.len();
-        // A block is a quarter of a second at 1 kHz, written and flushed as a whole:
-        // a process killed by SIGKILL loses at most its last half second or so.
-        let rows_per_block = 256;
         let file = std::fs::File::create(path)?;
-        let mut w =
-            TraceWriter::with_header(std::io::BufWriter::with_capacity(1 << 20, file), header)?;
-        let (full_tx, full_rx) = std::sync::mpsc::channel::<Vec<f64>>();
-        let (empty_tx, empty_rx) = std::sync::mpsc::channel::<Vec<f64>>();
-        for _ in 0..4 {
-            let _ = empty_tx.send(Vec::with_capacity(width * rows_per_block));
+        Self::spawn(
+            std::io::BufWriter::with_capacity(1 << 20, file),
+            header,
+            ROWS_PER_BLOCK,
+        )
+    }
+
+    /// Starts a writer thread writing `header` and then blocks of `rows_per_block`
+    /// rows to `out`, flushing it after each block.
+    fn spawn<W: Write + Send + 'static>(
+        out: W,
+        header: &[String],
+        rows_per_block: usize,
+    ) -> std::io::Result<Self> {
+        let width = header.len();
+        let mut w = TraceWriter::with_header(out, header)?;
+        let (full_tx, full_rx) = mpsc::sync_channel::<Vec<f64>>(BLOCKS);
+        let (empty_tx, empty_rx) = mpsc::sync_channel::<Vec<f64>>(BLOCKS);
+        for _ in 1..BLOCKS {
+            let _ = empty_tx.try_send(Vec::with_capacity(width * rows_per_block));
         }
         let writer = std::thread::Builder::new()
             .name("trace-writer".into())
@@ -90,8 +127,9 @@ impl RowSink {
                     }
                     w.flush()?;
                     block.clear();
-                    // The loop may have finished; a dropped receiver is fine.
-                    let _ = empty_tx.send(block);
+                    // Full: a surplus block from a lag, dropped here rather than on
+                    // the loop. Disconnected: the loop has finished.
+                    let _ = empty_tx.try_send(block);
                 }
                 w.finish().map(|_| ())
             })?;
@@ -99,7 +137,7 @@ impl RowSink {
             width,
             rows_per_block,
             block: Vec::with_capacity(width * rows_per_block),
-            full: full_tx,
+            full: Handoff::new(full_tx, BLOCKS),
             empty: empty_rx,
             writer: Some(writer),
         })
@@ -115,13 +153,19 @@ impl RowSink {
     }
 
     fn hand_over(&mut self) {
-        let next = self
-            .empty
-            .try_recv()
-            .unwrap_or_else(|_| Vec::with_capacity(self.width * self.rows_per_block));
+        let next = match self.empty.try_recv() {
+            Ok(block) => block,
+            // The writer lags: allocate rather than lose rows (off the steady state).
+            Err(mpsc::TryRecvError::Empty) => Vec::with_capacity(self.width * self.rows_per_block),
+            // The writer stopped on an I/O error, which `finish` reports: no more rows
+            // can be written, so drop them and reuse the block.
+            Err(mpsc::TryRecvError::Disconnected) => {
+                self.block.clear();
+                return;
+            }
+        };
         let full = std::mem::replace(&mut self.block, next);
-        // If the writer died its error is reported by `finish`.
-        let _ = self.full.send(full);
+        self.full.send(full);
     }
 
     /// Writes what is queued, stops the writer and reports its I/O result.
@@ -131,11 +175,11 @@ impl RowSink {
 
     fn close(&mut self) -> std::io::Result<()> {
         if !self.block.is_empty() {
-            self.hand_over();
+            let last = std::mem::take(&mut self.block);
+            self.full.push(last);
         }
         // Closing the channel ends the writer's loop.
-        let (dead_tx, _) = std::sync::mpsc::channel();
-        drop(std::mem::replace(&mut self.full, dead_tx));
+        self.full.close();
         match self.writer.take() {
             Some(h) => h
                 .join()
@@ -149,5 +193,161 @@ impl Drop for RowSink {
     /// A sink dropped without `finish` (an early return) still writes its rows.
     fn drop(&mut self) {
         let _ = self.close();
+    }
+}
+
+/// The loop's end of a bounded channel: [`Handoff::send`] never waits, and never
+/// allocates while the channel has room; what it refuses waits in a backlog, in
+/// order.
+struct Handoff<T> {
+    tx: Option<mpsc::SyncSender<T>>,
+    /// Items the channel had no room for, oldest first. Reserved for a channel's
+    /// worth, so that steady state (at most one item here, for the moment of a
+    /// send) does not allocate; it grows only while the writer lags.
+    backlog: VecDeque<T>,
+}
+
+impl<T> Handoff<T> {
+    fn new(tx: mpsc::SyncSender<T>, capacity: usize) -> Self {
+        Handoff {
+            tx: Some(tx),
+            backlog: VecDeque::with_capacity(capacity),
+        }
+    }
+
+    /// Sends `item` after the backlog, keeping in the backlog what the channel has no
+    /// room for.
+    fn send(&mut self, item: T) {
+        self.push(item);
+        let Some(tx) = &self.tx else {
+            self.backlog.clear();
+            return;
+        };
+        while let Some(item) = self.backlog.pop_front() {
+            match tx.try_send(item) {
+                Ok(()) => {}
+                Err(mpsc::TrySendError::Full(item)) => {
+                    self.backlog.push_front(item);
+                    return;
+                }
+                // The writer stopped on an error, which its join reports; what it
+                // has not taken cannot be written.
+                Err(mpsc::TrySendError::Disconnected(_)) => {
+                    self.backlog.clear();
+                    return;
+                }
+            }
+        }
+    }
+
+    /// Queues `item` behind the backlog without sending.
+    fn push(&mut self, item: T) {
+        self.backlog.push_back(item);
+    }
+
+    /// Sends the backlog, waiting for room (at the end, off the loop: the writer
+    /// drains the channel, or has stopped and the send fails), and closes the
+    /// channel.
+    fn close(&mut self) {
+        if let Some(tx) = self.tx.take() {
+            for item in self.backlog.drain(..) {
+                if tx.send(item).is_err() {
+                    break;
+                }
+            }
+        }
+        self.backlog.clear();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::sync::{Arc, Mutex};
+    use std::time::Duration;
+
+    /// An in-memory sink whose flush (once per block) takes `pause`, or fails.
+    struct SlowSink {
+        out: Arc<Mutex<Vec<u8>>>,
+        pause: Duration,
+        fail: bool,
+    }
+
+    impl Write for SlowSink {
+        fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+            self.out.lock().expect("sink").extend_from_slice(buf);
+            Ok(buf.len())
+        }
+        fn flush(&mut self) -> std::io::Result<()> {
+            std::thread::sleep(self.pause);
+            if self.fail {
+                Err(std::io::Error::other("disk gone"))
+            } else {
+                Ok(())
+            }
+        }
+    }
+
+    fn header() -> Vec<String> {
+        ["t", "q", "dq"].map(String::from).to_vec()
+    }
+
+    fn row(i: usize) -> [f64; 3] {
+        [i as f64 * 1e-3, (i as f64).sin(), -(i as f64) / 7.0]
+    }
+
+    /// With a writer far slower than the loop, 500 blocks go through a channel of
+    /// five: the channel fills, blocks wait in the backlog, and every row still
+    /// reaches the file once, in order, exactly as `TraceWriter` writes it.
+    #[test]
+    fn lagging_writer_loses_no_row_and_keeps_the_order() {
+        let out = Arc::new(Mutex::new(Vec::new()));
+        let sink = SlowSink {
+            out: out.clone(),
+            pause: Duration::from_millis(2),
+            fail: false,
+        };
+        let mut rows = RowSink::spawn(sink, &header(), 2).expect("sink");
+        let mut most_waiting = 0;
+        for i in 0..1000 {
+            rows.push(&row(i));
+            most_waiting = most_waiting.max(rows.full.backlog.len());
+        }
+        rows.push(&row(1000));
+        assert!(most_waiting > 0, "the channel never filled");
+        rows.finish().expect("finish");
+
+        let mut want = TraceWriter::with_header(Vec::new(), &header()).expect("header");
+        for i in 0..=1000 {
+            want.row(&row(i)).expect("row");
+        }
+        let want = want.finish().expect("finish");
+        let got = out.lock().expect("sink").clone();
+        assert_eq!(String::from_utf8(got), String::from_utf8(want));
+    }
+
+    /// Once the writer has stopped on an I/O error the loop neither waits nor
+    /// piles up rows: the backlog stays empty, the block is reused, and `finish`
+    /// reports the error.
+    #[test]
+    fn dead_writer_neither_blocks_nor_grows_the_loop() {
+        let sink = SlowSink {
+            out: Arc::new(Mutex::new(Vec::new())),
+            pause: Duration::ZERO,
+            fail: true,
+        };
+        let mut rows = RowSink::spawn(sink, &header(), 2).expect("sink");
+        rows.push(&row(0));
+        rows.push(&row(1));
+        while !rows.writer.as_ref().is_some_and(|w| w.is_finished()) {
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        for i in 2..10_000 {
+            rows.push(&row(i));
+        }
+        assert!(rows.full.backlog.is_empty());
+        assert_eq!(rows.block.capacity(), 3 * 2);
+        let err = rows.finish().expect_err("the writer failed");
+        assert_eq!(err.to_string(), "disk gone");
     }
 }
