@@ -260,6 +260,13 @@ impl<T> Handoff<T> {
     }
 }
 
+impl<T> Drop for Handoff<T> {
+    /// Whatever drops the sink, every queued block still reaches the writer.
+    fn drop(&mut self) {
+        self.close();
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -9,22 +9,48 @@
 //! compressed, one tag per metric) and, at the end, writes for each metric the
 //! percentile distribution (`.hgrm`) and, for wake-up latency, a cyclictest-style
 //! histogram summary.
+//!
+//! Both channels are `sync_channel(SETS)`: the array flavour, whose slots are
+//! allocated once at start (the unbounded `channel` allocates a block of slots every
+//! 31 sends). `SETS` is every set in circulation in steady state: the loop's
+//! current one and two spares (one being written, one ready to swap in). The loop
+//! always holds its current set, so at most `SETS - 1` are anywhere else and either
+//! channel has room for all of them: in steady state no `try_send` is refused.
+//!
+//! When the writer lags by more than the spares (a stalled disk), the loop
+//! allocates a fresh set rather than lose an interval, as it always has. Only then
+//! can more sets exist than the channel holds, so the channel can fill; sizing it
+//! never to be full would mean bounding those allocations, that is dropping
+//! intervals (merging them instead would change the `.hlog`). So the loop never
+//! waits on it: an interval the channel refuses waits in the loop's backlog, in
+//! order, and is sent at the next hand-over (or, at the end, by `finish`, which
+//! may wait). The writer drops an emptied set the return channel has no room for:
+//! a surplus from the lag, freed off the loop, which brings the circulation back to
+//! `SETS`.
 
 use hdrhistogram::Histogram;
 use hdrhistogram::serialization::V2DeflateSerializer;
 use hdrhistogram::serialization::interval_log::{IntervalLogWriterBuilder, Tag};
+use std::collections::VecDeque;
 use std::io::Write;
 use std::sync::mpsc;
 use teleop_files::hdr::{
     INTERVAL_NS, LatencyFiles, LatencySummary, MAX_NS, histogram, write_cyclictest, write_hgrm,
 };
 
+/// Sets of histograms in circulation in steady state: the loop's current one and two
+/// spares; both channels hold this many (see the module documentation).
+const SETS: usize = 3;
+
+/// One closed interval: its start (CLOCK_MONOTONIC ns) and its histograms.
+type Interval = (i64, Vec<Histogram<u64>>);
+
 /// Records the metrics of one loop; see the module documentation.
 pub struct JitterRecorder {
     names: Vec<&'static str>,
     current: Vec<Histogram<u64>>,
     interval_start_ns: i64,
-    full: Option<mpsc::Sender<(i64, Vec<Histogram<u64>>)>>,
+    full: Handoff<Interval>,
     empty: mpsc::Receiver<Vec<Histogram<u64>>>,
     writer: Option<std::thread::JoinHandle<std::io::Result<Vec<LatencySummary>>>>,
 }
@@ -37,25 +63,32 @@ impl JitterRecorder {
         start_ns: i64,
         files: LatencyFiles,
     ) -> std::io::Result<Self> {
-        let (full_tx, full_rx) = mpsc::channel::<(i64, Vec<Histogram<u64>>)>();
-        let (empty_tx, empty_rx) = mpsc::channel::<Vec<Histogram<u64>>>();
+        let log_file = std::fs::File::create(files.hlog())?;
+        Self::spawn(names, start_ns, files, std::io::BufWriter::new(log_file))
+    }
+
+    /// A recorder whose interval log goes to `log` (the rest to `files`).
+    fn spawn<W: Write + Send + 'static>(
+        names: &[&'static str],
+        start_ns: i64,
+        files: LatencyFiles,
+        log: W,
+    ) -> std::io::Result<Self> {
+        let (full_tx, full_rx) = mpsc::sync_channel::<Interval>(SETS);
+        let (empty_tx, empty_rx) = mpsc::sync_channel::<Vec<Histogram<u64>>>(SETS);
         let set = || names.iter().map(|_| histogram()).collect::<Vec<_>>();
-        // Two spare sets: one being written, one ready to swap in.
-        for _ in 0..2 {
-            let _ = empty_tx.send(set());
+        for _ in 1..SETS {
+            let _ = empty_tx.try_send(set());
         }
         let metric_names: Vec<&'static str> = names.to_vec();
-        let log_file = std::fs::File::create(files.hlog())?;
         let writer = std::thread::Builder::new()
             .name("jitter-writer".into())
-            .spawn(move || {
-                write_loop(metric_names, files, log_file, start_ns, full_rx, empty_tx)
-            })?;
+            .spawn(move || write_loop(metric_names, files, log, start_ns, full_rx, empty_tx))?;
         Ok(JitterRecorder {
             names: names.to_vec(),
             current: set(),
             interval_start_ns: start_ns,
-            full: Some(full_tx),
+            full: Handoff::new(full_tx, SETS),
             empty: empty_rx,
             writer: Some(writer),
         })
@@ -89,12 +122,17 @@ impl JitterRecorder {
             Ok(set) => set,
             // The writer lags: allocate rather than lose data (rare, and off the
             // steady state).
-            Err(_) => self.names.iter().map(|_| histogram()).collect(),
+            Err(mpsc::TryRecvError::Empty) => self.names.iter().map(|_| histogram()).collect(),
+            // The writer stopped on an I/O error, which `finish` reports: no more
+            // intervals can be written, so drop this one and reuse its set.
+            Err(mpsc::TryRecvError::Disconnected) => {
+                self.current.iter_mut().for_each(Histogram::reset);
+                self.interval_start_ns = now_ns;
+                return;
+            }
         };
         let done = std::mem::replace(&mut self.current, next);
-        if let Some(tx) = &self.full {
-            let _ = tx.send((self.interval_start_ns, done));
-        }
+        self.full.send((self.interval_start_ns, done));
         self.interval_start_ns = now_ns;
     }
 
@@ -102,7 +140,8 @@ impl JitterRecorder {
     /// (in the order of `names`).
     pub fn finish(mut self, now_ns: i64) -> std::io::Result<Vec<(&'static str, LatencySummary)>> {
         self.hand_over(now_ns);
-        self.full = None;
+        // Closing the channel ends the writer's loop.
+        self.full.close();
         let summaries = match self.writer.take() {
             Some(h) => h
                 .join()
@@ -113,16 +152,15 @@ impl JitterRecorder {
     }
 }
 
-fn write_loop(
+fn write_loop<W: Write>(
     names: Vec<&'static str>,
     files: LatencyFiles,
-    log_file: std::fs::File,
+    mut out: W,
     start_ns: i64,
-    full: mpsc::Receiver<(i64, Vec<Histogram<u64>>)>,
-    empty: mpsc::Sender<Vec<Histogram<u64>>>,
+    full: mpsc::Receiver<Interval>,
+    empty: mpsc::SyncSender<Vec<Histogram<u64>>>,
 ) -> std::io::Result<Vec<LatencySummary>> {
     let mut totals: Vec<Histogram<u64>> = names.iter().map(|_| histogram()).collect();
-    let mut out = std::io::BufWriter::new(log_file);
     let mut serializer = V2DeflateSerializer::new();
     {
         let mut log = IntervalLogWriterBuilder::new()
@@ -150,7 +188,9 @@ fn write_loop(
                 .map_err(|e| std::io::Error::other(format!("{e:?}")))?;
                 h.reset();
             }
-            let _ = empty.send(set);
+            // Full: a surplus set from a lag, dropped here rather than on the loop.
+            // Disconnected: the loop has finished.
+            let _ = empty.try_send(set);
         }
     }
     out.flush()?;
@@ -163,11 +203,160 @@ fn write_loop(
     Ok(totals.iter().map(LatencySummary::of).collect())
 }
 
+/// The loop's end of a bounded channel: [`Handoff::send`] never waits, and never
+/// allocates while the channel has room; what it refuses waits in a backlog, in
+/// order. (`teleop_files::trace` has the same for trace rows.)
+struct Handoff<T> {
+    tx: Option<mpsc::SyncSender<T>>,
+    /// Items the channel had no room for, oldest first. Reserved for a channel's
+    /// worth, so that steady state (at most one item here, for the moment of a
+    /// send) does not allocate; it grows only while the writer lags.
+    backlog: VecDeque<T>,
+}
+
+impl<T> Handoff<T> {
+    fn new(tx: mpsc::SyncSender<T>, capacity: usize) -> Self {
+        Handoff {
+            tx: Some(tx),
+            backlog: VecDeque::with_capacity(capacity),
+        }
+    }
+
+    /// Sends `item` after the backlog, keeping in the backlog what the channel has no
+    /// room for.
+    fn send(&mut self, item: T) {
+        self.backlog.push_back(item);
+        let Some(tx) = &self.tx else {
+            self.backlog.clear();
+            return;
+        };
+        while let Some(item) = self.backlog.pop_front() {
+            match tx.try_send(item) {
+                Ok(()) => {}
+                Err(mpsc::TrySendError::Full(item)) => {
+                    self.backlog.push_front(item);
+                    return;
+                }
+                // The writer stopped on an error, which its join reports; what it
+                // has not taken cannot be written.
+                Err(mpsc::TrySendError::Disconnected(_)) => {
+                    self.backlog.clear();
+                    return;
+                }
+            }
+        }
+    }
+
+    /// Sends the backlog, waiting for room (at the end, off the loop: the writer
+    /// drains the channel, or has stopped and the send fails), and closes the
+    /// channel.
+    fn close(&mut self) {
+        if let Some(tx) = self.tx.take() {
+            for item in self.backlog.drain(..) {
+                if tx.send(item).is_err() {
+                    break;
+                }
+            }
+        }
+        self.backlog.clear();
+    }
+}
+
+impl<T> Drop for Handoff<T> {
+    /// A recorder dropped without `finish` still hands the writer every interval.
+    fn drop(&mut self) {
+        self.close();
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use std::path::PathBuf;
+    use std::sync::{Arc, Mutex};
     use teleop_files::hdr::{read_cyclictest, read_hgrm, read_hlog};
+
+    /// An in-memory log whose first write waits until `gate`'s sender is dropped: a
+    /// writer thread stalled from its very start.
+    struct GatedLog {
+        gate: Option<mpsc::Receiver<()>>,
+        out: Arc<Mutex<Vec<u8>>>,
+    }
+
+    impl Write for GatedLog {
+        fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+            if let Some(gate) = self.gate.take() {
+                // Err once the test drops the sender: the gate opens.
+                let _ = gate.recv();
+            }
+            self.out.lock().expect("log").extend_from_slice(buf);
+            Ok(buf.len())
+        }
+        fn flush(&mut self) -> std::io::Result<()> {
+            Ok(())
+        }
+    }
+
+    /// A channel of three refuses the fourth item and the loop does not wait: the
+    /// rest wait in the backlog, drain as room appears, and `close` delivers every
+    /// item once, in order.
+    #[test]
+    fn handoff_never_waits_and_keeps_the_order() {
+        let (tx, rx) = mpsc::sync_channel(SETS);
+        let mut h = Handoff::new(tx, SETS);
+        for i in 0..10 {
+            h.send(i);
+        }
+        assert_eq!(h.backlog.len(), 10 - SETS);
+        let mut got: Vec<i32> = vec![rx.recv().expect("0"), rx.recv().expect("1")];
+        h.send(10);
+        assert_eq!(h.backlog.len(), 11 - SETS - 2);
+        let closer = std::thread::spawn(move || h.close());
+        got.extend(rx.iter());
+        closer.join().expect("close");
+        assert_eq!(got, (0..=10).collect::<Vec<_>>());
+    }
+
+    /// With the writer stalled, 20 one-second intervals go into a channel of three:
+    /// the loop allocates fresh sets and queues 17 intervals in its backlog, and once
+    /// the writer resumes every interval is in the `.hlog`, once, in order, with its
+    /// own value.
+    #[test]
+    fn stalled_writer_loses_no_interval_and_keeps_the_order() {
+        let d = dir("stall");
+        let files = LatencyFiles {
+            dir: d.clone(),
+            role: "test".into(),
+        };
+        let (open, gate) = mpsc::channel::<()>();
+        let out = Arc::new(Mutex::new(Vec::new()));
+        let log = GatedLog {
+            gate: Some(gate),
+            out: out.clone(),
+        };
+        let mut r = JitterRecorder::spawn(&["wake"], 0, files, log).expect("recorder");
+        for k in 0..20i64 {
+            r.record(0, 100 + k);
+            r.tick((k + 1) * INTERVAL_NS);
+        }
+        assert_eq!(r.full.backlog.len(), 20 - SETS);
+        r.record(0, 120);
+        drop(open);
+        let summaries = r.finish(21 * INTERVAL_NS).expect("finish");
+        assert_eq!(summaries[0].1.count, 21);
+
+        use hdrhistogram::serialization::interval_log::{IntervalLogIterator, LogEntry};
+        let bytes = out.lock().expect("log").clone();
+        let intervals: Vec<(u64, f64)> = IntervalLogIterator::new(&bytes)
+            .filter_map(|e| match e.expect("entry") {
+                LogEntry::Interval(i) => Some((i.start_timestamp().as_secs(), i.max())),
+                _ => None,
+            })
+            .collect();
+        let want: Vec<(u64, f64)> = (0..=20).map(|k| (k, 100.0 + k as f64)).collect();
+        assert_eq!(intervals, want);
+        std::fs::remove_dir_all(&d).ok();
+    }
 
     fn dir(name: &str) -> PathBuf {
         let d = std::env::temp_dir().join(format!("jitter-{name}-{}", std::process::id()));
