@@ -14,6 +14,7 @@
 //! [`run_dir::RunDir`] reads them all back, typed.
 
 pub mod grants;
+pub mod handoff;
 pub mod hdr;
 pub mod run_dir;
 pub mod stats;

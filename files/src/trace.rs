@@ -2,7 +2,7 @@
 //! columns are [`TraceLayout`]'s) and the off-loop sink the real-time loops hand
 //! their rows to.
 
-use std::collections::VecDeque;
+use crate::handoff::Handoff;
 use std::fmt::Write as _;
 use std::io::Write;
 use std::sync::mpsc;
@@ -196,77 +196,6 @@ impl Drop for RowSink {
     }
 }
 
-/// The loop's end of a bounded channel: [`Handoff::send`] never waits, and never
-/// allocates while the channel has room; what it refuses waits in a backlog, in
-/// order.
-struct Handoff<T> {
-    tx: Option<mpsc::SyncSender<T>>,
-    /// Items the channel had no room for, oldest first. Reserved for a channel's
-    /// worth, so that steady state (at most one item here, for the moment of a
-    /// send) does not allocate; it grows only while the writer lags.
-    backlog: VecDeque<T>,
-}
-
-impl<T> Handoff<T> {
-    fn new(tx: mpsc::SyncSender<T>, capacity: usize) -> Self {
-        Handoff {
-            tx: Some(tx),
-            backlog: VecDeque::with_capacity(capacity),
-        }
-    }
-
-    /// Sends `item` after the backlog, keeping in the backlog what the channel has no
-    /// room for.
-    fn send(&mut self, item: T) {
-        self.push(item);
-        let Some(tx) = &self.tx else {
-            self.backlog.clear();
-            return;
-        };
-        while let Some(item) = self.backlog.pop_front() {
-            match tx.try_send(item) {
-                Ok(()) => {}
-                Err(mpsc::TrySendError::Full(item)) => {
-                    self.backlog.push_front(item);
-                    return;
-                }
-                // The writer stopped on an error, which its join reports; what it
-                // has not taken cannot be written.
-                Err(mpsc::TrySendError::Disconnected(_)) => {
-                    self.backlog.clear();
-                    return;
-                }
-            }
-        }
-    }
-
-    /// Queues `item` behind the backlog without sending.
-    fn push(&mut self, item: T) {
-        self.backlog.push_back(item);
-    }
-
-    /// Sends the backlog, waiting for room (at the end, off the loop: the writer
-    /// drains the channel, or has stopped and the send fails), and closes the
-    /// channel.
-    fn close(&mut self) {
-        if let Some(tx) = self.tx.take() {
-            for item in self.backlog.drain(..) {
-                if tx.send(item).is_err() {
-                    break;
-                }
-            }
-        }
-        self.backlog.clear();
-    }
-}
-
-impl<T> Drop for Handoff<T> {
-    /// Whatever drops the sink, every queued block still reaches the writer.
-    fn drop(&mut self) {
-        self.close();
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -318,7 +247,7 @@ mod tests {
         let mut most_waiting = 0;
         for i in 0..1000 {
             rows.push(&row(i));
-            most_waiting = most_waiting.max(rows.full.backlog.len());
+            most_waiting = most_waiting.max(rows.full.backlog());
         }
         rows.push(&row(1000));
         assert!(most_waiting > 0, "the channel never filled");
@@ -352,7 +281,7 @@ mod tests {
         for i in 2..10_000 {
             rows.push(&row(i));
         }
-        assert!(rows.full.backlog.is_empty());
+        assert!(rows.full.backlog() == 0);
         assert_eq!(rows.block.capacity(), 3 * 2);
         let err = rows.finish().expect_err("the writer failed");
         assert_eq!(err.to_string(), "disk gone");

@@ -31,9 +31,9 @@
 use hdrhistogram::Histogram;
 use hdrhistogram::serialization::V2DeflateSerializer;
 use hdrhistogram::serialization::interval_log::{IntervalLogWriterBuilder, Tag};
-use std::collections::VecDeque;
 use std::io::Write;
 use std::sync::mpsc;
+use teleop_files::handoff::Handoff;
 use teleop_files::hdr::{
     INTERVAL_NS, LatencyFiles, LatencySummary, MAX_NS, histogram, write_cyclictest, write_hgrm,
 };
@@ -203,72 +203,6 @@ fn write_loop<W: Write>(
     Ok(totals.iter().map(LatencySummary::of).collect())
 }
 
-/// The loop's end of a bounded channel: [`Handoff::send`] never waits, and never
-/// allocates while the channel has room; what it refuses waits in a backlog, in
-/// order. (`teleop_files::trace` has the same for trace rows.)
-struct Handoff<T> {
-    tx: Option<mpsc::SyncSender<T>>,
-    /// Items the channel had no room for, oldest first. Reserved for a channel's
-    /// worth, so that steady state (at most one item here, for the moment of a
-    /// send) does not allocate; it grows only while the writer lags.
-    backlog: VecDeque<T>,
-}
-
-impl<T> Handoff<T> {
-    fn new(tx: mpsc::SyncSender<T>, capacity: usize) -> Self {
-        Handoff {
-            tx: Some(tx),
-            backlog: VecDeque::with_capacity(capacity),
-        }
-    }
-
-    /// Sends `item` after the backlog, keeping in the backlog what the channel has no
-    /// room for.
-    fn send(&mut self, item: T) {
-        self.backlog.push_back(item);
-        let Some(tx) = &self.tx else {
-            self.backlog.clear();
-            return;
-        };
-        while let Some(item) = self.backlog.pop_front() {
-            match tx.try_send(item) {
-                Ok(()) => {}
-                Err(mpsc::TrySendError::Full(item)) => {
-                    self.backlog.push_front(item);
-                    return;
-                }
-                // The writer stopped on an error, which its join reports; what it
-                // has not taken cannot be written.
-                Err(mpsc::TrySendError::Disconnected(_)) => {
-                    self.backlog.clear();
-                    return;
-                }
-            }
-        }
-    }
-
-    /// Sends the backlog, waiting for room (at the end, off the loop: the writer
-    /// drains the channel, or has stopped and the send fails), and closes the
-    /// channel.
-    fn close(&mut self) {
-        if let Some(tx) = self.tx.take() {
-            for item in self.backlog.drain(..) {
-                if tx.send(item).is_err() {
-                    break;
-                }
-            }
-        }
-        self.backlog.clear();
-    }
-}
-
-impl<T> Drop for Handoff<T> {
-    /// A recorder dropped without `finish` still hands the writer every interval.
-    fn drop(&mut self) {
-        self.close();
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -307,10 +241,10 @@ mod tests {
         for i in 0..10 {
             h.send(i);
         }
-        assert_eq!(h.backlog.len(), 10 - SETS);
+        assert_eq!(h.backlog(), 10 - SETS);
         let mut got: Vec<i32> = vec![rx.recv().expect("0"), rx.recv().expect("1")];
         h.send(10);
-        assert_eq!(h.backlog.len(), 11 - SETS - 2);
+        assert_eq!(h.backlog(), 11 - SETS - 2);
         let closer = std::thread::spawn(move || h.close());
         got.extend(rx.iter());
         closer.join().expect("close");
@@ -339,7 +273,7 @@ mod tests {
             r.record(0, 100 + k);
             r.tick((k + 1) * INTERVAL_NS);
         }
-        assert_eq!(r.full.backlog.len(), 20 - SETS);
+        assert_eq!(r.full.backlog(), 20 - SETS);
         r.record(0, 120);
         drop(open);
         let summaries = r.finish(21 * INTERVAL_NS).expect("finish");
