@@ -4,8 +4,14 @@
 
 use std::path::Path;
 use std::time::{Duration, Instant};
+use teleop_common::RobotId;
+use teleop_common::fault::Fault;
+use teleop_files::grants::{GrantLog, GrantRecord};
 use teleop_runtime::transport::services_of_run;
-use teleop_tests::{TempDir, Testbed, read_csv, read_json, run_in};
+use teleop_tests::{
+    Role, Run, Signal, TempDir, Testbed, assert_no_leftovers, expect_all_ok, expect_exit, nth,
+    read_csv, read_grants, read_json, run_in,
+};
 
 /// A 20 s real-time run of free-motion with 2 slaves whose robots give up after
 /// 1 s of safe hold.
@@ -26,46 +32,18 @@ fn start_with_short_grace(dir: &Path, prefix: &str) -> Testbed {
     Testbed::start(dir, prefix, 2, &flags)
 }
 
-fn assert_no_leftovers(prefix: &str) {
-    let left = services_of_run(prefix);
-    assert!(left.is_empty(), "services of {prefix} left: {left:?}");
-}
-
-/// `grants.csv` as (k, granted slave or 0, lost robots field, fault field).
-fn grants(dir: &Path) -> Vec<(u64, usize, String, String)> {
-    let text = std::fs::read_to_string(dir.join("run/grants.csv")).expect("grants.csv");
-    text.lines()
-        .skip(1)
-        .map(|l| {
-            let f: Vec<&str> = l.split(',').collect();
-            assert_eq!(f.len(), 8, "{l}");
-            (
-                f[0].parse().expect("k"),
-                f[2].parse().unwrap_or(0),
-                f[7].to_string(),
-                f[6].to_string(),
-            )
-        })
+/// The instants k at which `who` was lost.
+fn lost_instants(g: &GrantLog, who: RobotId) -> Vec<u64> {
+    g.records()
+        .iter()
+        .map(|r| r.grant.k)
+        .filter(|&k| g.lost_at(k).get(who.index()).copied().unwrap_or(false))
         .collect()
 }
 
-fn names(field: &str, who: &str) -> bool {
-    field.split(';').any(|x| x == who)
-}
-
-/// The instants k at which `who` (`m` or the slave's number) was lost.
-fn lost_instants(g: &[(u64, usize, String, String)], who: &str) -> Vec<u64> {
-    g.iter().filter(|x| names(&x.2, who)).map(|x| x.0).collect()
-}
-
-fn expect_exit(results: &[(String, i32, String, bool)], role: &str, nth: usize, code: i32) {
-    let (r, c, err, hung) = results
-        .iter()
-        .filter(|r| r.0 == role)
-        .nth(nth)
-        .unwrap_or_else(|| panic!("no process {role} #{nth}"));
-    assert!(!hung, "{r} hung:\n{err}");
-    assert_eq!(*c, code, "{r} #{nth} exited {c}:\n{err}");
+/// The slave granted at this instant (1-based), 0 when no slave was live.
+fn granted(r: &GrantRecord) -> usize {
+    r.slave_number().unwrap_or(0)
 }
 
 /// A slave killed mid-run is lost within the timeout, never granted while lost,
@@ -78,19 +56,25 @@ fn killed_slave_is_lost_then_rejoins_within_one_cycle() {
     let prefix = format!("t{}-kill", std::process::id());
     let mut tb = Testbed::start(dir, &prefix, 3, &["--duration", "8", "--quiet"]);
     std::thread::sleep(Duration::from_millis(2500));
-    tb.signal("slave2", "KILL");
+    tb.signal(Role::Slave(2), Signal::Kill);
     std::thread::sleep(Duration::from_millis(1500));
     tb.spawn_slave(2);
     let results = tb.wait(Duration::from_secs(40));
-    for role in ["scheduler", "master", "slave1", "slave3"] {
+    for role in [
+        Role::Scheduler,
+        Role::Master,
+        Role::Slave(1),
+        Role::Slave(3),
+    ] {
         expect_exit(&results, role, 0, 0);
     }
-    expect_exit(&results, "slave2", 0, -1);
-    expect_exit(&results, "slave2", 1, 0);
+    expect_exit(&results, Role::Slave(2), 0, -1);
+    expect_exit(&results, Role::Slave(2), 1, 0);
     assert_no_leftovers(&prefix);
 
-    let g = grants(dir);
-    let lost = lost_instants(&g, "2");
+    let log = read_grants(&dir.join("run"), 3);
+    let g = log.records();
+    let lost = lost_instants(&log, RobotId::Slave(2));
     assert!(lost.len() >= 5, "slave 2 lost at {lost:?}");
     let (first, last) = (lost[0], lost[lost.len() - 1]);
     assert_eq!(
@@ -102,21 +86,21 @@ fn killed_slave_is_lost_then_rejoins_within_one_cycle() {
     // instants before the outage (plus one for the instant the kill fell in).
     let last_grant = g
         .iter()
-        .filter(|x| x.1 == 2 && x.0 < first)
-        .map(|x| x.0)
+        .filter(|x| granted(x) == 2 && x.grant.k < first)
+        .map(|x| x.grant.k)
         .max()
         .expect("granted before the kill");
     assert!(first - last_grant <= 3 + 3 + 1, "{last_grant} → {first}");
     assert!(
         g.iter()
-            .all(|x| !(x.1 == 2 && (first..=last).contains(&x.0))),
+            .all(|x| !(granted(x) == 2 && (first..=last).contains(&x.grant.k))),
         "granted while lost"
     );
     // RR gives the slot to the next live slave: 1 and 3 alternate meanwhile.
     let during: Vec<usize> = g
         .iter()
-        .filter(|x| (first..=last).contains(&x.0))
-        .map(|x| x.1)
+        .filter(|x| (first..=last).contains(&x.grant.k))
+        .map(granted)
         .collect();
     assert!(
         during.windows(2).all(|w| w[0] != w[1] && w[0] != 0),
@@ -129,9 +113,13 @@ fn killed_slave_is_lost_then_rejoins_within_one_cycle() {
     let k = rejoin["k"].as_u64().expect("k");
     let next = g
         .iter()
-        .find(|x| x.1 == 2 && x.0 >= k)
+        .find(|x| granted(x) == 2 && x.grant.k >= k)
         .expect("granted after it rejoined");
-    assert!(next.0 <= k + 4, "rejoined at {k}, granted at {}", next.0);
+    assert!(
+        next.grant.k <= k + 4,
+        "rejoined at {k}, granted at {}",
+        next.grant.k
+    );
     // The restart wrote its own files; the first incarnation's trace is kept.
     let restarted = read_json(&dir.join("run/slave2.r1.stats.json"));
     assert_eq!(restarted["incarnation"], 1);
@@ -190,21 +178,30 @@ fn stalled_slave_is_lost_while_stopped_and_back_after() {
     let flags = ["--protocol", "tod", "--duration", "7", "--quiet"];
     let tb = Testbed::start(dir, &prefix, 3, &flags);
     std::thread::sleep(Duration::from_millis(2500));
-    tb.signal("slave3", "STOP");
+    tb.signal(Role::Slave(3), Signal::Stop);
     std::thread::sleep(Duration::from_millis(2000));
-    tb.signal("slave3", "CONT");
+    tb.signal(Role::Slave(3), Signal::Cont);
     let results = tb.wait(Duration::from_secs(40));
-    for role in ["scheduler", "master", "slave1", "slave2", "slave3"] {
+    for role in [
+        Role::Scheduler,
+        Role::Master,
+        Role::Slave(1),
+        Role::Slave(2),
+        Role::Slave(3),
+    ] {
         expect_exit(&results, role, 0, 0);
     }
     assert_no_leftovers(&prefix);
-    let g = grants(dir);
-    let lost = lost_instants(&g, "3");
+    let log = read_grants(&dir.join("run"), 3);
+    let g = log.records();
+    let lost = lost_instants(&log, RobotId::Slave(3));
     assert!(
         (10..=22).contains(&lost.len()),
         "a 2 s stall is about 17 lost instants: {lost:?}"
     );
-    let after = g.iter().filter(|x| x.1 == 3 && x.0 > lost[lost.len() - 1]);
+    let after = g
+        .iter()
+        .filter(|x| granted(x) == 3 && x.grant.k > lost[lost.len() - 1]);
     assert!(after.count() >= 3, "granted again after SIGCONT");
     let stats = read_json(&dir.join("run/slave3.stats.json"));
     let holds = stats["safe_holds"].as_array().expect("safe_holds");
@@ -236,15 +233,15 @@ fn killed_scheduler_sends_robots_to_safe_hold_then_exit() {
     let started = Instant::now();
     let tb = start_with_short_grace(dir, &prefix);
     std::thread::sleep(Duration::from_millis(2500));
-    tb.signal("scheduler", "KILL");
+    tb.signal(Role::Scheduler, Signal::Kill);
     let results = tb.wait(Duration::from_secs(40));
     assert!(
         started.elapsed() < Duration::from_secs(10),
         "robots left after {:?}",
         started.elapsed()
     );
-    expect_exit(&results, "scheduler", 0, -1);
-    for role in ["master", "slave1", "slave2"] {
+    expect_exit(&results, Role::Scheduler, 0, -1);
+    for role in [Role::Master, Role::Slave(1), Role::Slave(2)] {
         expect_exit(&results, role, 0, 3);
         let stats = read_json(&dir.join(format!("run/{role}.stats.json")));
         assert_eq!(stats["ended"], "link-lost");
@@ -277,8 +274,9 @@ fn killed_scheduler_sends_robots_to_safe_hold_then_exit() {
     }
     // grants.csv is written as the run goes: what was final a second before the kill
     // is there, every line whole.
-    let g = grants(dir);
-    assert!(g.len() >= 12, "{} lines of grants.csv survive", g.len());
+    let g = read_grants(&dir.join("run"), 2);
+    let lines = g.records().len();
+    assert!(lines >= 12, "{lines} lines of grants.csv survive");
     run_in(dir, "scheduler", &["cleanup", "--prefix", &prefix]).expect_code(0);
     assert_no_leftovers(&prefix);
 }
@@ -293,19 +291,19 @@ fn killed_master_sends_slaves_to_safe_hold_and_scheduler_gives_up() {
     let prefix = format!("t{}-master", std::process::id());
     let tb = start_with_short_grace(dir, &prefix);
     std::thread::sleep(Duration::from_millis(2500));
-    tb.signal("master", "KILL");
+    tb.signal(Role::Master, Signal::Kill);
     let results = tb.wait(Duration::from_secs(40));
-    expect_exit(&results, "master", 0, -1);
-    expect_exit(&results, "slave1", 0, 3);
-    expect_exit(&results, "slave2", 0, 3);
-    expect_exit(&results, "scheduler", 0, 3);
-    let g = grants(dir);
-    let lost_m = lost_instants(&g, "m");
+    expect_exit(&results, Role::Master, 0, -1);
+    expect_exit(&results, Role::Slave(1), 0, 3);
+    expect_exit(&results, Role::Slave(2), 0, 3);
+    expect_exit(&results, Role::Scheduler, 0, 3);
+    let g = read_grants(&dir.join("run"), 2);
+    let lost_m = lost_instants(&g, RobotId::Master);
     assert!(!lost_m.is_empty(), "the master is marked lost");
+    let instants = g.records().len();
     assert!(
-        g.len() < 100,
-        "the scheduler stopped early: {} instants",
-        g.len()
+        instants < 100,
+        "the scheduler stopped early: {instants} instants"
     );
     let stats = read_json(&dir.join("run/slave1.stats.json"));
     assert_eq!(stats["ended"], "link-lost");
@@ -335,9 +333,7 @@ fn lockstep_with_faults_equals_sim() {
     let mut flags = vec!["--clock", "lockstep", "--quiet"];
     flags.extend(faults);
     let results = Testbed::start(dir, &prefix, 3, &flags).wait(Duration::from_secs(60));
-    for (role, code, err, _) in &results {
-        assert_eq!(*code, 0, "{role}:\n{err}");
-    }
+    expect_all_ok(&results);
     assert_no_leftovers(&prefix);
     let mut sim = vec!["sim", "--out", "sim", "--quiet"];
     sim.extend(faults);
@@ -372,10 +368,14 @@ fn sim_outage_drops_the_slave_and_the_team_reconverges() {
         &["sim", "--outage", "2:5:8", "--out", "run", "--quiet"],
     )
     .expect_code(0);
-    let g = grants(dir);
-    let lost = lost_instants(&g, "2");
+    let log = read_grants(&dir.join("run"), 3);
+    let lost = lost_instants(&log, RobotId::Slave(2));
     assert_eq!(lost, (52..80).collect::<Vec<_>>(), "s_k in [5.2, 8.0)");
-    assert!(g.iter().all(|x| !(x.1 == 2 && (50..80).contains(&x.0))));
+    assert!(
+        log.records()
+            .iter()
+            .all(|x| !(granted(x) == 2 && (50..80).contains(&x.grant.k)))
+    );
     let s = read_json(&dir.join("run/summary.json"));
     let holds = &s["faults"]["safe_holds"];
     assert_eq!(holds.as_array().map(Vec::len), Some(1), "{holds}");
@@ -421,32 +421,25 @@ fn sim_loss_and_spikes_are_counted_and_keep_order() {
         ],
     )
     .expect_code(0);
-    let (h, rows) = read_csv(&dir.join("run/grants.csv"));
-    let col = |n: &str| h.iter().position(|c| c == n).expect(n);
-    let text = std::fs::read_to_string(dir.join("run/grants.csv")).expect("grants");
-    let faults: Vec<String> = text
-        .lines()
-        .skip(1)
-        .map(|l| l.split(',').nth(6).unwrap_or("?").to_string())
-        .collect();
-    let mut last_t = f64::NEG_INFINITY;
+    // The typed reader refuses any fault but loss, spike and none.
+    let grants = read_grants(&dir.join("run"), 3);
+    let mut last_t = i64::MIN;
     let (mut lost, mut spikes) = (0, 0);
-    for (r, f) in rows.iter().zip(&faults) {
-        match f.as_str() {
-            "loss" => {
+    for r in grants.records() {
+        match r.grant.fault {
+            Fault::Loss => {
                 lost += 1;
-                assert!(r[col("applied")].is_nan(), "lost yet applied: {r:?}");
+                assert!(r.applied_ns.is_none(), "lost yet applied: {r:?}");
                 continue;
             }
-            "spike" => {
+            Fault::Spike => {
                 spikes += 1;
-                assert!((r[col("T_k")] - 0.3).abs() < 1e-12, "{r:?}");
+                assert!((r.delay() - 0.3).abs() < 1e-12, "{r:?}");
             }
-            "" => {}
-            other => panic!("fault `{other}`"),
+            Fault::None => {}
         }
-        assert!(r[col("t_k")] >= last_t, "reordered: {r:?}");
-        last_t = r[col("t_k")];
+        assert!(r.grant.arrival_ns >= last_t, "reordered: {r:?}");
+        last_t = r.grant.arrival_ns;
     }
     let s = read_json(&dir.join("run/summary.json"));
     assert_eq!(s["faults"]["lost_packets"], lost);
@@ -478,7 +471,12 @@ fn a_new_run_starts_cleanly_after_every_process_was_killed() {
         let _ = p.child.kill();
     }
     let killed = tb.wait(Duration::from_secs(10));
-    assert!(killed.iter().all(|r| r.1 == -1), "{killed:?}");
+    assert!(
+        killed
+            .iter()
+            .all(|r| r.code.is_none() && r.signal.is_some()),
+        "{killed:?}"
+    );
     assert!(
         !services_of_run(&prefix).is_empty(),
         "SIGKILL leaves the run's services for the next run to clean"
@@ -494,9 +492,7 @@ fn a_new_run_starts_cleanly_after_every_process_was_killed() {
         "--quiet",
     ];
     let results = Testbed::start(dir, &prefix, 2, &flags).wait(Duration::from_secs(60));
-    for (role, code, err, _) in &results {
-        assert_eq!(*code, 0, "{role} after the crash:\n{err}");
-    }
+    expect_all_ok(&results);
     assert_no_leftovers(&prefix);
 }
 
@@ -527,8 +523,8 @@ fn run_sh(dir: &Path, prefix: &str, args: &[&str]) -> (std::process::Child, std:
     (child, out)
 }
 
-/// Waits (bounded) for `child`; returns its exit code and stderr.
-fn finish(mut child: std::process::Child, limit: Duration) -> (i32, String) {
+/// Waits (bounded) for `child`, killing it at `limit`; returns what it printed.
+fn finish(mut child: std::process::Child, limit: Duration) -> Run {
     let deadline = Instant::now() + limit;
     while child.try_wait().ok().flatten().is_none() {
         if Instant::now() > deadline {
@@ -537,11 +533,10 @@ fn finish(mut child: std::process::Child, limit: Duration) -> (i32, String) {
         }
         std::thread::sleep(Duration::from_millis(50));
     }
-    let out = child.wait_with_output().expect("wait run.sh");
-    (
-        out.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
+    Run {
+        command: "scripts/run.sh".into(),
+        output: child.wait_with_output().expect("wait run.sh"),
+    }
 }
 
 /// Until every process of run `prefix` is up (each has its iceoryx2 node).
@@ -586,8 +581,7 @@ fn run_sh_interrupted_leaves_nothing_behind() {
         .status()
         .is_ok_and(|s| s.success());
     assert!(ok, "kill -INT run.sh");
-    let (code, err) = finish(child, Duration::from_secs(60));
-    assert_eq!(code, 130, "{err}");
+    finish(child, Duration::from_secs(60)).expect_code(130);
     assert_no_leftovers(&prefix);
     let tmp_left: Vec<String> = std::fs::read_dir("/tmp/iceoryx2")
         .map(|rd| {
@@ -621,9 +615,12 @@ fn run_sh_names_a_dead_slave_and_gathers_the_rest() {
         .status()
         .is_ok_and(|s| s.success());
     assert!(ok);
-    let (code, err) = finish(child, Duration::from_secs(60));
-    assert_eq!(code, 1, "{err}");
-    assert!(err.contains("slave2 died by signal SIGKILL"), "{err}");
+    let run = finish(child, Duration::from_secs(60)).expect_code(1);
+    assert!(
+        run.stderr().contains("slave2 died by signal SIGKILL"),
+        "{}",
+        run.describe()
+    );
     for role in ["master", "slave1", "slave3", "scheduler"] {
         let stats = read_json(&out.join(format!("{role}.stats.json")));
         assert!(stats.is_object(), "{role}");
@@ -715,7 +712,7 @@ fn a_stray_process_is_refused_without_ending_the_session() {
     let flags = ["--scenario", "nograce.toml", "--duration", "5", "--quiet"];
     let tb = Testbed::start(dir, &prefix, 3, &flags);
     std::thread::sleep(Duration::from_millis(1500));
-    tb.signal("slave2", "KILL");
+    tb.signal(Role::Slave(2), Signal::Kill);
     std::thread::sleep(Duration::from_millis(300));
     let stray = std::process::Command::new(teleop_tests::bin("slave"))
         .args(["--id", "2", "--prefix", &prefix, "--out", "stray"])
@@ -731,9 +728,9 @@ fn a_stray_process_is_refused_without_ending_the_session() {
         String::from_utf8_lossy(&stray.stderr)
     );
     let results = tb.wait(Duration::from_secs(40));
-    for (role, code, err, _) in &results {
-        let expected = if role == "slave2" { -1 } else { 0 };
-        assert_eq!(*code, expected, "{role}:\n{err}");
+    for r in &results {
+        let expected = if r.role == Role::Slave(2) { -1 } else { 0 };
+        assert_eq!(r.exit_code(), expected, "{}:\n{}", r.role, r.stderr());
     }
     let stats = read_json(&dir.join("run/scheduler.stats.json"));
     let refused = stats["refused"].as_array().expect("refused");
@@ -757,13 +754,11 @@ fn stalled_scheduler_robots_hold_then_resume() {
     let prefix = format!("t{}-sstop", std::process::id());
     let tb = Testbed::start(dir, &prefix, 3, &["--duration", "10", "--quiet"]);
     std::thread::sleep(Duration::from_millis(2300));
-    tb.signal("scheduler", "STOP");
+    tb.signal(Role::Scheduler, Signal::Stop);
     std::thread::sleep(Duration::from_millis(2000));
-    tb.signal("scheduler", "CONT");
+    tb.signal(Role::Scheduler, Signal::Cont);
     let results = tb.wait(Duration::from_secs(40));
-    for (role, code, err, _) in &results {
-        assert_eq!(*code, 0, "{role}:\n{err}");
-    }
+    expect_all_ok(&results);
     for role in ["master", "slave1", "slave2", "slave3"] {
         let stats = read_json(&dir.join(format!("run/{role}.stats.json")));
         let holds = stats["safe_holds"].as_array().expect("safe_holds");
@@ -806,25 +801,21 @@ fn lockstep_cannot_be_rejoined() {
     ];
     let mut tb = Testbed::start(dir, &prefix, 2, &flags);
     std::thread::sleep(Duration::from_millis(1000));
-    tb.signal("slave2", "KILL");
+    tb.signal(Role::Slave(2), Signal::Kill);
     std::thread::sleep(Duration::from_millis(200));
     tb.spawn_slave(2);
     let results = tb.wait(Duration::from_secs(40));
-    let restarted = results
-        .iter()
-        .filter(|r| r.0 == "slave2")
-        .nth(1)
-        .expect("restart");
-    assert_eq!(restarted.1, 2, "{}", restarted.2);
+    let restarted = nth(&results, Role::Slave(2), 1);
+    assert_eq!(restarted.code, Some(2), "{}", restarted.stderr());
     assert!(
         restarted
-            .2
+            .stderr()
             .contains("a lockstep session cannot be rejoined"),
         "{}",
-        restarted.2
+        restarted.stderr()
     );
-    expect_exit(&results, "scheduler", 0, 1);
-    expect_exit(&results, "master", 0, 0);
-    expect_exit(&results, "slave1", 0, 0);
+    expect_exit(&results, Role::Scheduler, 0, 1);
+    expect_exit(&results, Role::Master, 0, 0);
+    expect_exit(&results, Role::Slave(1), 0, 0);
     assert_no_leftovers(&prefix);
 }

@@ -4,6 +4,8 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use std::sync::Mutex;
+use teleop_files::grants::GrantLog;
+use teleop_files::run_dir::RunDir;
 
 /// Serialises on-demand builds of missing binaries across test threads.
 static BUILD: Mutex<()> = Mutex::new(());
@@ -154,14 +156,16 @@ pub fn read_json(path: &Path) -> serde_json::Value {
     serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
 }
 
-/// The launcher's process table, for tests that reach into it (`tb.procs`).
+/// The launcher's process table (`tb.procs`), how a process ended, and the roles and
+/// signals the tests name.
 pub use teleop_launch::testbed::Proc;
+pub use teleop_launch::{ProcResult, Role, Signal};
 
 /// A run of the process testbed, started process by process so that a test can kill,
 /// stall and restart them; every process shares `--prefix`, `--out run` and the
 /// test's flags. The launcher's [`teleop_launch::Testbed`] underneath (it derefs to
-/// it): this facade only panics instead of returning errors, builds missing binaries,
-/// and gives the tests their (role, code, stderr, hung) tuples.
+/// it): this facade only panics instead of returning errors and builds missing
+/// binaries; [`Testbed::wait`] returns the launcher's own [`ProcResult`]s.
 pub struct Testbed(teleop_launch::Testbed);
 
 impl std::ops::Deref for Testbed {
@@ -203,40 +207,80 @@ impl Testbed {
         self.0.spawn_slave(i).unwrap_or_else(|e| panic!("{e}"))
     }
 
-    /// Index of the latest process of `role`.
-    pub fn index(&self, role: &str) -> usize {
-        teleop_launch::Role::parse(role)
-            .and_then(|r| self.0.latest(r))
-            .unwrap_or_else(|| panic!("no process {role}"))
-    }
-
-    /// Sends `signal` (`KILL`, `STOP`, `CONT`, `TERM`, `INT`) to the latest process
-    /// of `role`, which must still be running.
-    pub fn signal(&self, role: &str, signal: &str) {
-        let sig = teleop_launch::Signal::parse(signal)
-            .unwrap_or_else(|| panic!("unknown signal {signal}"));
-        let sent = self.0.procs[self.index(role)]
-            .signal(sig)
+    /// Sends `signal` to the latest process of `role`, which must still be running.
+    pub fn signal(&self, role: Role, signal: Signal) {
+        let sent = self
+            .0
+            .signal(role, signal)
             .unwrap_or_else(|e| panic!("{e}"));
-        assert!(sent, "kill -{signal} {role}: it has ended");
+        assert!(sent, "{} to {role}: it has ended", signal.name());
     }
 
     /// Waits for every process, killing any still running after `limit` (a hung
-    /// process fails the test rather than the CI job); returns each one's role, exit
-    /// code (−1 for a signal), stderr and whether the watchdog had to kill it.
-    pub fn wait(self, limit: std::time::Duration) -> Vec<(String, i32, String, bool)> {
-        self.0
-            .wait(limit)
-            .unwrap_or_else(|e| panic!("{e}"))
-            .into_iter()
-            .map(|r| {
-                (
-                    r.role.to_string(),
-                    r.exit_code(),
-                    r.stderr().to_string(),
-                    r.hung,
-                )
-            })
-            .collect()
+    /// process fails the test rather than the CI job); returns how each one ended, in
+    /// start order (a restarted slave after its earlier incarnations).
+    pub fn wait(self, limit: std::time::Duration) -> Vec<ProcResult> {
+        self.0.wait(limit).unwrap_or_else(|e| panic!("{e}"))
     }
+}
+
+/// The `nth` process (0 the first, 1 its first restart, …) of `role` in `results`.
+pub fn nth(results: &[ProcResult], role: Role, nth: usize) -> &ProcResult {
+    results
+        .iter()
+        .filter(|r| r.role == role)
+        .nth(nth)
+        .unwrap_or_else(|| panic!("no process {role} #{nth} in {results:?}"))
+}
+
+/// Panics, with its stderr, unless the `nth` process of `role` exited with `code`
+/// (−1: a signal ended it) and no watchdog had to kill it.
+pub fn expect_exit(results: &[ProcResult], role: Role, n: usize, code: i32) {
+    let r = nth(results, role, n);
+    assert!(!r.hung, "{role} #{n} hung:\n{}", r.stderr());
+    assert_eq!(
+        r.exit_code(),
+        code,
+        "{role} #{n} exited {:?} (signal {:?}):\n{}",
+        r.code,
+        r.signal,
+        r.stderr()
+    );
+}
+
+/// Panics, with its stderr, unless every process exited 0 (and so none hung).
+pub fn expect_all_ok(results: &[ProcResult]) {
+    for r in results {
+        assert!(
+            r.success() && !r.hung,
+            "{} exited {:?} (signal {:?}, hung: {}):\n{}",
+            r.role,
+            r.code,
+            r.signal,
+            r.hung,
+            r.stderr()
+        );
+    }
+}
+
+/// Panics unless no iceoryx2 service of run `prefix` is left on this machine.
+pub fn assert_no_leftovers(prefix: &str) {
+    let left = teleop_runtime::transport::services_of_run(prefix);
+    assert!(
+        left.is_empty(),
+        "services of {prefix} left behind: {left:?}"
+    );
+}
+
+/// `grants.csv` of run directory `run` with `slaves` slaves, read by the typed reader
+/// every other reader of a run uses ([`RunDir::grants`]): panics unless every line is
+/// whole and parses, with k counting from 0 without a gap.
+pub fn read_grants(run: &Path, slaves: usize) -> GrantLog {
+    let grants = RunDir::open(run)
+        .and_then(|d| d.grants(Some(slaves)))
+        .unwrap_or_else(|e| panic!("{e}"));
+    if let Some(problem) = grants.problem {
+        panic!("{problem}");
+    }
+    grants.log
 }

@@ -4,36 +4,14 @@
 //! parallel without meeting, and checks that nothing of its prefix is left after.
 
 use std::path::Path;
-use teleop_runtime::transport::services_of_run;
-use teleop_tests::{TempDir, Testbed, read_csv, run_in};
+use teleop_tests::{
+    ProcResult, TempDir, Testbed, assert_no_leftovers, expect_all_ok, read_csv, read_grants, run_in,
+};
 
 /// Starts scheduler, master and slaves with the same flags; waits for all (a
-/// minute at most) and returns each one's (role, exit code, stderr).
-fn run_testbed(
-    dir: &Path,
-    prefix: &str,
-    slaves: usize,
-    flags: &[&str],
-) -> Vec<(String, i32, String)> {
-    Testbed::start(dir, prefix, slaves, flags)
-        .wait(std::time::Duration::from_secs(60))
-        .into_iter()
-        .map(|(role, code, err, _)| (role, code, err))
-        .collect()
-}
-
-fn assert_all_ok(results: &[(String, i32, String)]) {
-    for (role, code, err) in results {
-        assert_eq!(*code, 0, "{role} exited {code}:\n{err}");
-    }
-}
-
-fn assert_no_leftovers(prefix: &str) {
-    let left = services_of_run(prefix);
-    assert!(
-        left.is_empty(),
-        "services of {prefix} left behind: {left:?}"
-    );
+/// minute at most) and returns how each one ended.
+fn run_testbed(dir: &Path, prefix: &str, slaves: usize, flags: &[&str]) -> Vec<ProcResult> {
+    Testbed::start(dir, prefix, slaves, flags).wait(std::time::Duration::from_secs(60))
 }
 
 /// Every process's own trace equals `teleop sim`'s columns, value for value, and the
@@ -128,7 +106,7 @@ fn lockstep_equals_sim_for_every_scenario_and_protocol() {
                 "--slaves",
                 "3",
             ];
-            assert_all_ok(&run_testbed(dir.path(), &prefix, 3, &flags));
+            expect_all_ok(&run_testbed(dir.path(), &prefix, 3, &flags));
             assert_no_leftovers(&prefix);
             assert_lockstep_matches_sim(dir.path(), scenario, protocol, 3, "4");
         }
@@ -152,7 +130,7 @@ fn lockstep_equals_sim_for_two_and_five_slaves() {
             "--duration",
             "3",
         ];
-        assert_all_ok(&run_testbed(dir.path(), &prefix, n, &flags));
+        expect_all_ok(&run_testbed(dir.path(), &prefix, n, &flags));
         assert_no_leftovers(&prefix);
         assert_lockstep_matches_sim(dir.path(), "free-motion", "tod", n, "3");
         // The report of a lockstep run: non-empty SVG and PNG pictures.
@@ -187,7 +165,7 @@ fn realtime_run_converges_and_tracks_the_simulator() {
     let dir = tmp.path();
     let prefix = format!("t{}-rt", std::process::id());
     let flags = ["--clock", "realtime", "--duration", "6"];
-    assert_all_ok(&run_testbed(dir, &prefix, 3, &flags));
+    expect_all_ok(&run_testbed(dir, &prefix, 3, &flags));
     assert_no_leftovers(&prefix);
     run_in(
         dir,
@@ -237,18 +215,17 @@ fn realtime_run_converges_and_tracks_the_simulator() {
         }
     }
     // Deliveries: at or after their intended t_k, in order, one slave per instant.
-    let (gh, grants) = read_csv(&dir.join("run/grants.csv"));
-    let (t_k, applied, slave) = (col(&gh, "t_k"), col(&gh, "applied"), col(&gh, "slave"));
-    let mut last_applied = f64::NEG_INFINITY;
-    for g in &grants {
-        if g[applied].is_nan() {
+    let grants = read_grants(&dir.join("run"), 3);
+    let mut last_applied = i64::MIN;
+    for g in grants.records() {
+        let Some(applied) = g.applied_ns else {
             continue; // in flight when the run ended
-        }
-        assert!(g[applied] >= g[t_k] - 1e-9, "delivered before t_k: {g:?}");
-        assert!(g[applied] >= last_applied, "out of order: {g:?}");
-        last_applied = g[applied];
+        };
+        assert!(applied >= g.grant.arrival_ns, "delivered before t_k: {g:?}");
+        assert!(applied >= last_applied, "out of order: {g:?}");
+        last_applied = applied;
         assert!(
-            (1.0..=3.0).contains(&g[slave]),
+            g.slave_number().is_some_and(|i| (1..=3).contains(&i)),
             "one granted slave per instant: {g:?}"
         );
     }
@@ -256,7 +233,11 @@ fn realtime_run_converges_and_tracks_the_simulator() {
         &std::fs::read_to_string(dir.join("run/master.stats.json")).expect("stats"),
     )
     .expect("json");
-    let delivered = grants.iter().filter(|g| !g[applied].is_nan()).count() as u64;
+    let delivered = grants
+        .records()
+        .iter()
+        .filter(|g| g.applied_ns.is_some())
+        .count() as u64;
     let got =
         stats["deliveries"].as_u64().unwrap_or(0) + stats["stale_deliveries"].as_u64().unwrap_or(0);
     assert_eq!(

@@ -1,0 +1,11 @@
+//! The end-to-end tests, one module per concern, linked into one test binary (one
+//! link instead of one per file); the helpers are the `teleop_tests` library
+//! (support.rs). `cargo test --release -p teleop-tests faults::` runs one module.
+
+mod bad_input;
+mod faults;
+mod merge;
+mod report;
+mod scenarios;
+mod sim_cli;
+mod testbed;
