@@ -284,3 +284,54 @@ pub fn read_grants(run: &Path, slaves: usize) -> GrantLog {
     }
     grants.log
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A grants.csv of 2 slaves: the header and k = 0, 1 whole.
+    const WHOLE: &str = "k,s_k,slave,T_k,t_k,applied,fault,lost\n\
+                         0,0,1,0.01,0.01,0.01,,\n\
+                         1,0.1,2,0.01,0.11,0.11,,\n";
+
+    fn write(name: &str, text: &str) -> TempDir {
+        let dir = TempDir::new(name);
+        std::fs::write(dir.path().join("grants.csv"), text).expect("write grants.csv");
+        dir
+    }
+
+    /// Whole lines are read back, in order.
+    #[test]
+    fn read_grants_reads_whole_lines() {
+        let dir = write("support-grants-whole", WHOLE);
+        let log = read_grants(dir.path(), 2);
+        let slaves: Vec<_> = log.records().iter().map(|r| r.slave_number()).collect();
+        assert_eq!(slaves, [Some(1), Some(2)]);
+    }
+
+    /// Why `read_grants` refused `text` (it must); the directory goes, as the test
+    /// passed.
+    fn refusal(name: &str, text: &str) -> String {
+        let dir = write(name, text);
+        let path = dir.path().to_path_buf();
+        let panic = std::panic::catch_unwind(|| read_grants(&path, 2))
+            .expect_err("read_grants accepted it");
+        panic.downcast_ref::<String>().cloned().unwrap_or_default()
+    }
+
+    /// A last line without its end of line fails the test that reads it: the claims
+    /// "every line whole" rest on this.
+    #[test]
+    fn read_grants_refuses_a_cut_off_line() {
+        let why = refusal("support-grants-cut", &format!("{WHOLE}2,0.2,1,0.01"));
+        assert!(why.contains("line 4 is cut off"), "{why}");
+    }
+
+    /// A gap in k (a lost line) fails too.
+    #[test]
+    fn read_grants_refuses_a_gap() {
+        let gap = WHOLE.replace("\n1,0.1,", "\n2,0.2,");
+        let why = refusal("support-grants-gap", &gap);
+        assert!(why.contains("k = 2 where 1 was expected"), "{why}");
+    }
+}
