@@ -648,8 +648,9 @@ fn bad_prefix_is_refused_and_writes_nothing() {
     assert!(failures.is_empty(), "{}", failures.join("\n\n"));
 }
 
-/// The documented exit code for an unusable --prefix; fails until
-/// `ProcessError::exit_code` (common/src/process.rs) maps `IpcError::BadPrefix` to 2.
+/// An unusable --prefix is bad input: every process exits with the documented 2
+/// (`ExitStatus for ProcessError` in runtime/src/error.rs maps
+/// `TransportError::BadPrefix` there), not 1.
 #[test]
 fn bad_prefix_exits_2() {
     let failures = run_cases("bad-prefix-exit", &bad_prefix_cases(), true);
