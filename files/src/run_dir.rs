@@ -9,13 +9,16 @@
 //! | `<role>.trace.csv`, `<role>.r<n>.trace.csv` | [`RunDir::trace_parts`] |
 //! | `<role>.stats.json`, `<role>.r<n>.stats.json` | [`RunDir::robot_stats`], [`RunDir::stats_json`] |
 //! | `scheduler.stats.json` | [`RunDir::scheduler_stats`] |
+//! | `summary.json` | [`RunDir::summary`] |
 //! | `<stem>.<metric>.hgrm`, `cyclictest.hgrm` | [`RunDir::hgrm_files`], [`RunDir::hgrm`] |
 //! | `<stem>.hlog`, `<stem>.cyclictest` | [`RunDir::hlog`], [`RunDir::cyclictest`] |
 
 use crate::grants::{GRANTS_HEADER, GrantFieldError, GrantLog};
 use crate::hdr::{HgrmRow, parse_hgrm, read_cyclictest, read_hlog};
 use crate::stats::{RobotStats, SchedulerStats};
+use crate::summary::SummaryFile;
 use hdrhistogram::Histogram;
+use serde::Deserialize;
 use serde::de::DeserializeOwned;
 use std::fmt;
 use std::fs;
@@ -88,6 +91,17 @@ pub enum RunDirError {
         /// Why.
         source: serde_json::Error,
     },
+    /// A JSON file parses, but a field of it does not fit its type (is missing,
+    /// or has a value of another type).
+    Schema {
+        /// The file.
+        file: PathBuf,
+        /// Where: `grants.count`, `faults.outages[0].from`, `processes.slave2`
+        /// (the object a missing field belongs in); empty when it cannot be told.
+        field: String,
+        /// What serde found wrong there.
+        source: serde_json::Error,
+    },
     /// A JSON file parses but is not an object.
     NotAnObject {
         /// The file.
@@ -127,6 +141,7 @@ impl RunDirError {
             | CutOff { file, .. }
             | Field { file, .. }
             | Json { file, .. }
+            | Schema { file, .. }
             | NotAnObject { file }
             | Histogram { file, .. }
             | ScenarioInvalid { file, .. } => file,
@@ -158,6 +173,10 @@ impl RunDirError {
                 format!("not JSON ({source}): the process stopped mid-write?")
             }
             Json { source, .. } => format!("not a stats file of this build: {source}"),
+            Schema { field, source, .. } if field.is_empty() => {
+                format!("not a file of this build: {source}")
+            }
+            Schema { field, source, .. } => format!("field `{field}`: {source}"),
             NotAnObject { .. } => "not a JSON object".into(),
             Histogram { message, .. } => message.clone(),
             ScenarioParse { source } => source.to_string(),
@@ -189,7 +208,7 @@ impl std::error::Error for RunDirError {
         match self {
             Open { source, .. } | Read { source, .. } => Some(source),
             Field { source, .. } => Some(source),
-            Json { source, .. } => Some(source),
+            Json { source, .. } | Schema { source, .. } => Some(source),
             ScenarioParse { source } | ScenarioInvalid { source, .. } => Some(source),
             _ => None,
         }
@@ -484,6 +503,30 @@ impl RunDir {
         }
     }
 
+    /// `summary.json`, typed: `teleop sim`'s, or a merged run's with its processes.
+    /// A field that does not fit its type is named in the error, however deep.
+    pub fn summary(&self) -> Result<SummaryFile, RunDirError> {
+        let file = self.file("summary.json");
+        let text = fs::read_to_string(&file).map_err(|source| RunDirError::Read {
+            file: file.clone(),
+            line: None,
+            source,
+        })?;
+        let v: serde_json::Value =
+            serde_json::from_str(&text).map_err(|source| RunDirError::Json {
+                file: file.clone(),
+                source,
+            })?;
+        if !v.is_object() {
+            return Err(RunDirError::NotAnObject { file });
+        }
+        SummaryFile::deserialize(&v).map_err(|source| RunDirError::Schema {
+            field: schema::locate::<SummaryFile>(&v, &schema::summary_template(), &source),
+            file,
+            source,
+        })
+    }
+
     /// The `.hgrm` files, by file name, with their stem and metric; names that are
     /// neither `<stem>.<metric>.hgrm` nor `cyclictest.hgrm` come back as `Err(name)`.
     pub fn hgrm_files(&self) -> Result<Vec<Result<HgrmFile, String>>, RunDirError> {
@@ -574,6 +617,8 @@ impl RunDir {
             .unwrap_or_default()
     }
 }
+
+mod schema;
 
 /// Reads one line without its end of line; true if it was complete.
 pub fn read_line(r: &mut impl BufRead, line: &mut String) -> std::io::Result<bool> {

@@ -1,6 +1,9 @@
 //! `summary.json`: what `teleop sim` and `teleop merge` conclude of a run.
 
 use crate::grants::{GrantLog, OutageSpan};
+use crate::stats::{RobotStats, SchedulerStats};
+use serde::de::{MapAccess, Visitor};
+use serde::ser::SerializeMap;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 use teleop_common::config::Scenario;
@@ -103,7 +106,7 @@ pub struct RunSummary {
     /// The scenario's fingerprint (hex).
     pub fingerprint: String,
     /// Tracking results.
-    #[serde(flatten)]
+    #[serde(flatten, deserialize_with = "nan_for_null::summary")]
     pub summary: Summary,
     /// Grant statistics.
     pub grants: GrantStats,
@@ -133,5 +136,178 @@ impl RunSummary {
     /// Writes it as pretty JSON.
     pub fn write(&self, path: &Path) -> std::io::Result<()> {
         crate::write_json(path, self)
+    }
+}
+
+/// One process's stats as `summary.json` copies them: a robot's or the scheduler's.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(untagged)]
+pub enum ProcessStats {
+    /// `<role>.stats.json` of a robot process (a restart's too).
+    Robot(RobotStats),
+    /// `scheduler.stats.json`.
+    Scheduler(SchedulerStats),
+}
+
+/// The `processes` of a merged run's `summary.json`: each process's stats under its
+/// file stem (`master`, `slave2`, `scheduler`, `slave2.r1`), `None` for a process
+/// that left no stats file, in the order `teleop merge` wrote them. The stem says
+/// which type the stats have: `scheduler` the scheduler's, any other a robot's.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Processes(pub Vec<(String, Option<ProcessStats>)>);
+
+impl Serialize for Processes {
+    /// A JSON object in the list's order (a map type would sort `slave10` before
+    /// `slave2`).
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        let mut m = s.serialize_map(Some(self.0.len()))?;
+        for (stem, stats) in &self.0 {
+            m.serialize_entry(stem, stats)?;
+        }
+        m.end()
+    }
+}
+
+impl<'de> Deserialize<'de> for Processes {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct Visit;
+        impl<'de> Visitor<'de> for Visit {
+            type Value = Processes;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("an object of process stats by stem")
+            }
+            fn visit_map<A: MapAccess<'de>>(self, mut map: A) -> Result<Processes, A::Error> {
+                let mut out = Vec::new();
+                while let Some(stem) = map.next_key::<String>()? {
+                    let stats = if stem == SCHEDULER {
+                        map.next_value::<Option<SchedulerStats>>()?
+                            .map(ProcessStats::Scheduler)
+                    } else {
+                        map.next_value::<Option<RobotStats>>()?
+                            .map(ProcessStats::Robot)
+                    };
+                    out.push((stem, stats));
+                }
+                Ok(Processes(out))
+            }
+        }
+        d.deserialize_map(Visit)
+    }
+}
+
+/// The stem of the scheduler's files.
+const SCHEDULER: &str = "scheduler";
+
+/// `summary.json` as either writer leaves it: `teleop sim`'s [`RunSummary`], and
+/// after `teleop merge` also whether the run is complete and each process's stats
+/// (the fields `teleop sim` does not write are `None`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SummaryFile {
+    /// What both write, first and in `teleop sim`'s order.
+    #[serde(flatten)]
+    pub run: RunSummary,
+    /// Whether every expected file was there and long enough.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub complete: Option<bool>,
+    /// The files that were missing, short or malformed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub incomplete: Option<Vec<String>>,
+    /// Each process's `<stem>.stats.json`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub processes: Option<Processes>,
+}
+
+/// Reading [`Summary`] back with `null` for NaN: serde_json writes a non-finite
+/// number as `null` (a diverged run's last state can be one), so a number field
+/// that is `null` reads as NaN; an `Option` that is `null` stays `None`.
+mod nan_for_null {
+    use serde::de::{self, DeserializeSeed, IntoDeserializer, MapAccess, SeqAccess, Visitor};
+    use serde::{Deserialize, Deserializer};
+    use serde_json::Value;
+    use teleop_common::trace::Summary;
+
+    /// The flattened fields, read as a [`Summary`].
+    pub fn summary<'de, D: Deserializer<'de>>(d: D) -> Result<Summary, D::Error> {
+        let v = Value::deserialize(d)?;
+        Summary::deserialize(NanForNull(&v)).map_err(de::Error::custom)
+    }
+
+    /// A JSON value read with `null` as NaN where a number is expected.
+    struct NanForNull<'a>(&'a Value);
+
+    impl<'de, 'a> Deserializer<'de> for NanForNull<'a> {
+        type Error = serde_json::Error;
+
+        fn deserialize_any<V: Visitor<'de>>(self, v: V) -> Result<V::Value, Self::Error> {
+            match self.0 {
+                Value::Array(a) => v.visit_seq(Seq(a.iter())),
+                Value::Object(m) => v.visit_map(Entries(m.iter(), None)),
+                other => other.clone().deserialize_any(v),
+            }
+        }
+
+        fn deserialize_f64<V: Visitor<'de>>(self, v: V) -> Result<V::Value, Self::Error> {
+            match self.0 {
+                Value::Null => v.visit_f64(f64::NAN),
+                other => other.clone().deserialize_f64(v),
+            }
+        }
+
+        fn deserialize_option<V: Visitor<'de>>(self, v: V) -> Result<V::Value, Self::Error> {
+            match self.0 {
+                Value::Null => v.visit_none(),
+                _ => v.visit_some(self),
+            }
+        }
+
+        serde::forward_to_deserialize_any! {
+            bool i8 i16 i32 i64 i128 u8 u16 u32 u64 u128 f32 char str string bytes
+            byte_buf unit unit_struct newtype_struct seq tuple tuple_struct map struct
+            enum identifier ignored_any
+        }
+    }
+
+    struct Seq<'a>(std::slice::Iter<'a, Value>);
+
+    impl<'de, 'a> SeqAccess<'de> for Seq<'a> {
+        type Error = serde_json::Error;
+
+        fn next_element_seed<T: DeserializeSeed<'de>>(
+            &mut self,
+            seed: T,
+        ) -> Result<Option<T::Value>, Self::Error> {
+            self.0
+                .next()
+                .map(|x| seed.deserialize(NanForNull(x)))
+                .transpose()
+        }
+    }
+
+    /// A map's entries, and the value of the key last handed out.
+    struct Entries<'a>(serde_json::map::Iter<'a>, Option<&'a Value>);
+
+    impl<'de, 'a> MapAccess<'de> for Entries<'a> {
+        type Error = serde_json::Error;
+
+        fn next_key_seed<K: DeserializeSeed<'de>>(
+            &mut self,
+            seed: K,
+        ) -> Result<Option<K::Value>, Self::Error> {
+            let Some((k, x)) = self.0.next() else {
+                return Ok(None);
+            };
+            self.1 = Some(x);
+            seed.deserialize(k.as_str().into_deserializer()).map(Some)
+        }
+
+        fn next_value_seed<V: DeserializeSeed<'de>>(
+            &mut self,
+            seed: V,
+        ) -> Result<V::Value, Self::Error> {
+            match self.1.take() {
+                Some(x) => seed.deserialize(NanForNull(x)),
+                None => Err(de::Error::custom("a value without its key")),
+            }
+        }
     }
 }

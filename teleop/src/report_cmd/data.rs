@@ -15,6 +15,7 @@ use teleop_cli::CliError;
 use teleop_files::grants::GrantRecord;
 use teleop_files::hdr::HgrmRow;
 use teleop_files::run_dir::{Process, RunDir, RunDirError};
+use teleop_files::summary::{RunSummary, SummaryFile};
 
 /// At most this many buckets per series (two points each) are kept from the trace:
 /// more than a 1200 px wide plot can show.
@@ -508,7 +509,7 @@ pub struct Run {
     /// The directory, as given.
     pub dir: PathBuf,
     /// `summary.json`, if present.
-    pub summary: Option<serde_json::Value>,
+    pub summary: Option<SummaryFile>,
     /// `trace.csv`, if present.
     pub trace: Option<Trace>,
     /// `grants.csv`, if present.
@@ -535,22 +536,14 @@ impl Run {
                 dir.display()
             )));
         }
+        let run_dir = RunDir::open(dir).map_err(|e| CliError::BadInput(e.to_string()))?;
         let mut absent = Vec::new();
-        let summary_path = dir.join("summary.json");
-        let summary = if summary_path.is_file() {
-            let text = fs::read_to_string(&summary_path).map_err(|e| {
-                CliError::BadInput(format!("cannot read {}: {e}", summary_path.display()))
-            })?;
-            let v: serde_json::Value = serde_json::from_str(&text).map_err(|e| {
-                CliError::BadInput(format!("{}: not JSON: {e}", summary_path.display()))
-            })?;
-            if !v.is_object() {
-                return Err(CliError::BadInput(format!(
-                    "{}: not a JSON object",
-                    summary_path.display()
-                )));
-            }
-            Some(v)
+        let summary = if run_dir.file("summary.json").is_file() {
+            Some(
+                run_dir
+                    .summary()
+                    .map_err(|e| CliError::BadInput(e.to_string()))?,
+            )
         } else {
             absent.push("summary.json".to_string());
             None
@@ -562,7 +555,6 @@ impl Run {
             absent.push("trace.csv".to_string());
             None
         };
-        let run_dir = RunDir::open(dir).map_err(|e| CliError::BadInput(e.to_string()))?;
         let grants_path = dir.join("grants.csv");
         let grants = if grants_path.is_file() {
             Some(read_grants(&run_dir)?)
@@ -592,23 +584,17 @@ impl Run {
         })
     }
 
-    /// A string field of `summary.json`.
-    pub fn summary_str(&self, key: &str) -> Option<&str> {
-        self.summary.as_ref()?.get(key)?.as_str()
-    }
-
-    /// A number field of `summary.json`.
-    pub fn summary_f64(&self, key: &str) -> Option<f64> {
-        self.summary.as_ref()?.get(key)?.as_f64()
+    /// What `teleop sim` writes of `summary.json` (a merged run's too), if present.
+    pub fn run_summary(&self) -> Option<&RunSummary> {
+        self.summary.as_ref().map(|s| &s.run)
     }
 
     /// How plots and tables name this run: its protocol and scenario from
     /// `summary.json`, else the directory's name.
     pub fn label(&self) -> String {
-        match (self.summary_str("protocol"), self.summary_str("scenario")) {
-            (Some(p), Some(s)) => format!("{} ({s})", p.to_uppercase()),
-            (Some(p), None) => p.to_uppercase(),
-            _ => self.dir.file_name().map_or_else(
+        match self.run_summary() {
+            Some(s) => format!("{} ({})", s.protocol.to_uppercase(), s.scenario),
+            None => self.dir.file_name().map_or_else(
                 || self.dir.display().to_string(),
                 |n| n.to_string_lossy().into_owned(),
             ),

@@ -476,9 +476,11 @@ pub fn compare_figure(a: &Run, b: &Run, labels: (&str, &str)) -> Option<Figure> 
         RGBColor(255, 127, 14),
         Style::Line(2),
     ));
-    let threshold = a
-        .summary_f64("settling_threshold")
-        .or(b.summary_f64("settling_threshold"));
+    // `null` (a non-finite number) reads as NaN, which draws no line.
+    let threshold = [a, b]
+        .iter()
+        .filter_map(|r| r.run_summary().map(|s| s.summary.settling_threshold))
+        .find(|th| th.is_finite());
     let end = |t: &Trace| t.series(MAX_ERROR).last().map_or(0.0, |p| p.0);
     if let Some(th) = threshold {
         p.series.push(Series::new(

@@ -5,8 +5,9 @@
 use super::data::{Latencies, Run, role_key};
 use super::figure::Figure;
 use super::figures::metric_title;
-use serde_json::Value;
 use std::fmt::Write;
+use teleop_files::stats::{RobotStats, SchedulerStats};
+use teleop_files::summary::{FaultReport, ProcessStats, RunSummary, SummaryFile};
 
 /// A number as the tables print it: integers and short decimals as such, others with
 /// 4 significant digits, very small or large ones in exponent form.
@@ -31,100 +32,123 @@ pub fn num(v: f64) -> String {
     }
 }
 
-/// A JSON value as a table cell; `|` is escaped so that it cannot split the cell.
-fn cell(v: Option<&Value>) -> String {
-    let s = match v {
-        None | Some(Value::Null) => "–".to_string(),
-        Some(Value::Number(n)) => n.as_f64().map_or_else(|| n.to_string(), num),
-        Some(Value::Bool(b)) => if *b { "yes" } else { "no" }.to_string(),
-        Some(Value::String(s)) => s.clone(),
-        Some(Value::Array(a)) => a
-            .iter()
-            .map(|x| cell(Some(x)))
-            .collect::<Vec<_>>()
-            .join(", "),
-        Some(Value::Object(_)) => "{…}".to_string(),
-    };
+/// A text cell; `|` is escaped so that it cannot split the cell.
+fn text(s: &str) -> String {
     s.replace('|', "\\|")
 }
 
-fn get<'a>(run: &'a Run, path: &[&str]) -> Option<&'a Value> {
-    let mut v = run.summary.as_ref()?;
-    for k in path {
-        v = v.get(k)?;
-    }
-    Some(v)
-}
-
-fn settling(run: &Run) -> String {
-    match get(run, &["settling_time"]) {
-        Some(Value::Number(n)) => format!("{} s", n.as_f64().map_or_else(|| n.to_string(), num)),
-        Some(Value::Null) => {
-            let th = get(run, &["settling_threshold"]).map_or("?".to_string(), |v| cell(Some(v)));
-            format!("not settled (threshold {th} rad)")
-        }
-        _ => "–".to_string(),
+/// A number cell; `–` for NaN, which is what `null` (serde_json's non-finite
+/// number) reads as.
+fn number(v: f64) -> String {
+    if v.is_nan() {
+        "–".to_string()
+    } else {
+        num(v)
     }
 }
 
-fn max_error(run: &Run) -> Option<f64> {
-    get(run, &["max_error_last_second"])?
-        .as_array()?
+/// A cell of an integer count or time.
+fn int(v: impl Into<i128>) -> String {
+    num(v.into() as f64)
+}
+
+/// A cell of a size or count held as `usize`.
+fn size(v: usize) -> String {
+    num(v as f64)
+}
+
+fn yes_no(b: bool) -> String {
+    if b { "yes" } else { "no" }.to_string()
+}
+
+/// A list cell: the cells of its items, comma-separated.
+fn list(items: impl IntoIterator<Item = String>) -> String {
+    text(&items.into_iter().collect::<Vec<_>>().join(", "))
+}
+
+/// A cell of what may be absent: `–` then.
+fn or_dash(v: Option<String>) -> String {
+    v.unwrap_or_else(|| "–".to_string())
+}
+
+fn settling(run: Option<&RunSummary>) -> String {
+    let Some(r) = run else {
+        return "–".to_string();
+    };
+    match r.summary.settling_time {
+        Some(t) => format!("{} s", number(t)),
+        None => format!(
+            "not settled (threshold {} rad)",
+            number(r.summary.settling_threshold)
+        ),
+    }
+}
+
+/// The worst slave's max error over the last second (NaN, a non-finite one, left out).
+fn max_error(run: Option<&RunSummary>) -> Option<f64> {
+    run?.summary
+        .max_error_last_second
         .iter()
-        .filter_map(Value::as_f64)
+        .copied()
+        .filter(|e| !e.is_nan())
         .reduce(f64::max)
 }
 
 /// The run's key figures, one per row.
-fn summary_table(out: &mut String, run: &Run) {
+fn summary_table(out: &mut String, file: &SummaryFile) {
+    let (r, m, g) = (&file.run, &file.run.summary, &file.run.grants);
     out.push_str("| quantity | value |\n|---|---|\n");
     let rows: [(&str, String); 14] = [
-        ("scenario", cell(get(run, &["scenario"]))),
-        ("protocol", cell(get(run, &["protocol"]))),
-        ("N (slaves)", cell(get(run, &["slaves"]))),
-        ("n (joints per robot)", cell(get(run, &["dof"]))),
-        ("h, sampling interval (s)", cell(get(run, &["sampling"]))),
-        ("MAD, maximum allowable delay (s)", cell(get(run, &["mad"]))),
-        ("dt, integration step (s)", cell(get(run, &["dt"]))),
-        ("duration (s)", cell(get(run, &["duration"]))),
-        ("cost ∫ Σ_i ‖e_i‖² dt (rad²·s)", cell(get(run, &["cost"]))),
-        ("settling time", settling(run)),
+        ("scenario", text(&r.scenario)),
+        ("protocol", text(&r.protocol)),
+        ("N (slaves)", size(r.slaves)),
+        ("n (joints per robot)", size(r.dof)),
+        ("h, sampling interval (s)", number(r.sampling)),
+        ("MAD, maximum allowable delay (s)", number(r.mad)),
+        ("dt, integration step (s)", number(r.dt)),
+        ("duration (s)", number(r.duration)),
+        ("cost ∫ Σ_i ‖e_i‖² dt (rad²·s)", number(m.cost)),
+        ("settling time", settling(Some(r))),
         (
             "max error over the last second, worst slave (rad)",
-            max_error(run).map_or("–".into(), num),
+            max_error(Some(r)).map_or("–".into(), num),
         ),
         (
             "force residual ‖f_m + mean_i f_si‖ at the end (N·m)",
-            cell(get(run, &["force_residual"])),
+            number(m.force_residual),
         ),
         (
             "diverged",
-            match get(run, &["diverged_at"]).and_then(Value::as_f64) {
+            match m.diverged_at {
                 Some(t) => format!("yes, at t = {} s", num(t)),
-                None => cell(get(run, &["diverged"])),
+                None => yes_no(m.diverged),
             },
         ),
         (
             "grants: count, held back, max effective delay (s)",
             format!(
                 "{}, {}, {}",
-                cell(get(run, &["grants", "count"])),
-                cell(get(run, &["grants", "held_back"])),
-                cell(get(run, &["grants", "max_effective_delay"]))
+                size(g.count),
+                size(g.held_back),
+                number(g.max_effective_delay)
             ),
         ),
     ];
     for (k, v) in rows {
         let _ = writeln!(out, "| {k} | {v} |");
     }
-    if let Some(Value::Bool(c)) = get(run, &["complete"]) {
+    if let Some(c) = file.complete {
+        let incomplete = file
+            .incomplete
+            .as_ref()
+            .map(|files| list(files.iter().map(|f| text(f))));
         let _ = writeln!(
             out,
             "| merged run complete | {} |",
-            if *c {
+            if c {
                 "yes".to_string()
             } else {
-                format!("no: {}", cell(get(run, &["incomplete"])))
+                format!("no: {}", or_dash(incomplete))
             }
         );
     }
@@ -132,23 +156,8 @@ fn summary_table(out: &mut String, run: &Run) {
 }
 
 /// What faults the run had, if any: injected ones, lost links and safe holds.
-fn faults_table(out: &mut String, run: &Run) {
-    let Some(f) = get(run, &["faults"]) else {
-        return;
-    };
-    let count = |k: &str| f.get(k).and_then(Value::as_u64).unwrap_or(0);
-    let list = |k: &str| {
-        f.get(k)
-            .and_then(Value::as_array)
-            .cloned()
-            .unwrap_or_default()
-    };
-    let (outages, holds) = (list("outages"), list("safe_holds"));
-    let outside = f.get("outside_certified").and_then(Value::as_bool) == Some(true);
-    if count("lost_packets") == 0
-        && count("delay_spikes") == 0
-        && outages.is_empty()
-        && holds.is_empty()
+fn faults_table(out: &mut String, f: &FaultReport) {
+    if f.lost_packets == 0 && f.delay_spikes == 0 && f.outages.is_empty() && f.safe_holds.is_empty()
     {
         return;
     }
@@ -162,44 +171,38 @@ fn faults_table(out: &mut String, run: &Run) {
     let _ = writeln!(
         out,
         "| injected: lost packets, delay spikes | {}, {} |",
-        count("lost_packets"),
-        count("delay_spikes")
+        f.lost_packets, f.delay_spikes
     );
-    if outside {
+    if f.outside_certified {
         out.push_str(
             "| **outside the certified assumptions** | some effective delay exceeded MAD |
 ",
         );
     }
-    let span = |from: Option<&Value>, to: Option<&Value>| {
+    let span = |from: f64, to: Option<f64>| {
         let end = match to {
-            None | Some(Value::Null) => "the end".to_string(),
-            t => format!("{} s", cell(t)),
+            None => "the end".to_string(),
+            Some(t) => format!("{} s", number(t)),
         };
-        format!("{} s to {end}", cell(from))
+        format!("{} s to {end}", number(from))
     };
-    for o in &outages {
+    for o in &f.outages {
         let _ = writeln!(
             out,
             "| {} lost (instants {} to {}) | {} |",
-            cell(o.get("robot")),
-            cell(o.get("from_k")),
-            cell(o.get("to_k")),
-            span(o.get("from"), o.get("to"))
+            text(&o.robot),
+            int(o.from_k),
+            or_dash(o.to_k.map(int)),
+            span(o.from, o.to)
         );
     }
-    for h in &holds {
-        for sp in h
-            .get("spans")
-            .and_then(Value::as_array)
-            .into_iter()
-            .flatten()
-        {
+    for h in &f.safe_holds {
+        for sp in &h.spans {
             let _ = writeln!(
                 out,
                 "| {} in safe hold | {} |",
-                cell(h.get("robot")),
-                span(sp.get("from"), sp.get("to"))
+                text(&h.robot),
+                span(sp.from, sp.to)
             );
         }
     }
@@ -207,15 +210,11 @@ fn faults_table(out: &mut String, run: &Run) {
 }
 
 /// Per-slave rows: the error over the last second, the grants and the final speed.
-fn slave_table(out: &mut String, run: &Run) {
-    let errors = get(run, &["max_error_last_second"]).and_then(Value::as_array);
-    let grants = get(run, &["grants", "per_slave"]).and_then(Value::as_array);
-    let speeds = get(run, &["final_velocity_slaves"]).and_then(Value::as_array);
-    let n = [errors, grants, speeds]
-        .iter()
-        .map(|a| a.map_or(0, Vec::len))
-        .max()
-        .unwrap_or(0);
+fn slave_table(out: &mut String, r: &RunSummary) {
+    let errors = &r.summary.max_error_last_second;
+    let grants = &r.grants.per_slave;
+    let speeds = &r.summary.final_velocity_slaves;
+    let n = errors.len().max(grants.len()).max(speeds.len());
     if n == 0 {
         return;
     }
@@ -224,99 +223,178 @@ fn slave_table(out: &mut String, run: &Run) {
          |---|---|---|---|\n",
     );
     for i in 0..n {
-        let at = |a: Option<&Vec<Value>>| cell(a.and_then(|a| a.get(i)));
         let _ = writeln!(
             out,
             "| {} | {} | {} | {} |",
             i + 1,
-            at(errors),
-            at(grants),
-            at(speeds)
+            or_dash(errors.get(i).copied().map(number)),
+            or_dash(grants.get(i).copied().map(int)),
+            or_dash(speeds.get(i).map(|v| list(v.iter().copied().map(number)))),
         );
     }
     out.push('\n');
 }
 
-/// Keys of a process's stats shown first, in this order; the rest follow sorted.
-const PROCESS_KEYS: [&str; 8] = [
-    "steps",
-    "overruns",
-    "missed_steps",
-    "max_wake_latency_ns",
-    "deliveries",
-    "stale_deliveries",
-    "samples",
-    "stopped_early",
+/// A column of the Processes table: its heading (with `_` for a space), and its
+/// cell for a robot's stats and for the scheduler's (`None`: that process has no
+/// such statistic, and shows `–`).
+struct Column {
+    name: &'static str,
+    robot: Option<fn(&RobotStats) -> String>,
+    scheduler: Option<fn(&SchedulerStats) -> String>,
+}
+
+/// The scalar statistics of [`RobotStats`] and [`SchedulerStats`] (their lists and
+/// maps are left out; the latency summaries get a table of their own): the loop's
+/// own figures first, then the rest by name. A column is shown when some process
+/// with stats has it.
+const COLUMNS: [Column; 15] = [
+    Column {
+        name: "steps",
+        robot: Some(|r| int(r.steps)),
+        scheduler: None,
+    },
+    Column {
+        name: "overruns",
+        robot: Some(|r| int(r.overruns)),
+        scheduler: None,
+    },
+    Column {
+        name: "missed_steps",
+        robot: Some(|r| int(r.missed_steps)),
+        scheduler: None,
+    },
+    Column {
+        name: "max_wake_latency_ns",
+        robot: Some(|r| int(r.max_wake_latency_ns)),
+        scheduler: None,
+    },
+    Column {
+        name: "deliveries",
+        robot: Some(|r| int(r.deliveries)),
+        scheduler: None,
+    },
+    Column {
+        name: "stale_deliveries",
+        robot: Some(|r| int(r.stale_deliveries)),
+        scheduler: None,
+    },
+    Column {
+        name: "samples",
+        robot: Some(|r| int(r.samples)),
+        scheduler: None,
+    },
+    Column {
+        name: "stopped_early",
+        robot: Some(|r| yes_no(r.stopped_early)),
+        scheduler: Some(|s| yes_no(s.stopped_early)),
+    },
+    Column {
+        name: "clock",
+        robot: Some(|r| text(&r.clock)),
+        scheduler: Some(|s| text(&s.clock)),
+    },
+    Column {
+        name: "ended",
+        robot: Some(|r| text(&r.ended)),
+        scheduler: None,
+    },
+    Column {
+        name: "first_step",
+        robot: Some(|r| int(r.first_step)),
+        scheduler: None,
+    },
+    Column {
+        name: "grants",
+        robot: None,
+        scheduler: Some(|s| size(s.grants)),
+    },
+    Column {
+        name: "incarnation",
+        robot: Some(|r| int(r.incarnation)),
+        scheduler: None,
+    },
+    Column {
+        name: "max_delivery_lateness_ns",
+        robot: None,
+        scheduler: Some(|s| int(s.max_delivery_lateness_ns)),
+    },
+    Column {
+        name: "missing_samples",
+        robot: None,
+        scheduler: Some(|s| int(s.missing_samples)),
+    },
 ];
+
+impl Column {
+    /// This column's cell for `stats`, if that kind of process has it.
+    fn cell(&self, stats: &ProcessStats) -> Option<String> {
+        match stats {
+            ProcessStats::Robot(r) => self.robot.map(|f| f(r)),
+            ProcessStats::Scheduler(s) => self.scheduler.map(|f| f(s)),
+        }
+    }
+}
 
 /// The `processes` of a merged testbed run: one row per process, one column per
 /// scalar statistic any of them has (overruns, missed steps, …), then the latency
 /// summaries recorded there, as they are.
-fn process_tables(out: &mut String, run: &Run) {
-    let Some(Value::Object(map)) = get(run, &["processes"]) else {
+fn process_tables(out: &mut String, file: &SummaryFile) {
+    let Some(processes) = &file.processes else {
         return;
     };
-    // serde_json's map is sorted by name (slave10 before slave2): restore role order.
-    let mut procs: Vec<(&String, &Value)> = map.iter().collect();
-    procs.sort_by_key(|(role, _)| role_key(role));
-    let mut keys: Vec<String> = PROCESS_KEYS
+    // Master, slaves by number, scheduler, then restarts by name.
+    let mut procs: Vec<(&str, Option<&ProcessStats>)> = processes
+        .0
         .iter()
-        .filter(|k| {
+        .map(|(stem, stats)| (stem.as_str(), stats.as_ref()))
+        .collect();
+    procs.sort_by_key(|(stem, _)| (role_key(stem), *stem));
+    let columns: Vec<&Column> = COLUMNS
+        .iter()
+        .filter(|c| {
             procs
                 .iter()
-                .any(|(_, p)| p.get(**k).is_some_and(|v| !v.is_object()))
+                .any(|(_, p)| p.and_then(|p| c.cell(p)).is_some())
         })
-        .map(|k| k.to_string())
         .collect();
-    let mut rest: Vec<String> = procs
-        .iter()
-        .filter_map(|(_, p)| p.as_object())
-        .flat_map(|o| o.iter())
-        .filter(|(k, v)| !v.is_object() && !v.is_array() && k.as_str() != "role")
-        .map(|(k, _)| k.clone())
-        .filter(|k| !keys.contains(k))
-        .collect();
-    rest.sort();
-    rest.dedup();
-    keys.extend(rest);
+    let names: Vec<&str> = columns.iter().map(|c| c.name).collect();
     out.push_str("### Processes\n\n");
-    let _ = writeln!(out, "| process | {} |", keys.join(" | ").replace('_', " "));
-    let _ = writeln!(out, "|---|{}", "---|".repeat(keys.len()));
+    let _ = writeln!(out, "| process | {} |", names.join(" | ").replace('_', " "));
+    let _ = writeln!(out, "|---|{}", "---|".repeat(columns.len()));
     for &(role, stats) in &procs {
-        if stats.is_null() {
+        let Some(stats) = stats else {
             let _ = writeln!(
                 out,
                 "| {role} | no stats file{} |",
-                " |".repeat(keys.len().saturating_sub(1))
+                " |".repeat(columns.len().saturating_sub(1))
             );
             continue;
-        }
-        let cells: Vec<String> = keys.iter().map(|k| cell(stats.get(k))).collect();
+        };
+        let cells: Vec<String> = columns.iter().map(|c| or_dash(c.cell(stats))).collect();
         let _ = writeln!(out, "| {role} | {} |", cells.join(" | "));
     }
     out.push('\n');
 
-    // Nested objects with percentiles: the latency summaries of the jitter harness.
-    let pct = [
-        "count", "min", "p50", "p90", "p99", "p99_9", "p99_99", "max",
-    ];
+    // The latency summaries of the jitter harness, by metric name.
     let mut rows = Vec::new();
     for &(role, stats) in &procs {
-        let Some(o) = stats.as_object() else { continue };
-        for (metric, v) in o {
-            if v.get("p50").is_some() {
-                let cells: Vec<String> = pct.iter().map(|k| cell(v.get(*k))).collect();
-                rows.push(format!("| {role} | {metric} | {} |", cells.join(" | ")));
-            }
-            // One level deeper (e.g. `"latency": {"wake": {…}}`).
-            if let Some(inner) = v.as_object() {
-                for (m, w) in inner {
-                    if w.get("p50").is_some() {
-                        let cells: Vec<String> = pct.iter().map(|k| cell(w.get(*k))).collect();
-                        rows.push(format!("| {role} | {metric}.{m} | {} |", cells.join(" | ")));
-                    }
-                }
-            }
+        let latency = match stats {
+            Some(ProcessStats::Robot(r)) => &r.latency,
+            Some(ProcessStats::Scheduler(s)) => &s.latency,
+            None => continue,
+        };
+        for (metric, l) in latency {
+            let cells: Vec<String> = [
+                l.count, l.min, l.p50, l.p90, l.p99, l.p99_9, l.p99_99, l.max,
+            ]
+            .into_iter()
+            .map(int)
+            .collect();
+            rows.push(format!(
+                "| {role} | latency.{metric} | {} |",
+                cells.join(" | ")
+            ));
         }
     }
     if !rows.is_empty() {
@@ -392,11 +470,11 @@ pub fn run_section(
 ) {
     let _ = writeln!(out, "## {heading}: {}\n", run.label());
     let _ = writeln!(out, "Run directory: `{}`\n", run.dir.display());
-    if run.summary.is_some() {
-        summary_table(out, run);
-        faults_table(out, run);
-        slave_table(out, run);
-        process_tables(out, run);
+    if let Some(file) = &run.summary {
+        summary_table(out, file);
+        faults_table(out, &file.run.faults);
+        slave_table(out, &file.run);
+        process_tables(out, file);
     }
     if let Some(t) = &run.trace {
         let _ = writeln!(
@@ -461,43 +539,59 @@ pub fn compare_section(
     let row = |out: &mut String, name: &str, f: &dyn Fn(&Run) -> String| {
         let _ = writeln!(out, "| {name} | {} | {} |", f(a), f(b));
     };
-    row(out, "scenario", &|r| cell(get(r, &["scenario"])));
-    row(out, "protocol", &|r| cell(get(r, &["protocol"])));
-    row(out, "N, h (s), MAD (s)", &|r| {
-        format!(
-            "{}, {}, {}",
-            cell(get(r, &["slaves"])),
-            cell(get(r, &["sampling"])),
-            cell(get(r, &["mad"]))
-        )
+    let dash = || "–".to_string();
+    row(out, "scenario", &|r| {
+        r.run_summary().map_or_else(dash, |s| text(&s.scenario))
     });
-    row(out, "cost (rad²·s)", &|r| cell(get(r, &["cost"])));
-    row(out, "settling time", &settling);
+    row(out, "protocol", &|r| {
+        r.run_summary().map_or_else(dash, |s| text(&s.protocol))
+    });
+    row(out, "N, h (s), MAD (s)", &|r| match r.run_summary() {
+        Some(s) => format!(
+            "{}, {}, {}",
+            size(s.slaves),
+            number(s.sampling),
+            number(s.mad)
+        ),
+        None => "–, –, –".to_string(),
+    });
+    row(out, "cost (rad²·s)", &|r| {
+        r.run_summary()
+            .map_or_else(dash, |s| number(s.summary.cost))
+    });
+    row(out, "settling time", &|r| settling(r.run_summary()));
     row(
         out,
         "max error over the last second, worst slave (rad)",
-        &|r| max_error(r).map_or("–".into(), num),
+        &|r| max_error(r.run_summary()).map_or_else(dash, num),
     );
     let n = [a, b]
         .iter()
-        .filter_map(|r| {
-            get(r, &["max_error_last_second"])
-                .and_then(Value::as_array)
-                .map(Vec::len)
-        })
+        .filter_map(|r| r.run_summary())
+        .map(|s| s.summary.max_error_last_second.len())
         .max()
         .unwrap_or(0);
     for i in 0..n {
         row(
             out,
             &format!("max error over the last second, slave {} (rad)", i + 1),
-            &|r| cell(get(r, &["max_error_last_second"]).and_then(|v| v.get(i))),
+            &|r| {
+                let s = r.run_summary();
+                or_dash(
+                    s.and_then(|s| s.summary.max_error_last_second.get(i).copied())
+                        .map(number),
+                )
+            },
         );
     }
     row(out, "grants per slave", &|r| {
-        cell(get(r, &["grants", "per_slave"]))
+        r.run_summary()
+            .map_or_else(dash, |s| list(s.grants.per_slave.iter().copied().map(int)))
     });
-    row(out, "diverged", &|r| cell(get(r, &["diverged"])));
+    row(out, "diverged", &|r| {
+        r.run_summary()
+            .map_or_else(dash, |s| yes_no(s.summary.diverged))
+    });
     out.push('\n');
     if a.summary.is_none() || b.summary.is_none() {
         out.push_str("A run without `summary.json` shows – in the table.\n\n");
@@ -524,8 +618,9 @@ mod tests {
 
     #[test]
     fn cells_escape_pipes_and_show_missing_values() {
-        assert_eq!(cell(None), "–");
-        assert_eq!(cell(Some(&Value::String("a|b".into()))), "a\\|b");
-        assert_eq!(cell(Some(&serde_json::json!([1, 2]))), "1, 2");
+        assert_eq!(or_dash(None), "–");
+        assert_eq!(number(f64::NAN), "–", "null in summary.json reads as NaN");
+        assert_eq!(text("a|b"), "a\\|b");
+        assert_eq!(list([int(1u64), int(2u64)]), "1, 2");
     }
 }

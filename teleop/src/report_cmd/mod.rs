@@ -66,12 +66,12 @@ fn figures_of(run: &Run, prefix: &str) -> (Vec<Figure>, Vec<Figure>) {
             .trace
             .as_ref()
             .map(|t| t.slaves)
-            .or_else(|| run.summary_f64("slaves").map(|n| n as usize))
+            .or_else(|| run.run_summary().map(|s| s.slaves))
             .unwrap_or(0);
         figs.push(figures::grant_figure(
             g,
             slaves,
-            run.summary_f64("mad"),
+            run.run_summary().map(|s| s.mad),
             &label,
             prefix,
         ));
