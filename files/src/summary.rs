@@ -151,8 +151,10 @@ pub enum ProcessStats {
 
 /// The `processes` of a merged run's `summary.json`: each process's stats under its
 /// file stem (`master`, `slave2`, `scheduler`, `slave2.r1`), `None` for a process
-/// that left no stats file, in the order `teleop merge` wrote them. The stem says
-/// which type the stats have: `scheduler` the scheduler's, any other a robot's.
+/// that left no stats file. The stem says which type the stats have: `scheduler`
+/// the scheduler's, any other a robot's. Written in the list's order (`teleop
+/// merge`'s: master, slaves, scheduler, restarts); [`crate::run_dir::RunDir::summary`]
+/// reads them back sorted by stem, so a reader orders them as it shows them.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Processes(pub Vec<(String, Option<ProcessStats>)>);
 

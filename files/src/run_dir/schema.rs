@@ -171,3 +171,164 @@ pub(super) fn summary_template() -> Value {
     // A struct of plain fields and string-keyed maps always converts.
     serde_json::to_value(file).unwrap_or(Value::Null)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::run_dir::{RunDir, RunDirError};
+    use std::fs;
+    use std::path::PathBuf;
+
+    /// A run directory holding `summary.json` = `v`, removed on drop.
+    struct Dir(PathBuf);
+
+    impl Dir {
+        fn with(name: &str, v: &Value) -> Self {
+            let p = std::env::temp_dir().join(format!("schema-{name}-{}", std::process::id()));
+            let _ = fs::remove_dir_all(&p);
+            fs::create_dir_all(&p).expect("mkdir");
+            let text = serde_json::to_string_pretty(v).expect("json");
+            fs::write(p.join("summary.json"), text).expect("write");
+            Dir(p)
+        }
+
+        fn read(&self) -> Result<SummaryFile, RunDirError> {
+            RunDir::open(&self.0).expect("open").summary()
+        }
+    }
+
+    impl Drop for Dir {
+        fn drop(&mut self) {
+            let _ = fs::remove_dir_all(&self.0);
+        }
+    }
+
+    fn template() -> SummaryFile {
+        serde_json::from_value(summary_template()).expect("the template reads back")
+    }
+
+    /// A merged run's summary reads back as written, its processes sorted by stem
+    /// and typed by it; `teleop sim`'s, without merge's keys, reads with them `None`
+    /// and writes back the same keys.
+    #[test]
+    fn summaries_of_sim_and_merge_read_back_typed() {
+        let mut merged = template();
+        let Some(p) = merged.processes.as_mut() else {
+            panic!("the template has processes");
+        };
+        let robot = p.0[0].1.clone();
+        p.0.insert(1, ("slave10".into(), None));
+        p.0.push(("slave2".into(), robot));
+        let dir = Dir::with("merged", &serde_json::to_value(&merged).expect("value"));
+        let back = dir.read().expect("reads");
+        if let Some(p) = merged.processes.as_mut() {
+            p.0.sort_by(|a, b| a.0.cmp(&b.0));
+        }
+        assert_eq!(back, merged);
+        let stems: Vec<&str> = back
+            .processes
+            .iter()
+            .flat_map(|p| &p.0)
+            .map(|e| e.0.as_str())
+            .collect();
+        assert_eq!(stems, ["master", "scheduler", "slave10", "slave2"]);
+        assert!(matches!(
+            back.processes.as_ref().map(|p| &p.0[1].1),
+            Some(Some(ProcessStats::Scheduler(_)))
+        ));
+
+        let sim = serde_json::to_value(&merged.run).expect("value");
+        let dir = Dir::with("sim", &sim);
+        let back = dir.read().expect("reads");
+        assert_eq!(
+            (
+                back.complete,
+                back.incomplete.as_ref(),
+                back.processes.as_ref()
+            ),
+            (None, None, None)
+        );
+        assert_eq!(back.run, merged.run);
+        assert_eq!(serde_json::to_value(&back).expect("value"), sim);
+    }
+
+    /// A value of the wrong type is named by its path, however deep and through
+    /// the flattened fields; a missing field by the object it belongs in.
+    #[test]
+    fn a_mistyped_field_is_named_with_its_file() {
+        let good = summary_template();
+        for (pointer, bad, field) in [
+            ("/cost", Value::from("low"), "cost"),
+            ("/grants/count", Value::from(-1), "grants.count"),
+            (
+                "/faults/outages/0/from",
+                Value::from("then"),
+                "faults.outages[0].from",
+            ),
+            ("/complete", Value::from(1), "complete"),
+            (
+                "/processes/master/overruns",
+                Value::from("some"),
+                "processes.master.overruns",
+            ),
+            (
+                "/processes/scheduler/rejoins/0/k",
+                Value::from(0.5),
+                "processes.scheduler.rejoins[0].k",
+            ),
+            (
+                "/processes/master/latency/wake/p50",
+                Value::from("x"),
+                "processes.master.latency.wake.p50",
+            ),
+        ] {
+            let mut v = good.clone();
+            *v.pointer_mut(pointer).expect(pointer) = bad;
+            let dir = Dir::with("mistyped", &v);
+            let e = dir.read().expect_err(pointer);
+            assert!(
+                matches!(&e, RunDirError::Schema { field: f, .. } if f == field),
+                "{pointer}: {e}"
+            );
+            let shown = e.to_string();
+            assert!(
+                shown.contains("summary.json: field `") && shown.contains(field),
+                "{shown}"
+            );
+        }
+
+        // Under a stem the template lacks, a robot's stats stand in.
+        let mut v = good.clone();
+        let master = v["processes"]["master"].clone();
+        v["processes"]["slave3.r1"] = master;
+        v["processes"]["slave3.r1"]["ended"] = Value::from(3);
+        let e = Dir::with("restart", &v).read().expect_err("mistyped");
+        assert!(
+            matches!(&e, RunDirError::Schema { field, .. } if field == "processes.slave3.r1.ended"),
+            "{e}"
+        );
+
+        let mut v = good.clone();
+        v["faults"]
+            .as_object_mut()
+            .expect("faults")
+            .remove("lost_packets");
+        let e = Dir::with("missing", &v).read().expect_err("missing");
+        assert_eq!(e.why(), "field `faults`: missing field `lost_packets`",);
+    }
+
+    /// serde_json writes a non-finite number as `null`: such a field reads as NaN,
+    /// and a `null` that means `None` stays `None`.
+    #[test]
+    fn null_numbers_read_as_nan() {
+        let mut v = summary_template();
+        v["cost"] = Value::Null;
+        v["final_velocity_slaves"][0][0] = Value::Null;
+        v["settling_time"] = Value::Null;
+        let s = Dir::with("nan", &v).read().expect("reads");
+        assert!(s.run.summary.cost.is_nan());
+        assert!(s.run.summary.final_velocity_slaves[0][0].is_nan());
+        assert_eq!(s.run.summary.settling_time, None);
+        assert_eq!(s.run.summary.diverged_at, Some(0.0));
+    }
+}

@@ -7,7 +7,7 @@ use super::figure::Figure;
 use super::figures::metric_title;
 use std::fmt::Write;
 use teleop_files::stats::{RobotStats, SchedulerStats};
-use teleop_files::summary::{FaultReport, ProcessStats, RunSummary, SummaryFile};
+use teleop_files::summary::{FaultReport, ProcessStats, Processes, RunSummary, SummaryFile};
 
 /// A number as the tables print it: integers and short decimals as such, others with
 /// 4 significant digits, very small or large ones in exponent form.
@@ -339,10 +339,7 @@ impl Column {
 /// The `processes` of a merged testbed run: one row per process, one column per
 /// scalar statistic any of them has (overruns, missed steps, …), then the latency
 /// summaries recorded there, as they are.
-fn process_tables(out: &mut String, file: &SummaryFile) {
-    let Some(processes) = &file.processes else {
-        return;
-    };
+fn process_tables(out: &mut String, processes: &Processes) {
     // Master, slaves by number, scheduler, then restarts by name.
     let mut procs: Vec<(&str, Option<&ProcessStats>)> = processes
         .0
@@ -474,7 +471,9 @@ pub fn run_section(
         summary_table(out, file);
         faults_table(out, &file.run.faults);
         slave_table(out, &file.run);
-        process_tables(out, file);
+        if let Some(p) = &file.processes {
+            process_tables(out, p);
+        }
     }
     if let Some(t) = &run.trace {
         let _ = writeln!(
@@ -605,6 +604,7 @@ pub fn compare_section(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use teleop_files::hdr::LatencySummary;
 
     #[test]
     fn numbers_print_compactly() {
@@ -614,6 +614,82 @@ mod tests {
         assert_eq!(num(1.0104140429132467), "1.010");
         assert_eq!(num(123.456), "123.5");
         assert_eq!(num(2.5e-5), "2.500e-5");
+    }
+
+    /// One column per statistic some process with stats has, robots' first; a
+    /// missing stats file is a row of its own; processes in role order; the latency
+    /// summaries below, by metric.
+    #[test]
+    fn process_table_shows_what_the_processes_have() {
+        let robot = |steps| {
+            Some(ProcessStats::Robot(RobotStats {
+                steps,
+                clock: "lockstep".into(),
+                ended: "finished".into(),
+                stopped_early: true,
+                latency: [(
+                    "wake".to_string(),
+                    LatencySummary {
+                        count: 2,
+                        max: 2_000_000_000,
+                        ..LatencySummary::default()
+                    },
+                )]
+                .into(),
+                ..RobotStats::default()
+            }))
+        };
+        let only_robots = Processes(vec![("slave1".into(), None), ("master".into(), robot(5))]);
+        let mut out = String::new();
+        process_tables(&mut out, &only_robots);
+        let lines: Vec<&str> = out.lines().collect();
+        assert_eq!(
+            lines[2],
+            "| process | steps | overruns | missed steps | max wake latency ns | deliveries \
+             | stale deliveries | samples | stopped early | clock | ended | first step | incarnation |"
+        );
+        assert_eq!(
+            lines[4],
+            "| master | 5 | 0 | 0 | 0 | 0 | 0 | 0 | yes | lockstep | finished | 0 | 0 |"
+        );
+        assert_eq!(
+            lines[5],
+            format!("| slave1 | no stats file{} |", " |".repeat(11))
+        );
+        assert!(
+            out.contains("| master | latency.wake | 2 | 0 | 0 | 0 | 0 | 0 | 0 | 2.000e9 |"),
+            "{out}"
+        );
+
+        let scheduler = SchedulerStats {
+            grants: 7,
+            clock: "realtime".into(),
+            ..SchedulerStats::default()
+        };
+        let all = Processes(vec![
+            ("slave2.r1".into(), robot(3)),
+            ("scheduler".into(), Some(ProcessStats::Scheduler(scheduler))),
+            ("master".into(), robot(5)),
+        ]);
+        let mut out = String::new();
+        process_tables(&mut out, &all);
+        let rows: Vec<&str> = out.lines().filter(|l| l.starts_with("| ")).collect();
+        assert!(
+            rows[0].ends_with("| incarnation | max delivery lateness ns | missing samples |"),
+            "{}",
+            rows[0]
+        );
+        assert!(rows[0].contains("| first step | grants |"), "{}", rows[0]);
+        assert!(
+            rows[1].starts_with("| master | 5 |") && rows[1].ends_with("| – | 0 | – | – |"),
+            "{}",
+            rows[1]
+        );
+        assert_eq!(
+            rows[2],
+            "| scheduler | – | – | – | – | – | – | – | no | realtime | – | – | 7 | – | 0 | 0 |"
+        );
+        assert!(rows[3].starts_with("| slave2.r1 | 3 |"), "{}", rows[3]);
     }
 
     #[test]
