@@ -35,10 +35,7 @@ pub(super) fn locate<T: DeserializeOwned>(
     let mut pointer = String::new();
     let mut path = String::new();
     let mut template = template;
-    'deeper: loop {
-        let Some(here) = file.pointer(&pointer) else {
-            break;
-        };
+    'deeper: while let Some(here) = file.pointer(&pointer) {
         // Each child, with the template value that stands in for it: the one under
         // the same key, or the first element. Under a key the template lacks (a
         // map's: `slave2`, `slave3.r1`, `exec`) it is the template's first value,
@@ -95,7 +92,7 @@ pub(super) fn summary_template() -> Value {
     };
     let latency = BTreeMap::from([("wake".to_string(), LatencySummary::default())]);
     let robot = RobotStats {
-        safe_holds: vec![span.clone()],
+        safe_holds: vec![span],
         latency: latency.clone(),
         ..RobotStats::default()
     };
