@@ -163,7 +163,9 @@ impl RobotProcess {
             Drain::Arrived => None,
             Drain::Through(k) => k,
         };
-        let waited_from = now_ns();
+        // Read the clock only to bound a lockstep wait: a real-time step's drain
+        // must not pay for it.
+        let waited_from = through.map(|_| now_ns());
         loop {
             while let Some(d) = self.ports.deliveries.try_recv()? {
                 if let Some(j) = self.jitter.as_mut() {
@@ -176,11 +178,13 @@ impl RobotProcess {
                 }
                 self.applied_through = Some(d.header.k);
             }
-            let Some(k) = through else { return Ok(()) };
+            let (Some(k), Some(from)) = (through, waited_from) else {
+                return Ok(());
+            };
             if self.applied_through.is_some_and(|a| a >= k) {
                 return Ok(());
             }
-            if now_ns() - waited_from > (self.join_timeout * 1e9) as i64 {
+            if now_ns() - from > (self.join_timeout * 1e9) as i64 {
                 return Err(ProcessError::Timeout(format!(
                     "{}: lockstep: delivery k = {k} never arrived",
                     self.id
