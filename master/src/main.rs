@@ -7,6 +7,7 @@
 use clap::Parser;
 use std::process::ExitCode;
 use teleop_common::RobotId;
+use teleop_common::node::MasterNode;
 use teleop_runtime::args::ProcessArgs;
 use teleop_runtime::robot::RobotProcess;
 
@@ -22,6 +23,6 @@ struct Args {
 fn main() -> ExitCode {
     teleop_runtime::init();
     teleop_cli::main_with("master", || {
-        RobotProcess::new(&Args::parse().process, RobotId::Master)?.run()
+        RobotProcess::<MasterNode>::new(&Args::parse().process, RobotId::Master)?.run()
     })
 }

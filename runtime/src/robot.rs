@@ -62,9 +62,28 @@ pub fn write_json<T: serde::Serialize>(path: &Path, value: &T) -> Result<(), Pro
         .map_err(|e| ProcessError::io(format!("cannot write {}", path.display()), e))
 }
 
-/// One robot process.
-pub struct RobotProcess {
-    node: Box<dyn Node>,
+/// A node a robot process can be: built from the scenario for its robot.
+pub trait RobotNode: Node + Sized {
+    /// The node of robot `id` (validated against the scenario) of `s`.
+    fn of_scenario(s: &Scenario, id: RobotId) -> Self;
+}
+
+impl RobotNode for MasterNode {
+    fn of_scenario(s: &Scenario, _id: RobotId) -> Self {
+        MasterNode::new(s)
+    }
+}
+
+impl RobotNode for SlaveNode {
+    fn of_scenario(s: &Scenario, id: RobotId) -> Self {
+        SlaveNode::new(s, id.slave_index().unwrap_or(0))
+    }
+}
+
+/// One robot process, the master's (`RobotProcess<MasterNode>`) or a slave's
+/// (`RobotProcess<SlaveNode>`).
+pub struct RobotProcess<N: RobotNode> {
+    node: N,
     id: RobotId,
     scenario: Scenario,
     layout: TraceLayout,
@@ -94,7 +113,7 @@ pub struct RobotProcess {
     applied_through: Option<u64>,
 }
 
-impl RobotProcess {
+impl<N: RobotNode> RobotProcess<N> {
     /// Sets up robot `id` from the flags.
     pub fn new(args: &ProcessArgs, id: RobotId) -> Result<Self, ProcessError> {
         let scenario = args
@@ -110,10 +129,7 @@ impl RobotProcess {
             )));
         }
         check_testbed_limits(&scenario)?;
-        let node: Box<dyn Node> = match id.slave_index() {
-            None => Box::new(MasterNode::new(&scenario)),
-            Some(i) => Box::new(SlaveNode::new(&scenario, i)),
-        };
+        let node = N::of_scenario(&scenario, id);
         // A bad prefix is bad input: refuse it before touching shared memory.
         ServiceNames::new(&args.prefix)?;
         cleanup_dead_nodes();
@@ -292,36 +308,27 @@ impl RobotProcess {
         self.stats.rt = rt;
         let start = self.join()?;
         let rejoins = start.incarnation > 0;
-        let mut clock: Box<dyn RobotClock> = match start.clock() {
+        let result = match start.clock() {
             Some(ClockMode::Lockstep) if rejoins => {
                 return Err(ProcessError::Mismatch(
                     "a lockstep session cannot be rejoined: it runs event by event with every robot"
                         .into(),
                 ));
             }
-            Some(ClockMode::Lockstep) => Box::new(Lockstep::new(
-                &self.id.name(),
-                self.steps_per_sample,
-                self.total_steps,
-                self.join_timeout,
-            )),
-            _ => Box::new(Realtime::new(start.epoch_ns, self.dt_ns, self.total_steps)),
+            Some(ClockMode::Lockstep) => {
+                let clock = Lockstep::new(
+                    &self.id.name(),
+                    self.steps_per_sample,
+                    self.total_steps,
+                    self.join_timeout,
+                );
+                self.session(clock, &start)
+            }
+            _ => {
+                let clock = Realtime::new(start.epoch_ns, self.dt_ns, self.total_steps);
+                self.session(clock, &start)
+            }
         };
-        self.open_trace(start.incarnation)?;
-        if clock.mode() == ClockMode::Realtime {
-            let files = LatencyFiles {
-                dir: self.out.clone(),
-                role: self.stem.clone(),
-            };
-            let recorder = JitterRecorder::new(&RobotMetric::names(), start.epoch_ns, files)
-                .map_err(|e| ProcessError::io(format!("{}: latency log", self.stem), e))?;
-            self.jitter = Some(recorder);
-        }
-        let first = clock.first_step(rejoins);
-        if rejoins {
-            self.node.rejoin(first);
-        }
-        let result = self.run_loop(clock.as_mut(), first);
         self.stats.ended = match &result {
             Err(ProcessError::LinkLost(_)) => "link-lost",
             _ if self.stats.stopped_early => "stopped",
@@ -333,9 +340,34 @@ impl RobotProcess {
         result.and(finished)
     }
 
+    /// The session on `clock`: the trace and (in real time) the latency recorder,
+    /// then the loop.
+    fn session<C: RobotClock>(
+        &mut self,
+        mut clock: C,
+        start: &ControlMsg,
+    ) -> Result<(), ProcessError> {
+        self.open_trace(start.incarnation)?;
+        if clock.mode() == ClockMode::Realtime {
+            let files = LatencyFiles {
+                dir: self.out.clone(),
+                role: self.stem.clone(),
+            };
+            let recorder = JitterRecorder::new(&RobotMetric::names(), start.epoch_ns, files)
+                .map_err(|e| ProcessError::io(format!("{}: latency log", self.stem), e))?;
+            self.jitter = Some(recorder);
+        }
+        let rejoins = start.incarnation > 0;
+        let first = clock.first_step(rejoins);
+        if rejoins {
+            self.node.rejoin(first);
+        }
+        self.run_loop(&mut clock, first)
+    }
+
     /// The loop, from step `first` to the end, a stop, or a link lost for the grace
     /// period.
-    fn run_loop(&mut self, clock: &mut dyn RobotClock, first: i64) -> Result<(), ProcessError> {
+    fn run_loop<C: RobotClock>(&mut self, clock: &mut C, first: i64) -> Result<(), ProcessError> {
         self.stats.first_step = first;
         let grace_steps = (self.scenario.link.grace * 1e9) as i64 / self.dt_ns;
         let mut j = first;
@@ -392,7 +424,7 @@ impl RobotProcess {
     }
 }
 
-impl StepHost for RobotProcess {
+impl<N: RobotNode> StepHost for RobotProcess<N> {
     fn at_step(&mut self, j: i64) -> Result<(), ProcessError> {
         if j % self.steps_per_sample != 0 {
             return Ok(());

@@ -7,6 +7,7 @@
 use clap::Parser;
 use std::process::ExitCode;
 use teleop_common::RobotId;
+use teleop_common::node::SlaveNode;
 use teleop_runtime::args::ProcessArgs;
 use teleop_runtime::robot::RobotProcess;
 
@@ -26,6 +27,6 @@ fn main() -> ExitCode {
     teleop_runtime::init();
     teleop_cli::main_with("slave", || {
         let args = Args::parse();
-        RobotProcess::new(&args.process, RobotId::Slave(args.id as usize))?.run()
+        RobotProcess::<SlaveNode>::new(&args.process, RobotId::Slave(args.id as usize))?.run()
     })
 }

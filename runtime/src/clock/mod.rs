@@ -111,7 +111,9 @@ pub enum Tick {
     },
 }
 
-/// How a robot's loop advances; see the module documentation.
+/// How a robot's loop advances; see the module documentation. The loop is generic
+/// over its clock and its node (no dynamic dispatch in the 1 kHz cycle: after a
+/// 1 ms sleep its code runs cache-cold, and every indirection shows in `exec`).
 pub trait RobotClock {
     /// The session's clock mode.
     fn mode(&self) -> ClockMode;
@@ -120,9 +122,9 @@ pub trait RobotClock {
     fn first_step(&mut self, rejoins: bool) -> i64;
     /// Waits until step j may run (calling [`StepHost::at_step`] once the robot is at
     /// j) and says how.
-    fn wait(&mut self, j: i64, host: &mut dyn StepHost) -> Result<Tick, ProcessError>;
+    fn wait<H: StepHost>(&mut self, j: i64, host: &mut H) -> Result<Tick, ProcessError>;
     /// Step j − 1 ran (with a fresh tick); `next` = j.
-    fn ran(&mut self, next: i64, host: &mut dyn StepHost);
+    fn ran<H: StepHost>(&mut self, next: i64, host: &mut H);
     /// Whether a link lost past the grace period ends the loop: in real time the robot
     /// gives up on its own; in lockstep the scheduler drives it and decides.
     fn gives_up_on_lost_link(&self) -> bool;
@@ -171,7 +173,7 @@ impl RobotClock for Realtime {
         }
     }
 
-    fn wait(&mut self, j: i64, host: &mut dyn StepHost) -> Result<Tick, ProcessError> {
+    fn wait<H: StepHost>(&mut self, j: i64, host: &mut H) -> Result<Tick, ProcessError> {
         if self.held_left > 0 {
             self.held_left -= 1;
             host.at_step(j)?;
@@ -221,7 +223,7 @@ impl RobotClock for Realtime {
         })
     }
 
-    fn ran(&mut self, _next: i64, host: &mut dyn StepHost) {
+    fn ran<H: StepHost>(&mut self, _next: i64, host: &mut H) {
         host.record(RobotMetric::Exec, now_ns() - self.wake);
     }
 
@@ -266,7 +268,7 @@ impl RobotClock for Lockstep {
         0
     }
 
-    fn wait(&mut self, j: i64, host: &mut dyn StepHost) -> Result<Tick, ProcessError> {
+    fn wait<H: StepHost>(&mut self, j: i64, host: &mut H) -> Result<Tick, ProcessError> {
         host.at_step(j)?;
         if j < self.bound {
             // Between two events: every sampling instant and every arrival is an
@@ -316,7 +318,7 @@ impl RobotClock for Lockstep {
         }
     }
 
-    fn ran(&mut self, _next: i64, _host: &mut dyn StepHost) {}
+    fn ran<H: StepHost>(&mut self, _next: i64, _host: &mut H) {}
 
     fn gives_up_on_lost_link(&self) -> bool {
         false

@@ -182,7 +182,7 @@ pub(crate) fn publisher<T: std::fmt::Debug + ZeroCopySend + Copy + 'static>(
             name: name.clone(),
             source: PortError::Publisher(e),
         })?;
-    Ok(Box::new(IoxPub { port, name }))
+    Ok(Pub::Iox(IoxPub { port, name }))
 }
 
 pub(crate) fn subscriber<T: std::fmt::Debug + ZeroCopySend + Copy + 'static>(
@@ -198,7 +198,7 @@ pub(crate) fn subscriber<T: std::fmt::Debug + ZeroCopySend + Copy + 'static>(
             name: name.clone(),
             source: PortError::Subscriber(e),
         })?;
-    Ok(Box::new(IoxSub { port, name }))
+    Ok(Sub::Iox(IoxSub { port, name }))
 }
 
 /// Services' QoS for N slaves.

@@ -199,8 +199,41 @@ pub trait Subscribe<T> {
     fn try_recv(&self) -> Result<Option<T>, TransportError>;
 }
 
-/// A publisher of `T` over whichever transport the run uses.
-pub type Pub<T> = Box<dyn Publish<T>>;
+/// A publisher of `T` over whichever transport the run uses, picked at start.
+/// An enum rather than a boxed trait object: the port sits inline in the ports
+/// struct, so the 1 kHz loop, which runs cache-cold after every sleep, does not
+/// chase a pointer and a vtable per port.
+pub enum Pub<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + 'static> {
+    /// Over iceoryx2.
+    Iox(iox::IoxPub<T>),
+    /// Over UDP loopback.
+    Udp(udp::UdpPub),
+}
 
-/// A subscriber of `T` over whichever transport the run uses.
-pub type Sub<T> = Box<dyn Subscribe<T>>;
+impl<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + Copy + 'static> Pub<T> {
+    /// Publishes `msg` to every subscriber; returns how many received it.
+    pub fn send(&self, msg: T) -> Result<usize, TransportError> {
+        match self {
+            Pub::Iox(p) => p.send(msg),
+            Pub::Udp(p) => Publish::<T>::send(p, msg),
+        }
+    }
+}
+
+/// A subscriber of `T` over whichever transport the run uses (see [`Pub`]).
+pub enum Sub<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + 'static> {
+    /// Over iceoryx2.
+    Iox(iox::IoxSub<T>),
+    /// Over UDP loopback.
+    Udp(udp::UdpSub),
+}
+
+impl<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + Copy + 'static> Sub<T> {
+    /// The next message, if any; never blocks.
+    pub fn try_recv(&self) -> Result<Option<T>, TransportError> {
+        match self {
+            Sub::Iox(s) => s.try_recv(),
+            Sub::Udp(s) => Subscribe::<T>::try_recv(s),
+        }
+    }
+}

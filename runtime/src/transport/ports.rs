@@ -6,18 +6,18 @@ use crate::wire::{ControlMsg, DeliveryMsg, SampleMsg, StatusMsg};
 use iceoryx2::prelude::*;
 use teleop_common::RobotId;
 
-fn udp_pub<T: Copy + 'static>(ports: Vec<u16>) -> Result<Pub<T>, TransportError> {
+fn udp_pub<T: std::fmt::Debug + ZeroCopySend + Copy + 'static>(ports: Vec<u16>) -> Result<Pub<T>, TransportError> {
     udp::UdpPub::new(ports)
-        .map(|p| Box::new(p) as Pub<T>)
+        .map(Pub::Udp)
         .map_err(|e| TransportError::Port {
             name: "udp".into(),
             source: PortError::Udp(e),
         })
 }
 
-fn udp_sub<T: Copy + 'static>(port: u16) -> Result<Sub<T>, TransportError> {
+fn udp_sub<T: std::fmt::Debug + ZeroCopySend + Copy + 'static>(port: u16) -> Result<Sub<T>, TransportError> {
     udp::UdpSub::bind(port)
-        .map(|s| Box::new(s) as Sub<T>)
+        .map(Sub::Udp)
         .map_err(|e| TransportError::Port {
             name: format!("udp 127.0.0.1:{port}"),
             source: PortError::Udp(e),
