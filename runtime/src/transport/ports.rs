@@ -6,7 +6,9 @@ use crate::wire::{ControlMsg, DeliveryMsg, SampleMsg, StatusMsg};
 use iceoryx2::prelude::*;
 use teleop_common::RobotId;
 
-fn udp_pub<T: std::fmt::Debug + ZeroCopySend + Copy + 'static>(ports: Vec<u16>) -> Result<Pub<T>, TransportError> {
+fn udp_pub<T: std::fmt::Debug + ZeroCopySend + Copy + 'static>(
+    ports: Vec<u16>,
+) -> Result<Pub<T>, TransportError> {
     udp::UdpPub::new(ports)
         .map(Pub::Udp)
         .map_err(|e| TransportError::Port {
@@ -15,7 +17,9 @@ fn udp_pub<T: std::fmt::Debug + ZeroCopySend + Copy + 'static>(ports: Vec<u16>) 
         })
 }
 
-fn udp_sub<T: std::fmt::Debug + ZeroCopySend + Copy + 'static>(port: u16) -> Result<Sub<T>, TransportError> {
+fn udp_sub<T: std::fmt::Debug + ZeroCopySend + Copy + 'static>(
+    port: u16,
+) -> Result<Sub<T>, TransportError> {
     udp::UdpSub::bind(port)
         .map(Sub::Udp)
         .map_err(|e| TransportError::Port {
