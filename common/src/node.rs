@@ -338,25 +338,33 @@ impl SlaveNode {
     }
 }
 
+/// The parts of [`Node`] both nodes implement alike: their `robot` and `link`
+/// fields, and `rejoin_at`.
+macro_rules! node_parts {
+    () => {
+        fn robot(&self) -> &Robot {
+            &self.robot
+        }
+        fn robot_mut(&mut self) -> &mut Robot {
+            &mut self.robot
+        }
+        fn link(&self) -> &LinkWatch {
+            &self.link
+        }
+        fn link_mut(&mut self) -> &mut LinkWatch {
+            &mut self.link
+        }
+        fn rejoin(&mut self, step: i64) {
+            self.rejoin_at(step);
+        }
+    };
+}
+
 impl Node for MasterNode {
     fn id(&self) -> RobotId {
         RobotId::Master
     }
-    fn robot(&self) -> &Robot {
-        &self.robot
-    }
-    fn robot_mut(&mut self) -> &mut Robot {
-        &mut self.robot
-    }
-    fn link(&self) -> &LinkWatch {
-        &self.link
-    }
-    fn link_mut(&mut self) -> &mut LinkWatch {
-        &mut self.link
-    }
-    fn rejoin(&mut self, step: i64) {
-        self.rejoin_at(step);
-    }
+    node_parts!();
     /// Every delivery is news of the network and says who is in the average; its
     /// sample, if a slave was granted, updates that slave's hold.
     fn apply(&mut self, d: &Delivery, step: i64) -> Applied {
@@ -377,21 +385,7 @@ impl Node for SlaveNode {
     fn id(&self) -> RobotId {
         RobotId::slave(self.index)
     }
-    fn robot(&self) -> &Robot {
-        &self.robot
-    }
-    fn robot_mut(&mut self) -> &mut Robot {
-        &mut self.robot
-    }
-    fn link(&self) -> &LinkWatch {
-        &self.link
-    }
-    fn link_mut(&mut self) -> &mut LinkWatch {
-        &mut self.link
-    }
-    fn rejoin(&mut self, step: i64) {
-        self.rejoin_at(step);
-    }
+    node_parts!();
     fn apply(&mut self, d: &Delivery, step: i64) -> Applied {
         if !self.is_for_me(d.master_fresh, d.cut) {
             return Applied::Ignored;
