@@ -288,6 +288,15 @@ pub struct RunDir {
     path: PathBuf,
 }
 
+/// A run file's text; the error names the file.
+fn read_text(file: &Path) -> Result<String, RunDirError> {
+    fs::read_to_string(file).map_err(|source| RunDirError::Read {
+        file: file.to_path_buf(),
+        line: None,
+        source,
+    })
+}
+
 impl RunDir {
     /// The run directory at `path`, which must be a directory.
     pub fn open(path: &Path) -> Result<Self, RunDirError> {
@@ -315,11 +324,7 @@ impl RunDir {
     /// relative paths in it (a CSV delay file) resolve against the run directory.
     pub fn scenario(&self) -> Result<Scenario, RunDirError> {
         let file = self.file("scenario.toml");
-        let text = fs::read_to_string(&file).map_err(|source| RunDirError::Read {
-            file: file.clone(),
-            line: None,
-            source,
-        })?;
+        let text = read_text(&file)?;
         let mut s = Scenario::from_toml(&text, &file.display().to_string())
             .map_err(|source| RunDirError::ScenarioParse { source })?;
         s.base_dir = self.path.clone();
@@ -507,11 +512,7 @@ impl RunDir {
     /// A field that does not fit its type is named in the error, however deep.
     pub fn summary(&self) -> Result<SummaryFile, RunDirError> {
         let file = self.file("summary.json");
-        let text = fs::read_to_string(&file).map_err(|source| RunDirError::Read {
-            file: file.clone(),
-            line: None,
-            source,
-        })?;
+        let text = read_text(&file)?;
         let v: serde_json::Value =
             serde_json::from_str(&text).map_err(|source| RunDirError::Json {
                 file: file.clone(),
@@ -565,11 +566,7 @@ impl RunDir {
     /// The rows of an `.hgrm` by file name.
     pub fn hgrm(&self, name: &str) -> Result<Vec<HgrmRow>, RunDirError> {
         let file = self.file(name);
-        let text = fs::read_to_string(&file).map_err(|source| RunDirError::Read {
-            file: file.clone(),
-            line: None,
-            source,
-        })?;
+        let text = read_text(&file)?;
         parse_hgrm(&text).map_err(|message| RunDirError::Histogram { file, message })
     }
 
@@ -587,22 +584,14 @@ impl RunDir {
     /// A process's `<stem>.cyclictest`: (bucket µs, count) rows and the overflows.
     pub fn cyclictest(&self, process: Process) -> Result<(Vec<(u64, u64)>, u64), RunDirError> {
         let file = self.file(&format!("{}.cyclictest", process.stem()));
-        let text = fs::read_to_string(&file).map_err(|source| RunDirError::Read {
-            file: file.clone(),
-            line: None,
-            source,
-        })?;
+        let text = read_text(&file)?;
         Ok(read_cyclictest(&text))
     }
 
     /// Reads a JSON file of the directory into `T`.
     fn json<T: DeserializeOwned>(&self, name: &str) -> Result<T, RunDirError> {
         let file = self.file(name);
-        let text = fs::read_to_string(&file).map_err(|source| RunDirError::Read {
-            file: file.clone(),
-            line: None,
-            source,
-        })?;
+        let text = read_text(&file)?;
         serde_json::from_str(&text).map_err(|source| RunDirError::Json { file, source })
     }
 

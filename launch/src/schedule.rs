@@ -33,15 +33,15 @@ pub struct Fault {
 
 impl fmt::Display for Fault {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        let (at, i) = (self.at_s, self.slave);
+        let (at, i) = (self.at_s, teleop_common::RobotId::Slave(self.slave));
         match self.action {
             Action::Kill { restart_after_ms } => write!(
                 f,
-                "t = {at} s: SIGKILL slave{i}, restarted {:.1} s later",
+                "t = {at} s: SIGKILL {i}, restarted {:.1} s later",
                 restart_after_ms as f64 / 1000.0
             ),
-            Action::Stop { stall_s } => write!(f, "t = {at} s: SIGSTOP slave{i} for {stall_s} s"),
-            Action::Term => write!(f, "t = {at} s: SIGTERM slave{i}, restarted"),
+            Action::Stop { stall_s } => write!(f, "t = {at} s: SIGSTOP {i} for {stall_s} s"),
+            Action::Term => write!(f, "t = {at} s: SIGTERM {i}, restarted"),
         }
     }
 }

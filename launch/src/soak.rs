@@ -389,7 +389,8 @@ impl Session<'_> {
             // It ended on its own before the session did: a failure to report, and a
             // slave to restart, not a process to signal.
             self.counts.early.push(format!(
-                "slave{i} (pid {pid}) exited {} on its own",
+                "{} (pid {pid}) exited {} on its own",
+                Role::Slave(i),
                 status_text(st)
             ));
             if !matches!(action, Action::Kill { .. }) {
@@ -408,7 +409,10 @@ impl Session<'_> {
                 std::thread::sleep(Duration::from_millis(restart_after_ms));
                 self.spawn(Role::Slave(i))?;
                 self.counts.restarts += 1;
-                eprintln!("{NAME}: t = {now} s: SIGKILL slave{i} (pid {pid}), restarted");
+                eprintln!(
+                    "{NAME}: t = {now} s: SIGKILL {} (pid {pid}), restarted",
+                    Role::Slave(i)
+                );
             }
             Action::Stop { stall_s } => {
                 p.signal(Signal::Stop)?;
@@ -416,7 +420,10 @@ impl Session<'_> {
                 self.tb.procs[idx].signal(Signal::Cont)?;
                 self.counts.stops += 1;
                 self.counts.stopped_s += stall_s;
-                eprintln!("{NAME}: t = {now} s: SIGSTOP slave{i} (pid {pid}) for {stall_s} s");
+                eprintln!(
+                    "{NAME}: t = {now} s: SIGSTOP {} (pid {pid}) for {stall_s} s",
+                    Role::Slave(i)
+                );
             }
             Action::Term => {
                 p.signal(Signal::Term)?;
@@ -427,7 +434,8 @@ impl Session<'_> {
                     Some(st) => st,
                     None => {
                         self.counts.term_failures.push(format!(
-                            "slave{i} (pid {pid}) still running 5 s after SIGTERM"
+                            "{} (pid {pid}) still running 5 s after SIGTERM",
+                            Role::Slave(i)
                         ));
                         self.tb.procs[idx].signal(Signal::Kill)?;
                         self.reap(idx)?
@@ -435,14 +443,18 @@ impl Session<'_> {
                 };
                 if !st.success() {
                     self.counts.term_failures.push(format!(
-                        "slave{i} (pid {pid}) exited {} after SIGTERM",
+                        "{} (pid {pid}) exited {} after SIGTERM",
+                        Role::Slave(i),
                         status_text(st)
                     ));
                 }
                 self.killed[idx] = true;
                 self.spawn(Role::Slave(i))?;
                 self.counts.restarts += 1;
-                eprintln!("{NAME}: t = {now} s: SIGTERM slave{i} (pid {pid}), restarted");
+                eprintln!(
+                    "{NAME}: t = {now} s: SIGTERM {} (pid {pid}), restarted",
+                    Role::Slave(i)
+                );
             }
         }
         Ok(())

@@ -18,6 +18,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
+use teleop_common::RobotId;
 
 /// What a process of the testbed is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
@@ -40,27 +41,33 @@ impl Role {
         }
     }
 
+    /// The robot it is, `None` for the scheduler.
+    pub fn robot(self) -> Option<RobotId> {
+        match self {
+            Role::Scheduler => None,
+            Role::Master => Some(RobotId::Master),
+            Role::Slave(i) => Some(RobotId::Slave(i)),
+        }
+    }
+
     /// Parses `scheduler`, `master`, `slave<i>`.
     pub fn parse(name: &str) -> Option<Role> {
         match name {
             "scheduler" => Some(Role::Scheduler),
-            "master" => Some(Role::Master),
-            _ => name
-                .strip_prefix("slave")?
-                .parse()
-                .ok()
-                .filter(|&i| i >= 1)
-                .map(Role::Slave),
+            _ => RobotId::parse(name).map(|r| match r {
+                RobotId::Master => Role::Master,
+                RobotId::Slave(i) => Role::Slave(i),
+            }),
         }
     }
 }
 
+/// A robot's role is its [`RobotId`]'s name, the scheduler's `scheduler`.
 impl fmt::Display for Role {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        match self {
-            Role::Scheduler => f.write_str("scheduler"),
-            Role::Master => f.write_str("master"),
-            Role::Slave(i) => write!(f, "slave{i}"),
+        match self.robot() {
+            Some(r) => r.fmt(f),
+            None => f.write_str("scheduler"),
         }
     }
 }
