@@ -3,6 +3,7 @@
 //! (support.rs). `cargo test --release -p teleop-tests faults::` runs one module.
 
 mod bad_input;
+mod check;
 mod faults;
 mod merge;
 mod report;

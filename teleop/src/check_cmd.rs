@@ -8,12 +8,19 @@
 //!   live), lost by fault injection, or delivered;
 //! - **in order**: effective arrivals t_k ≥ s_k + T_k never decrease with k, and no
 //!   delivery was applied before an older one;
+//! - **applied at or after t_k**: no delivery was applied before its effective arrival;
 //! - **never a lost slave**: no instant is granted to a slave the network counted as
 //!   lost at it;
+//! - **round-robin order** (RR only): consecutive grants follow the cyclic order,
+//!   passing over only slaves that were not live (lost, or about to be);
+//! - **never an ended slave**: no instant is granted to a slave after its process
+//!   ended (the `[first_step, steps)` spans of its `slave<i>*.stats.json`);
 //! - **no stale delivery**: no robot process refused a delivery as not newer than its
 //!   hold (`stale_deliveries` = 0 in every `<role>*.stats.json`);
 //! - **rejoin**: under Round-Robin, a slave that rejoined (`scheduler.stats.json`) is
 //!   granted again within N + 1 instants of its Start.
+//!
+//! The closing line counts every line of `grants.csv` by kind, failed checks or not.
 //!
 //! Exit codes: 0 every check holds; 1 some check fails; 2 the run directory cannot be
 //! read (no or invalid `scenario.toml` or `grants.csv` header).
@@ -24,7 +31,8 @@ use teleop_cli::CliError;
 use teleop_common::RobotId;
 use teleop_common::config::ProtocolKind;
 use teleop_common::fault::Fault;
-use teleop_files::run_dir::RunDirError;
+use teleop_files::grants::{GrantLog, GrantRecord};
+use teleop_files::run_dir::{Process, RunDir, RunDirError};
 
 /// Arguments of `teleop check`.
 #[derive(Debug, clap::Args)]
@@ -55,7 +63,7 @@ pub fn run(a: CheckArgs) -> Result<(), CliError> {
 
     let expected = (end_ns / s.sampling_ns() + 1) as usize;
     let stopped_early = scheduler.as_ref().is_some_and(|x| x.stopped_early);
-    let mut counts = [0_usize; 4]; // granted+delivered, ungranted, lost, undelivered
+    let counts = tally(records, end_ns, stopped_early);
     let accounted = grants.problem.as_ref().map(RunDirError::why).or_else(|| {
         if records.len() != expected && !stopped_early {
             return Some(format!(
@@ -65,23 +73,19 @@ pub fn run(a: CheckArgs) -> Result<(), CliError> {
         }
         for r in records {
             let g = r.grant;
-            let i = match (g.slave, g.fault, r.applied_ns) {
-                (None, _, _) => 1,
-                (_, Fault::Loss, None) => 2,
-                (_, Fault::Loss, Some(_)) => {
+            match class_of(r, end_ns, stopped_early) {
+                Class::LostApplied => {
                     return Some(format!("k = {}: lost, yet applied", g.k));
                 }
-                (_, _, Some(_)) => 0,
-                (_, _, None) if g.arrival_ns > end_ns || stopped_early => 3,
-                (_, _, None) => {
+                Class::NeverApplied => {
                     return Some(format!(
                         "k = {}: granted, due at t_k = {} s within the run, never applied",
                         g.k,
                         g.arrival_ns as f64 * 1e-9
                     ));
                 }
-            };
-            counts[i] += 1;
+                _ => {}
+            }
         }
         None
     });
@@ -110,6 +114,7 @@ pub fn run(a: CheckArgs) -> Result<(), CliError> {
         last = Some((g.arrival_ns, r.applied_ns.or(last.and_then(|l| l.1)), g.k));
     }
     report("in order", order);
+    report("applied at or after t_k", applied_before_arrival(records));
 
     let granted_lost = records.iter().find_map(|r| {
         let i = r.grant.slave?;
@@ -122,6 +127,16 @@ pub fn run(a: CheckArgs) -> Result<(), CliError> {
         })
     });
     report("never a lost slave", granted_lost);
+    if s.protocol == ProtocolKind::Rr {
+        let missing = scheduler.as_ref().map_or(0, |x| x.missing_samples);
+        let order = s.rr_order0();
+        let broken = rr_order_broken(&grants.log, &order, s.link.timeout, missing);
+        report("round-robin order", broken);
+    }
+    report(
+        "never an ended slave",
+        granted_after_end(&dir, records, n, s.dt_ns()),
+    );
 
     let mut stale = None;
     let names = dir.robot_stats_files();
@@ -166,13 +181,22 @@ pub fn run(a: CheckArgs) -> Result<(), CliError> {
     }
     report("rejoin", late);
 
+    // Lines a check refused are counted too, so that a failed run still says
+    // what its file holds; "never applied" and "lost, yet applied" only when any.
+    let mut odd = String::new();
+    if counts.never_applied > 0 {
+        odd += &format!(", {} never applied", counts.never_applied);
+    }
+    if counts.lost_applied > 0 {
+        odd += &format!(", {} lost, yet applied", counts.lost_applied);
+    }
     println!(
-        "{} instants: {} delivered, {} ungranted, {} lost, {} due after the end; {} robot processes, {} rejoins",
+        "{} instants: {} delivered, {} ungranted, {} lost, {} due after the end{odd}; {} robot processes, {} rejoins",
         records.len(),
-        counts[0],
-        counts[1],
-        counts[2],
-        counts[3],
+        counts.delivered,
+        counts.ungranted,
+        counts.lost,
+        counts.after_end,
         robots,
         rejoins.len()
     );
@@ -181,4 +205,182 @@ pub fn run(a: CheckArgs) -> Result<(), CliError> {
     } else {
         Err(CliError::Failed(format!("failed: {}", failures.join(", "))))
     }
+}
+
+/// What one line of `grants.csv` is, for the `accounted` check and the counts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Class {
+    /// Granted and applied.
+    Delivered,
+    /// No slave was live.
+    Ungranted,
+    /// Lost by fault injection, not applied.
+    Lost,
+    /// Lost by fault injection, yet applied (a failure).
+    LostApplied,
+    /// Granted, due after the run's end (or the run stopped early), not applied.
+    AfterEnd,
+    /// Granted, due within the run, never applied (a failure).
+    NeverApplied,
+}
+
+/// The class of record `r` in a run ending at `end_ns`.
+fn class_of(r: &GrantRecord, end_ns: i64, stopped_early: bool) -> Class {
+    let g = r.grant;
+    match (g.slave, g.fault, r.applied_ns) {
+        (None, _, _) => Class::Ungranted,
+        (_, Fault::Loss, None) => Class::Lost,
+        (_, Fault::Loss, Some(_)) => Class::LostApplied,
+        (_, _, Some(_)) => Class::Delivered,
+        (_, _, None) if g.arrival_ns > end_ns || stopped_early => Class::AfterEnd,
+        (_, _, None) => Class::NeverApplied,
+    }
+}
+
+/// How many lines of each class the file holds.
+#[derive(Debug, Default)]
+struct Counts {
+    delivered: usize,
+    ungranted: usize,
+    lost: usize,
+    lost_applied: usize,
+    after_end: usize,
+    never_applied: usize,
+}
+
+/// Counts every line read, whether or not a check fails on it.
+fn tally(records: &[GrantRecord], end_ns: i64, stopped_early: bool) -> Counts {
+    let mut c = Counts::default();
+    for r in records {
+        *match class_of(r, end_ns, stopped_early) {
+            Class::Delivered => &mut c.delivered,
+            Class::Ungranted => &mut c.ungranted,
+            Class::Lost => &mut c.lost,
+            Class::LostApplied => &mut c.lost_applied,
+            Class::AfterEnd => &mut c.after_end,
+            Class::NeverApplied => &mut c.never_applied,
+        } += 1;
+    }
+    c
+}
+
+/// The first delivery applied before its effective arrival t_k: a receiver may apply
+/// a packet only once it has arrived.
+fn applied_before_arrival(records: &[GrantRecord]) -> Option<String> {
+    records.iter().find_map(|r| {
+        let a = r.applied_ns?;
+        (a < r.grant.arrival_ns).then(|| {
+            format!(
+                "k = {}: applied at {} s, before its t_k = {} s",
+                r.grant.k,
+                a as f64 * 1e-9,
+                r.grant.arrival_ns as f64 * 1e-9
+            )
+        })
+    })
+}
+
+/// Round-Robin's order (`eq:ikstar_RR`): after a grant to the slave at position p of
+/// `order`, the next grant goes to the first slave from p + 1 on, cyclically, that
+/// is live at its instant; every slave passed over must not have been live. The log
+/// says which slaves were *lost*, not which were unheard for a moment, so a slave
+/// passed over while not lost is accepted when it is lost within the link
+/// `timeout` instants that follow (its silence was the start of a loss), and
+/// otherwise counted against the scheduler's `missing` sample instants (a sample
+/// late for one instant); beyond those the order is broken.
+fn rr_order_broken(log: &GrantLog, order: &[usize], timeout: u32, missing: u64) -> Option<String> {
+    let n = order.len();
+    let mut position = vec![usize::MAX; n];
+    for (p, &i) in order.iter().enumerate() {
+        if let Some(slot) = position.get_mut(i) {
+            *slot = p;
+        }
+    }
+    let records = log.records();
+    let lost_soon = |slave: usize, k: u64| {
+        (k..k + u64::from(timeout.max(1)))
+            .take_while(|kk| (*kk as usize) < records.len())
+            .any(|kk| log.lost_at(kk).get(slave + 1).copied().unwrap_or(false))
+    };
+    let mut unexplained = 0_u64;
+    let mut next: Option<usize> = None; // position in `order` of the next turn
+    for r in records {
+        let Some(b) = r.grant.slave else { continue };
+        let Some(&pb) = position.get(b) else {
+            return Some(format!(
+                "k = {}: slave {} is not in the order",
+                r.grant.k,
+                b + 1
+            ));
+        };
+        let from = next.unwrap_or(0);
+        let skipped = (0..n).map(|d| (from + d) % n).take_while(|p| *p != pb);
+        let mut passed = false;
+        for p in skipped {
+            let j = order[p];
+            if !lost_soon(j, r.grant.k) {
+                passed = true;
+                if unexplained >= missing {
+                    return Some(format!(
+                        "k = {}: granted slave {} where slave {}'s turn was (not lost at s_k; {} missing-sample instants)",
+                        r.grant.k,
+                        b + 1,
+                        j + 1,
+                        missing
+                    ));
+                }
+            }
+        }
+        unexplained += u64::from(passed);
+        next = Some((pb + 1) % n);
+    }
+    None
+}
+
+/// The first grant to a slave at an instant no process of it was running: the
+/// scheduler grants only a slave whose sample of s_k it holds, and a slave samples
+/// s_k at step s_k / dt, so that step is in [first_step, steps) of one of its
+/// processes. Only what the stats files bound is checked: after a process that
+/// wrote its stats and before the next one's first step (or forever after the
+/// last); a process killed before writing its stats bounds nothing.
+fn granted_after_end(
+    dir: &RunDir,
+    records: &[GrantRecord],
+    slaves: usize,
+    dt_ns: i64,
+) -> Option<String> {
+    let mut ended: Vec<Vec<(i64, i64, String)>> = vec![Vec::new(); slaves];
+    for (i, gaps) in ended.iter_mut().enumerate() {
+        let robot = RobotId::Slave(i + 1);
+        let incarnations: Vec<u32> = std::iter::once(0).chain(dir.restarts(robot)).collect();
+        let spans: Vec<(u32, Option<(i64, i64)>)> = incarnations
+            .iter()
+            .map(|&n| {
+                let st = dir.robot_stats(Process::Robot(robot, n)).ok();
+                (n, st.map(|x| (x.first_step, x.steps)))
+            })
+            .collect();
+        for (w, (n, span)) in spans.iter().enumerate() {
+            let Some((_, end)) = span else { continue };
+            let until = match spans.get(w + 1) {
+                None => i64::MAX,
+                Some((m, Some((first, _)))) if *m == n + 1 => *first,
+                Some(_) => continue,
+            };
+            gaps.push((*end, until, robot.stem(*n)));
+        }
+    }
+    records.iter().find_map(|r| {
+        let i = r.grant.slave?;
+        let step = r.grant.s_k_ns / dt_ns.max(1);
+        let (end, _, stem) = ended
+            .get(i)?
+            .iter()
+            .find(|(e, u, _)| step >= *e && step < *u)?;
+        Some(format!(
+            "k = {}: granted slave {} at step {step}, after {stem} ended (steps = {end})",
+            r.grant.k,
+            i + 1
+        ))
+    })
 }
