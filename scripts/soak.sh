@@ -8,10 +8,13 @@
 # `teleop-launch soak` (launch/src/soak.rs); `scripts/soak.sh --help` lists the flags.
 #
 #   scripts/soak.sh --duration S [--slaves N] [--protocol rr|tod] [--seed N]
-#                   [--out DIR] [--rss-bound KIB] [--every S] [--no-build]
+#                   [--out DIR] [--rss-bound KIB] [--every S] [--faults slaves|all]
+#                   [--no-build]
 #
 # --every S: a fault every 2 to S + 1 s (default 6); --no-build: use the binaries in
-# target/release as they are (a long soak while the tree is being rebuilt).
+# target/release as they are (a long soak while the tree is being rebuilt);
+# --faults all: the master (SIGKILL and restart, SIGSTOP), the scheduler (SIGSTOP)
+# and one slave's link (one --outage drawn from the seed) are faulted too.
 #
 # Writes DIR/soak.json (the figures and the schedule) and DIR/rss.csv. Exit code: 0
 # when every check holds, 1 when one fails, 2 for bad options, 130/143 after

@@ -1,7 +1,9 @@
 //! `teleop-launch soak` (behind `scripts/soak.sh`): one real-time session of
 //! --duration seconds while slaves are killed (SIGKILL, then restarted), stalled
 //! (SIGSTOP, then SIGCONT) and restarted (SIGTERM, then started again) on a schedule
-//! drawn from --seed, then checks that:
+//! drawn from --seed; with `--faults all` the master is killed (and restarted) and
+//! stalled, the scheduler stalled, and one slave's link cut off (one `--outage`,
+//! drawn from the seed: the testbed takes one per run). Then it checks that:
 //!   - no process hung: every process ends within duration + 60 s (watchdog);
 //!   - the scheduler and the master exit 0, and every slave process that was not
 //!     killed by the soak exits 0;
@@ -17,7 +19,7 @@
 
 use crate::layout::{self, Layout};
 use crate::rss::{self, RssGrowth, RssSample};
-use crate::schedule::{Action, Fault, Plan};
+use crate::schedule::{Action, Fault, Faults, LinkOutage, Plan, Target};
 use crate::signal::{self, Signal};
 use crate::testbed::{LaunchError, LogNaming, Output, Role, Spec, Testbed};
 use serde::Serialize;
@@ -89,6 +91,15 @@ pub struct SoakArgs {
         allow_hyphen_values = true
     )]
     pub every: String,
+    /// slaves: fault only the slaves; all: the master (SIGKILL, SIGSTOP) and the
+    /// scheduler (SIGSTOP) too, and one slave's link cut off (`--outage`).
+    #[arg(
+        long,
+        default_value = "slaves",
+        value_name = "slaves|all",
+        allow_hyphen_values = true
+    )]
+    pub faults: String,
     /// The script's: use the binaries in target/release as they are (no-op here).
     #[arg(long)]
     pub no_build: bool,
@@ -103,6 +114,7 @@ pub struct Settings {
     pub seed: u64,
     pub rss_bound: u64,
     pub every: u64,
+    pub faults: Faults,
 }
 
 /// Why a soak did not run to its checks.
@@ -227,7 +239,13 @@ impl SoakArgs {
                 self.every
             ))
         })?;
+        let faults = match self.faults.as_str() {
+            "slaves" => Faults::Slaves,
+            "all" => Faults::All,
+            f => return Err(bad(format!("--faults '{f}': allowed are slaves, all"))),
+        };
         Ok(Settings {
+            faults,
             duration,
             slaves: slaves as usize,
             protocol: self.protocol.clone(),
@@ -257,6 +275,13 @@ pub struct SoakReport {
     pub rss_bound_kib: u64,
     pub services_left: usize,
     pub passed: bool,
+    /// `--faults`.
+    pub faults: Faults,
+    /// Faults done, per role (`master`, `scheduler`, `slaves`) and kind (`kill`,
+    /// `stop`, `term`, `outage`).
+    pub faults_by_role: BTreeMap<String, BTreeMap<String, u64>>,
+    /// The link outage given to every process (`--faults all`).
+    pub outage: Option<LinkOutage>,
     /// The fault schedule drawn from the seed.
     pub schedule: Vec<Fault>,
 }
@@ -330,6 +355,24 @@ struct Counts {
     restarts: u64,
     term_failures: Vec<String>,
     early: Vec<String>,
+    by_role: BTreeMap<String, BTreeMap<String, u64>>,
+}
+
+impl Counts {
+    /// One more fault of `kind` done to `role`.
+    fn done(&mut self, role: Target, kind: &str) {
+        let role = match role {
+            Target::Slave => "slaves",
+            Target::Master => "master",
+            Target::Scheduler => "scheduler",
+        };
+        *self
+            .by_role
+            .entry(role.into())
+            .or_default()
+            .entry(kind.into())
+            .or_default() += 1;
+    }
 }
 
 /// How a process ended, as soak.sh's figures say it (a number, or the signal).
@@ -348,8 +391,8 @@ struct Session<'a> {
     tb: Testbed,
     /// Per process, whether the soak ended it on purpose.
     killed: Vec<bool>,
-    /// Slave i → index of its current process.
-    current: BTreeMap<usize, usize>,
+    /// Each role → index of its current process.
+    current: BTreeMap<Role, usize>,
     rss: RssLog,
     counts: Counts,
     begin: Instant,
@@ -360,9 +403,7 @@ impl Session<'_> {
     fn spawn(&mut self, role: Role) -> Result<usize, SoakError> {
         let i = self.tb.spawn(role)?;
         self.killed.push(false);
-        if let Role::Slave(s) = role {
-            self.current.insert(s, i);
-        }
+        self.current.insert(role, i);
         Ok(i)
     }
 
@@ -379,8 +420,12 @@ impl Session<'_> {
     }
 
     fn apply(&mut self, fault: &Fault, now: u64) -> Result<(), SoakError> {
-        let i = fault.slave;
-        let Some(&idx) = self.current.get(&i) else {
+        let who = match fault.role {
+            Target::Slave => Role::Slave(fault.slave),
+            Target::Master => Role::Master,
+            Target::Scheduler => Role::Scheduler,
+        };
+        let Some(&idx) = self.current.get(&who) else {
             return Ok(());
         };
         let pid = self.tb.procs[idx].pid();
@@ -390,9 +435,13 @@ impl Session<'_> {
             // slave to restart, not a process to signal.
             self.counts.early.push(format!(
                 "{} (pid {pid}) exited {} on its own",
-                Role::Slave(i),
+                who,
                 status_text(st)
             ));
+            if who == Role::Scheduler {
+                // A session has one scheduler: nothing to restart.
+                return Ok(());
+            }
             if !matches!(action, Action::Kill { .. }) {
                 action = Action::Kill {
                     restart_after_ms: 200,
@@ -406,12 +455,13 @@ impl Session<'_> {
                 self.reap(idx)?;
                 self.killed[idx] = true;
                 self.counts.kills += 1;
+                self.counts.done(fault.role, "kill");
                 std::thread::sleep(Duration::from_millis(restart_after_ms));
-                self.spawn(Role::Slave(i))?;
+                self.spawn(who)?;
                 self.counts.restarts += 1;
                 eprintln!(
                     "{NAME}: t = {now} s: SIGKILL {} (pid {pid}), restarted",
-                    Role::Slave(i)
+                    who
                 );
             }
             Action::Stop { stall_s } => {
@@ -419,10 +469,11 @@ impl Session<'_> {
                 std::thread::sleep(Duration::from_secs(stall_s));
                 self.tb.procs[idx].signal(Signal::Cont)?;
                 self.counts.stops += 1;
+                self.counts.done(fault.role, "stop");
                 self.counts.stopped_s += stall_s;
                 eprintln!(
                     "{NAME}: t = {now} s: SIGSTOP {} (pid {pid}) for {stall_s} s",
-                    Role::Slave(i)
+                    who
                 );
             }
             Action::Term => {
@@ -435,7 +486,7 @@ impl Session<'_> {
                     None => {
                         self.counts.term_failures.push(format!(
                             "{} (pid {pid}) still running 5 s after SIGTERM",
-                            Role::Slave(i)
+                            who
                         ));
                         self.tb.procs[idx].signal(Signal::Kill)?;
                         self.reap(idx)?
@@ -444,16 +495,17 @@ impl Session<'_> {
                 if !st.success() {
                     self.counts.term_failures.push(format!(
                         "{} (pid {pid}) exited {} after SIGTERM",
-                        Role::Slave(i),
+                        who,
                         status_text(st)
                     ));
                 }
                 self.killed[idx] = true;
-                self.spawn(Role::Slave(i))?;
+                self.spawn(who)?;
                 self.counts.restarts += 1;
+                self.counts.done(fault.role, "term");
                 eprintln!(
                     "{NAME}: t = {now} s: SIGTERM {} (pid {pid}), restarted",
-                    Role::Slave(i)
+                    who
                 );
             }
         }
@@ -537,13 +589,15 @@ fn soak(args: SoakArgs) -> Result<bool, SoakError> {
         }
     }
 
-    let schedule = Plan {
+    let plan = Plan {
         seed: set.seed,
         slaves: set.slaves,
         every: set.every,
         quiet_from: set.duration.saturating_sub(QUIET_END_S),
-    }
-    .draw();
+        faults: set.faults,
+    };
+    let schedule = plan.draw();
+    let outage = plan.outage();
     eprintln!(
         "{NAME}: schedule of seed {} ({} faults):",
         set.seed,
@@ -552,10 +606,19 @@ fn soak(args: SoakArgs) -> Result<bool, SoakError> {
     for f in &schedule {
         eprintln!("{NAME}:   {f}");
     }
+    if let Some(o) = &outage {
+        eprintln!(
+            "{NAME}:   t = {} s to {} s: slave{}'s link cut off (--outage {})",
+            o.from_s,
+            o.to_s,
+            o.slave,
+            o.flag()
+        );
+    }
 
     // Every process: the default scenario, this protocol and N, a trace row every
     // 100 ms (a 30 min trace at 1 kHz would be gigabytes), no live line.
-    let flags: Vec<String> = vec![
+    let mut flags: Vec<String> = vec![
         "--prefix".into(),
         prefix.clone(),
         "--out".into(),
@@ -570,6 +633,9 @@ fn soak(args: SoakArgs) -> Result<bool, SoakError> {
         "100".into(),
         "--quiet".into(),
     ];
+    if let Some(o) = &outage {
+        flags.extend(["--outage".into(), o.flag()]);
+    }
     signal::catch_stop_signals().map_err(SoakError::Setup)?;
     let spec = Spec {
         bin_dir: lay.bin_dir.clone(),
@@ -604,6 +670,9 @@ fn soak(args: SoakArgs) -> Result<bool, SoakError> {
         set.seed,
         out.display()
     );
+    if outage.is_some() {
+        s.counts.done(Target::Slave, "outage");
+    }
     s.run(&schedule)?;
     let hung = s.finish()?;
 
@@ -691,6 +760,9 @@ fn soak(args: SoakArgs) -> Result<bool, SoakError> {
         rss_bound_kib: set.rss_bound,
         services_left: left.len(),
         passed: failed.is_empty(),
+        faults: set.faults,
+        faults_by_role: c.by_role.clone(),
+        outage,
         schedule,
     };
     let json = out.join("soak.json");
@@ -769,7 +841,8 @@ mod tests {
                 protocol: "rr".into(),
                 seed: 1,
                 rss_bound: 8192,
-                every: 6
+                every: 6,
+                faults: Faults::Slaves,
             }
         );
     }
@@ -805,6 +878,10 @@ mod tests {
         assert_eq!(
             msg(&["--duration", "30", "--every", "1"]),
             "--every '1': seconds between faults, a whole number ≥ 2"
+        );
+        assert_eq!(
+            msg(&["--duration", "30", "--faults", "master"]),
+            "--faults 'master': allowed are slaves, all"
         );
         let e = args(&["--duration", "x"]).settings().expect_err("bad");
         assert_eq!(teleop_cli::ExitStatus::exit_code(&e), 2);
