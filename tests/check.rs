@@ -92,11 +92,9 @@ fn check_catches_a_broken_round_robin_order() {
     // turns pass to slave 3 and slave 1: the order holds.
     std::fs::write(dir.join("run/grants.csv"), &original).expect("restore");
     edit_grants(dir, |l| {
-        let mut turn = 0;
-        for f in l.iter_mut().skip(5) {
+        for (turn, f) in l.iter_mut().skip(5).enumerate() {
             f[2] = ["3", "1"][turn % 2].into();
             f[7] = "2".into();
-            turn += 1;
         }
     });
     let r = run_in(dir, "teleop", &["check", "run"]);
