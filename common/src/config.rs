@@ -492,6 +492,9 @@ impl Scenario {
                 "at least 2 slaves (the paper's N ≥ 2)",
             ));
         }
+        if n > MAX_SLAVES {
+            return Err(invalid("--slaves", n, too_many_slaves()));
+        }
         if self.slaves.is_empty() {
             return Err(invalid(
                 "slaves",
@@ -591,6 +594,13 @@ impl Scenario {
         if dt_ns < 1_000 {
             return Err(invalid("dt", self.dt, "at least 1 µs (1e-6 s)"));
         }
+        if self.sampling_ns() < dt_ns {
+            return Err(invalid(
+                "sampling",
+                self.sampling,
+                format!("at least dt = {} s (a whole multiple of it)", self.dt),
+            ));
+        }
         if (self.sampling * 1e9 - self.sampling_ns() as f64).abs() > 0.5
             || self.sampling_ns() % dt_ns != 0
         {
@@ -608,6 +618,10 @@ impl Scenario {
                 "at least 2 slaves (the paper's N ≥ 2)",
             ));
         }
+        if ns > MAX_SLAVES {
+            return Err(invalid("slaves", ns, too_many_slaves()));
+        }
+        self.validate_size()?;
         self.validate_robot(
             "master",
             &self.master.arm,
@@ -690,6 +704,25 @@ impl Scenario {
         Ok(())
     }
 
+    /// The run's size: at most [`MAX_DURATION_S`], and (N + 1) · duration / dt
+    /// robot-steps at most [`MAX_ROBOT_STEPS`].
+    fn validate_size(&self) -> Result<(), ConfigError> {
+        let robots = self.n_slaves() as f64 + 1.0;
+        let longest = (MAX_ROBOT_STEPS / robots * self.dt).min(MAX_DURATION_S);
+        if self.duration > longest {
+            return Err(invalid(
+                "duration",
+                self.duration,
+                format!(
+                    "at most {longest} s with N = {} slaves at dt = {} s (times stay exact in integer ns up to {MAX_DURATION_S:e} s; a run is at most {MAX_ROBOT_STEPS:e} robot-steps, (N + 1) · duration / dt)",
+                    self.n_slaves(),
+                    self.dt
+                ),
+            ));
+        }
+        Ok(())
+    }
+
     fn validate_robot(
         &self,
         field: &str,
@@ -757,6 +790,25 @@ pub fn formation_offset(i: usize, n: usize, dof: usize) -> Vec<f64> {
         g[1] = FORMATION_RADIUS * theta.sin();
     }
     g
+}
+
+/// The longest run (s): 10^6 s (11.6 days) is 10^15 ns, so every time in integer
+/// nanoseconds is far inside i64 and exact as an f64 (below 2^53 ns ≈ 104 days).
+pub const MAX_DURATION_S: f64 = 1e6;
+
+/// The most slaves a scenario may have. `teleop sim` costs about 1.7 µs and writes
+/// about 190 bytes of trace per slave and step, so N = 1024 over the default 20 s at
+/// dt = 1 ms takes some 35 s and 4 GB; the process testbed runs at most 64.
+pub const MAX_SLAVES: usize = 1024;
+
+/// The most robot-steps, (N + 1) · duration / dt, in a run: about half an hour of
+/// `teleop sim` and 190 GB of full trace. A day at 1 kHz with N = 3 is 3.5·10^8.
+pub const MAX_ROBOT_STEPS: f64 = 1e9;
+
+fn too_many_slaves() -> String {
+    format!(
+        "at most {MAX_SLAVES} slaves (a run's cost grows with N; the process testbed runs at most 64)"
+    )
 }
 
 fn positive(field: &str, v: f64) -> Result<(), ConfigError> {

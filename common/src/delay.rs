@@ -175,21 +175,60 @@ impl DelayModel {
     }
 }
 
+/// The largest delay list read (16 MiB, some two million delays): a list is one
+/// number per sampling instant and repeats when it runs out, so anything bigger is a
+/// wrong path (a device, a trace), and reading it would hold it all in memory.
+pub const MAX_DELAY_LIST_BYTES: u64 = 16 << 20;
+
 fn read_delay_list(path: &Path) -> Result<Vec<f64>, DelayError> {
+    use std::io::Read;
     let err = |reason: String| DelayError::Csv {
         path: path.to_path_buf(),
         reason,
     };
+    // Look before opening: opening a named pipe blocks until a writer comes, and a
+    // device such as /dev/zero never ends.
+    let meta = std::fs::metadata(path).map_err(|e| err(e.to_string()))?;
+    if !meta.is_file() {
+        return Err(err(
+            "not a regular file (allowed: a CSV file with one delay in seconds per line)".into(),
+        ));
+    }
+    if meta.len() > MAX_DELAY_LIST_BYTES {
+        return Err(err(format!(
+            "{} bytes (allowed: at most {MAX_DELAY_LIST_BYTES} bytes)",
+            meta.len()
+        )));
+    }
+    let mut text = String::new();
+    std::fs::File::open(path)
+        .and_then(|f| f.take(MAX_DELAY_LIST_BYTES + 1).read_to_string(&mut text))
+        .map_err(|e| err(e.to_string()))?;
+    if text.len() as u64 > MAX_DELAY_LIST_BYTES {
+        return Err(err(format!(
+            "grew past {MAX_DELAY_LIST_BYTES} bytes while being read (allowed: at most {MAX_DELAY_LIST_BYTES} bytes)"
+        )));
+    }
     let mut reader = csv::ReaderBuilder::new()
         .has_headers(false)
         .flexible(true)
-        .from_path(path)
-        .map_err(|e| err(e.to_string()))?;
+        .from_reader(text.as_bytes());
     let mut values = Vec::new();
     for (line, record) in reader.records().enumerate() {
         let record = record.map_err(|e| err(e.to_string()))?;
         let Some(field) = record.get(0) else { continue };
-        match field.trim().parse::<f64>() {
+        let parsed = field.trim().parse::<f64>();
+        // One delay per line: a second number would be silently dropped.
+        if parsed.is_ok() && record.iter().skip(1).any(|f| !f.trim().is_empty()) {
+            let fields: Vec<&str> = record.iter().collect();
+            return Err(err(format!(
+                "line {}: `{}` holds {} fields (allowed: one delay in seconds per line)",
+                line + 1,
+                fields.join(","),
+                fields.len()
+            )));
+        }
+        match parsed {
             Ok(v) if v.is_finite() => values.push(v),
             // A header line is allowed only as the first line.
             Err(_) if line == 0 => {}

@@ -29,10 +29,17 @@ pub struct GrantLog {
 }
 
 impl GrantLog {
-    /// An empty log with room for `capacity` grants.
+    /// The most grants [`GrantLog::with_capacity`] reserves: an hour at h = 0.1 s,
+    /// a few MB.
+    pub const MAX_PREALLOCATED: usize = 1 << 16;
+
+    /// An empty log with room for `capacity` grants, but for no more than
+    /// [`GrantLog::MAX_PREALLOCATED`]: callers size it from the run's duration, which
+    /// a scenario sets, and a long run's log grows as grants come instead of
+    /// reserving it all up front.
     pub fn with_capacity(capacity: usize) -> Self {
         GrantLog {
-            records: Vec::with_capacity(capacity),
+            records: Vec::with_capacity(capacity.min(Self::MAX_PREALLOCATED)),
             lost_changes: Vec::new(),
         }
     }

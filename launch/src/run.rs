@@ -264,8 +264,45 @@ impl RunArgs {
                 "--slaves '{n}': a whole number of slaves (at least 2) is allowed"
             )));
         }
+        // An empty --prefix means the default, as in `run`.
+        if let Some(p) = self.prefix.as_deref().filter(|p| !p.is_empty()) {
+            check_prefix(p)?;
+        }
+        if let Some(t) = &self.join_timeout {
+            teleop_runtime::args::join_timeout(t)
+                .map_err(|e| RunError::BadOption(format!("--join-timeout '{t}': {e}")))?;
+        }
         Ok(())
     }
+}
+
+/// `--prefix` names the run's iceoryx2 services and, by default, its run directory
+/// `runs/<prefix>`: what every process accepts (1–64 of a-z, A-Z, 0-9, '-', '_',
+/// '.'), and not starting with '.' (`..` would put the run directory outside runs/)
+/// nor '-' (the processes would read it as a flag). Checked before anything starts.
+fn check_prefix(p: &str) -> Result<(), RunError> {
+    let usable = teleop_runtime::transport::ServiceNames::new(p).is_ok()
+        && !p.starts_with('.')
+        && !p.starts_with('-');
+    if usable {
+        Ok(())
+    } else {
+        Err(RunError::BadOption(format!(
+            "--prefix '{p}': allowed are 1–64 characters of a-z, A-Z, 0-9, '-', '_', '.', not starting with '-' or '.'"
+        )))
+    }
+}
+
+/// The process testbed's N bound, checked before any process starts (each would
+/// refuse it by itself, after the launcher had started N + 2 of them).
+fn check_slaves(n: usize) -> Result<(), RunError> {
+    use teleop_runtime::wire::MAX_SLAVES;
+    if n > MAX_SLAVES {
+        return Err(RunError::BadOption(format!(
+            "{n} slaves: the process testbed runs at most {MAX_SLAVES} (teleop sim runs any N)"
+        )));
+    }
+    Ok(())
 }
 
 /// A scenario file named relative to the caller: every process gets its absolute
@@ -356,6 +393,7 @@ fn run(args: RunArgs) -> Result<u8, RunError> {
             source,
         })?;
     let n = loaded.n_slaves();
+    check_slaves(n)?;
     let limit = watchdog_limit(loaded.duration);
 
     preflight(&lay, &args, &scenario)?;

@@ -7,6 +7,24 @@ use crate::wire::ClockMode;
 use std::path::PathBuf;
 use teleop_cli::ScenarioArgs;
 
+/// The longest `--join-timeout` (s): a process that waits longer for its peers is
+/// waiting for something that is not coming.
+pub const MAX_JOIN_TIMEOUT_S: f64 = 3600.0;
+
+/// Parses `--join-timeout`: a finite number of seconds in (0, [`MAX_JOIN_TIMEOUT_S`]],
+/// so that NaN, ∞, 0 or a negative wait are refused once, here, and every later use
+/// (`* 1e9` into ns) is in range.
+pub fn join_timeout(s: &str) -> Result<f64, String> {
+    let v: f64 = s.trim().parse().map_err(|e| format!("{e}"))?;
+    if v.is_finite() && v > 0.0 && v <= MAX_JOIN_TIMEOUT_S {
+        Ok(v)
+    } else {
+        Err(format!(
+            "allowed: a finite number of seconds in (0, {MAX_JOIN_TIMEOUT_S}]"
+        ))
+    }
+}
+
 /// Flags every process of the testbed takes besides the scenario's.
 #[derive(Debug, Clone, clap::Args)]
 pub struct ProcessArgs {
@@ -23,8 +41,9 @@ pub struct ProcessArgs {
     /// realtime (1/dt deadlines) or lockstep (event-driven, bit-identical to teleop sim).
     #[arg(long, value_enum, default_value = "realtime")]
     pub clock: ClockMode,
-    /// Seconds to wait for the other processes before giving up.
-    #[arg(long, default_value_t = 30.0, value_name = "S")]
+    /// Seconds to wait for the other processes before giving up (at most an hour).
+    #[arg(long, default_value_t = 30.0, value_name = "S", allow_negative_numbers = true,
+          value_parser = join_timeout)]
     pub join_timeout: f64,
     /// Run the loop under SCHED_FIFO at this priority (1–99; needs privilege).
     #[arg(long, value_name = "PRIO", value_parser = clap::value_parser!(i32).range(1..=99))]

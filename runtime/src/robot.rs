@@ -268,12 +268,21 @@ impl<N: RobotNode> RobotProcess<N> {
                     "stopped before the session started".into(),
                 ));
             }
-            if let Some(c) = StepHost::next_control(self)?
-                && c.command() == Some(Command::Start)
-                && c.is_for(self.id)
-            {
+            if let Some(c) = StepHost::next_control(self)? {
+                // Every control message carries the scheduler's fingerprint: a robot
+                // started for another scenario learns it from the first one it sees
+                // (the scheduler's Stop when it refuses us), and names both.
                 self.check_peer(&c)?;
-                return Ok(c);
+                match c.command() {
+                    Some(Command::Start) if c.is_for(self.id) => return Ok(c),
+                    Some(Command::Stop) => {
+                        return Err(ProcessError::Timeout(format!(
+                            "{}: the scheduler stopped before the session started (it refused another process: see its log)",
+                            self.id
+                        )));
+                    }
+                    _ => {}
+                }
             }
             let now = now_ns();
             if now >= deadline {

@@ -69,6 +69,10 @@ pub struct Scheduler {
     out: std::path::PathBuf,
 }
 
+/// How long a refusing scheduler stays after its Stop (ns): robots poll their
+/// control port every 0.2 ms while they join.
+const REFUSAL_LINGER_NS: i64 = 200_000_000;
+
 fn role_name(sender: u32) -> String {
     RobotId::from_index(sender as usize).name()
 }
@@ -217,6 +221,18 @@ impl Scheduler {
         self.latest[robot].is_some_and(|(kk, _)| kk == k)
     }
 
+    /// Before the scheduler exits for a robot it refuses while the session forms:
+    /// a Stop carrying the scheduler's fingerprint and layout, so that the refused
+    /// robot names both and exits 2 (instead of waiting out its join timeout), and
+    /// the others stop waiting. The pause lets them take it before our publisher goes.
+    fn refuse_before_start(&mut self) {
+        let mode = self.mode;
+        // Best effort: the refusal itself is the error this process reports.
+        if self.stop_all(mode).is_ok() {
+            sleep_for(REFUSAL_LINGER_NS);
+        }
+    }
+
     /// Waits until every robot has said hello.
     fn join(&mut self) -> Result<(), ProcessError> {
         let deadline = now_ns() + self.timeout_ns;
@@ -228,7 +244,10 @@ impl Scheduler {
                 ));
             }
             while let Some(m) = self.ports.status.try_recv()? {
-                self.check_robot(&m)?;
+                if let Err(e) = self.check_robot(&m) {
+                    self.refuse_before_start();
+                    return Err(e);
+                }
                 seen[m.sender as usize] = true;
                 self.pids[m.sender as usize] = m.pid;
                 self.joins[m.sender as usize] = 1;
