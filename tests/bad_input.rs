@@ -69,6 +69,31 @@ const fn sim(
 
 const FILE: &[&str] = &["sim", "--scenario", "{file}", "--quiet"];
 
+/// A case of a process binary without a scenario file.
+const fn process(
+    name: &'static str,
+    bin: &'static str,
+    args: &'static [&'static str],
+    expect: &'static str,
+) -> Case {
+    Case {
+        name,
+        bin,
+        args,
+        edit: None,
+        precreate: false,
+        expect,
+    }
+}
+
+/// A case of `scripts/run.sh` (the launcher it execs).
+const fn launcher(name: &'static str, args: &'static [&'static str], expect: &'static str) -> Case {
+    process(name, "teleop-launch", args, expect)
+}
+
+/// 65 characters, one more than a prefix may have.
+const PREFIX_65: &str = "aaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaa";
+
 fn cases() -> Vec<Case> {
     vec![
         // --- TOML that does not parse into a scenario ---
@@ -406,6 +431,134 @@ fn cases() -> Vec<Case> {
                 "teleop: invalid scenario: `slaves[1].kp` = Scalar(0.0): a positive definite matrix (its smallest eigenvalue is 0)",
             )
         },
+        // --- the size of a run (issue #15) ---
+        sim(
+            "duration-too-long-to-allocate",
+            &["sim", "--duration", "1e9", "--quiet"],
+            None,
+            "teleop: invalid scenario: `duration` = 1000000000.0: at most 250000 s with N = 3 slaves at dt = 0.001 s (times stay exact in integer ns up to 1e6 s; a run is at most 1e9 robot-steps, (N + 1) · duration / dt)",
+        ),
+        sim(
+            "duration-unbounded-in-file",
+            FILE,
+            Some(|t| sub(t, "duration = 20.0\n", "duration = 1e300\n")),
+            "teleop: invalid scenario: `duration` = 1e300: at most 250000 s with N = 3 slaves at dt = 0.001 s (times stay exact in integer ns up to 1e6 s; a run is at most 1e9 robot-steps, (N + 1) · duration / dt)",
+        ),
+        sim(
+            "duration-too-long-for-n",
+            &["sim", "--slaves", "64", "--duration", "20000", "--quiet"],
+            None,
+            "teleop: invalid scenario: `duration` = 20000.0: at most 15384.615384615385 s with N = 64 slaves at dt = 0.001 s (times stay exact in integer ns up to 1e6 s; a run is at most 1e9 robot-steps, (N + 1) · duration / dt)",
+        ),
+        sim(
+            "sampling-below-dt",
+            &["sim", "--sampling", "1e-12", "--quiet"],
+            None,
+            "teleop: invalid scenario: `sampling` = 1e-12: at least dt = 0.001 s (a whole multiple of it)",
+        ),
+        sim(
+            "slaves-flag-usize-max",
+            &["sim", "--slaves", "18446744073709551615", "--quiet"],
+            None,
+            "teleop: invalid scenario: `--slaves` = 18446744073709551615: at most 1024 slaves (a run's cost grows with N; the process testbed runs at most 64)",
+        ),
+        sim(
+            "slaves-flag-1025",
+            &["sim", "--slaves", "1025", "--quiet"],
+            None,
+            "teleop: invalid scenario: `--slaves` = 1025: at most 1024 slaves (a run's cost grows with N; the process testbed runs at most 64)",
+        ),
+        // --- delay lists that are not small regular files of one number a line ---
+        sim(
+            "csv-dev-zero",
+            FILE,
+            Some(|t| delay(t, "[delay]\nmodel = \"csv\"\npath = \"/dev/zero\"\n")),
+            "teleop: invalid scenario: `delay` = Csv { path: \"/dev/zero\" }: delay list /dev/zero: not a regular file (allowed: a CSV file with one delay in seconds per line)",
+        ),
+        sim(
+            "csv-named-pipe",
+            FILE,
+            Some(|t| delay(t, "[delay]\nmodel = \"csv\"\npath = \"fifo-delays.csv\"\n")),
+            "teleop: invalid scenario: `delay` = Csv { path: \"fifo-delays.csv\" }: delay list fifo-delays.csv: not a regular file (allowed: a CSV file with one delay in seconds per line)",
+        ),
+        sim(
+            "csv-huge",
+            FILE,
+            Some(|t| delay(t, "[delay]\nmodel = \"csv\"\npath = \"huge-delays.csv\"\n")),
+            "teleop: invalid scenario: `delay` = Csv { path: \"huge-delays.csv\" }: delay list huge-delays.csv: 16777217 bytes (allowed: at most 16777216 bytes)",
+        ),
+        sim(
+            "csv-two-numbers",
+            FILE,
+            Some(|t| delay(t, "[delay]\nmodel = \"csv\"\npath = \"two-delays.csv\"\n")),
+            "teleop: invalid scenario: `delay` = Csv { path: \"two-delays.csv\" }: delay list two-delays.csv: line 3: `0.05,0.06` holds 2 fields (allowed: one delay in seconds per line)",
+        ),
+        // --- --join-timeout: a finite wait ---
+        process(
+            "join-timeout-nan",
+            "scheduler",
+            &["--join-timeout", "NaN"],
+            "error: invalid value 'NaN' for '--join-timeout <S>': allowed: a finite number of seconds in (0, 3600]",
+        ),
+        process(
+            "join-timeout-negative",
+            "master",
+            &["--join-timeout", "-1"],
+            "error: invalid value '-1' for '--join-timeout <S>': allowed: a finite number of seconds in (0, 3600]",
+        ),
+        process(
+            "join-timeout-zero",
+            "slave",
+            &["--id", "1", "--join-timeout", "0"],
+            "error: invalid value '0' for '--join-timeout <S>': allowed: a finite number of seconds in (0, 3600]",
+        ),
+        process(
+            "join-timeout-infinite",
+            "scheduler",
+            &["--join-timeout", "inf"],
+            "error: invalid value 'inf' for '--join-timeout <S>': allowed: a finite number of seconds in (0, 3600]",
+        ),
+        // --- scripts/run.sh: checked before any process starts ---
+        launcher(
+            "run-prefix-slash",
+            &["run", "--prefix", "a/b"],
+            "run.sh: --prefix 'a/b': allowed are 1–64 characters of a-z, A-Z, 0-9, '-', '_', '.', not starting with '-' or '.'",
+        ),
+        launcher(
+            "run-prefix-space",
+            &["run", "--prefix", "a b"],
+            "run.sh: --prefix 'a b': allowed are 1–64 characters of a-z, A-Z, 0-9, '-', '_', '.', not starting with '-' or '.'",
+        ),
+        launcher(
+            "run-prefix-non-ascii",
+            &["run", "--prefix", "läuft"],
+            "run.sh: --prefix 'läuft': allowed are 1–64 characters of a-z, A-Z, 0-9, '-', '_', '.', not starting with '-' or '.'",
+        ),
+        launcher(
+            "run-prefix-flag",
+            &["run", "--prefix", "-x"],
+            "run.sh: --prefix '-x': allowed are 1–64 characters of a-z, A-Z, 0-9, '-', '_', '.', not starting with '-' or '.'",
+        ),
+        launcher(
+            "run-prefix-dotdot",
+            &["run", "--prefix", ".."],
+            "run.sh: --prefix '..': allowed are 1–64 characters of a-z, A-Z, 0-9, '-', '_', '.', not starting with '-' or '.'",
+        ),
+        launcher(
+            "run-prefix-65",
+            &["run", "--prefix", PREFIX_65],
+            "run.sh: --prefix 'aaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaa': allowed are 1–64 characters of a-z, A-Z, 0-9, '-', '_', '.', not starting with '-' or '.'",
+        ),
+        launcher(
+            "run-slaves-65",
+            &["run", "--slaves", "65"],
+            "run.sh: 65 slaves: the process testbed runs at most 64 (teleop sim runs any N)",
+        ),
+        launcher(
+            "run-join-timeout-infinite",
+            &["run", "--join-timeout", "inf"],
+            "run.sh: --join-timeout 'inf': allowed: a finite number of seconds in (0, 3600]",
+        ),
         // --- the process binaries ---
         Case {
             name: "slave-id-9",
@@ -546,6 +699,21 @@ fn run_cases(tag: &str, cases: &[Case], check_code: bool) -> Vec<String> {
     )
     .expect("write csv");
     std::fs::create_dir(dir.path().join("a-directory")).expect("create a-directory");
+    std::fs::write(
+        dir.path().join("two-delays.csv"),
+        "delay_s\n0.05\n0.05,0.06\n",
+    )
+    .expect("write csv");
+    // One byte over the bound, sparse: nothing of it is read.
+    std::fs::File::create(dir.path().join("huge-delays.csv"))
+        .and_then(|f| f.set_len(teleop_common::delay::MAX_DELAY_LIST_BYTES + 1))
+        .expect("write huge csv");
+    // A named pipe no one writes to: opening it to read would block.
+    let fifo = std::process::Command::new("mkfifo")
+        .arg(dir.path().join("fifo-delays.csv"))
+        .status()
+        .expect("run mkfifo");
+    assert!(fifo.success(), "mkfifo failed");
 
     let mut names = BTreeSet::new();
     let mut failures = Vec::new();
@@ -572,7 +740,9 @@ fn run_cases(tag: &str, cases: &[Case], check_code: bool) -> Vec<String> {
             if !args.contains(&"--prefix") {
                 args.extend(["--prefix", &prefix]);
             }
-            args.extend(["--join-timeout", "2"]);
+            if !args.contains(&"--join-timeout") {
+                args.extend(["--join-timeout", "2"]);
+            }
         }
         args.extend(["--out", &out]);
 
@@ -655,4 +825,69 @@ fn bad_prefix_is_refused_and_writes_nothing() {
 fn bad_prefix_exits_2() {
     let failures = run_cases("bad-prefix-exit", &bad_prefix_cases(), true);
     assert!(failures.is_empty(), "{}", failures.join("\n\n"));
+}
+
+/// The 16-hex-digit fingerprints in `text`, in order.
+fn fingerprints(text: &str) -> Vec<String> {
+    text.split(|c: char| !c.is_ascii_hexdigit())
+        .filter(|w| w.len() == 16)
+        .map(str::to_string)
+        .collect()
+}
+
+/// A slave started for another scenario (a forgotten `--duration`) is refused by the
+/// scheduler while the session forms: the scheduler exits 2 naming both fingerprints,
+/// and so does the slave (it learns the scheduler's from the scheduler's Stop),
+/// at once rather than after its join timeout; nothing is left in shared memory.
+#[test]
+fn a_robot_refused_during_join_exits_2_naming_both_fingerprints() {
+    use std::process::{Command, Stdio};
+    use std::time::{Duration, Instant};
+    let tmp = TempDir::new("bad-input-refused-robot");
+    let dir = tmp.path();
+    let prefix = format!("bad-input-refused-{}", std::process::id());
+    let spawn = |bin: &str, extra: &[&str]| {
+        Command::new(teleop_tests::bin(bin))
+            .args(["--prefix", &prefix, "--out", "run", "--join-timeout", "20"])
+            .args(["--quiet"])
+            .args(extra)
+            .current_dir(dir)
+            .env("IOX2_LOG_LEVEL", "Warn")
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap_or_else(|e| panic!("start {bin}: {e}"))
+    };
+    let started = Instant::now();
+    let slave = spawn("slave", &["--id", "2", "--duration", "5"]);
+    std::thread::sleep(Duration::from_millis(300));
+    let scheduler = spawn("scheduler", &[]);
+    let scheduler = scheduler.wait_with_output().expect("scheduler");
+    let slave = slave.wait_with_output().expect("slave");
+    let took = started.elapsed();
+    let sched_err = String::from_utf8_lossy(&scheduler.stderr);
+    let slave_err = String::from_utf8_lossy(&slave.stderr);
+    assert_eq!(scheduler.status.code(), Some(2), "scheduler:\n{sched_err}");
+    assert_eq!(slave.status.code(), Some(2), "slave:\n{slave_err}");
+    let named = fingerprints(&sched_err);
+    assert_eq!(named.len(), 2, "scheduler:\n{sched_err}");
+    assert_ne!(named[0], named[1]);
+    // iceoryx2's own warnings may come first.
+    let line = slave_err
+        .lines()
+        .find(|l| l.starts_with("slave: "))
+        .unwrap_or("");
+    assert_eq!(
+        line,
+        format!(
+            "slave: refusing to join: the scheduler runs scenario fingerprint {}, we were started with {} (different scenario file or overrides)",
+            named[1], named[0]
+        ),
+        "slave:\n{slave_err}"
+    );
+    assert!(
+        took < Duration::from_secs(10),
+        "took {took:?}: the slave waited out its join timeout"
+    );
+    teleop_tests::assert_no_leftovers(&prefix);
 }
