@@ -4,7 +4,7 @@
 //! Every field is checked by [`Scenario::validate`]; an error names the field, the
 //! value and what is allowed.
 
-use crate::control::MasterLaw;
+use crate::control::{ControlUpdate, MasterLaw};
 use crate::delay::DelayModel;
 use crate::fault::{Faults, InvalidFaults, Outage};
 use crate::force::{ForceProfile, Wall};
@@ -198,6 +198,11 @@ pub struct Scenario {
     /// Form of the master's law `eq:taum` (see [`MasterLaw`]).
     #[serde(default)]
     pub master_law: MasterLaw,
+    /// When the robots' torque is evaluated within an integration step (see
+    /// [`ControlUpdate`]): "step" (held, the default) or "stage" (the paper's
+    /// continuous controller). Left out when "step".
+    #[serde(default, skip_serializing_if = "ControlUpdate::is_step")]
+    pub control_update: ControlUpdate,
     /// Delay model of T_k.
     pub delay: DelayModel,
     /// A wall every slave may hit (Scenario 3), none when absent.
@@ -350,6 +355,7 @@ impl Scenario {
             protocol: ProtocolKind::Rr,
             rr_order: None,
             master_law: MasterLaw::default(),
+            control_update: ControlUpdate::default(),
             delay: DelayModel::Paper {
                 offset: 0.04,
                 amplitude: 0.06,

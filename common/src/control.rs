@@ -24,6 +24,70 @@ pub enum MasterLaw {
     AsPrinted,
 }
 
+/// When a robot's control torque is evaluated during an integration step.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum ControlUpdate {
+    /// Once per integration step, held over it: what a digital controller (and every
+    /// robot process) does. The sampled loop this makes is what `certify check`
+    /// certifies on top of Theorems 1–2.
+    #[default]
+    Step,
+    /// At every RK4 stage from the stage state, the holds fixed over the step: the
+    /// paper's continuous-time controller `eq:taum`/`eq:taus`.
+    Stage,
+}
+
+impl ControlUpdate {
+    /// Whether this is the default (left out of a serialised scenario, so that its
+    /// fingerprint and every written scenario stay as they were).
+    pub fn is_step(&self) -> bool {
+        *self == ControlUpdate::Step
+    }
+}
+
+/// A P+d law affine in the state with the holds fixed:
+/// τ(q, q̇) = −K^p q + b − K^d q̇ + G(q). Both `eq:taum` and `eq:taus` have this form
+/// between two deliveries, which is what lets the plant evaluate them at every RK4
+/// stage ([`ControlUpdate::Stage`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct LinearLaw {
+    /// Effective proportional gain.
+    pub kp: DMatrix<f64>,
+    /// Effective damping gain.
+    pub kd: DMatrix<f64>,
+    /// Offset b = K^p · (the set point).
+    pub b: DVector<f64>,
+}
+
+impl LinearLaw {
+    /// The zero law for n joints.
+    pub fn zeros(n: usize) -> Self {
+        LinearLaw {
+            kp: DMatrix::zeros(n, n),
+            kd: DMatrix::zeros(n, n),
+            b: DVector::zeros(n),
+        }
+    }
+
+    /// τ(q, q̇) into `out`; `grav` is scratch.
+    pub fn torque(
+        &self,
+        arm: &dyn Manipulator,
+        q: &DVector<f64>,
+        dq: &DVector<f64>,
+        grav: &mut DVector<f64>,
+        out: &mut DVector<f64>,
+    ) {
+        self.kp.mul_to(q, out);
+        out.gemv(1.0, &self.kd, dq, 1.0);
+        out.neg_mut();
+        *out += &self.b;
+        arm.gravity(q, grav);
+        *out += &*grav;
+    }
+}
+
 /// Gains and formation offset of one master–slave pair i.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PairGains {
@@ -103,6 +167,51 @@ impl MasterController {
         *out += &self.grav;
     }
 
+    /// [`MasterController::torque`] (`safe` false) or [`MasterController::safe_hold`]
+    /// (`safe` true) as a [`LinearLaw`], for the same holds and members.
+    pub fn linear_law<'a>(
+        &self,
+        holds: impl Iterator<Item = &'a DVector<f64>>,
+        members: &[bool],
+        safe: bool,
+        out: &mut LinearLaw,
+    ) {
+        out.kp.fill(0.0);
+        out.kd.fill(0.0);
+        out.b.fill(0.0);
+        let mut count = 0_usize;
+        if !safe {
+            for ((pair, q_hat), _) in self
+                .pairs
+                .iter()
+                .zip(holds)
+                .zip(members)
+                .filter(|(_, m)| **m)
+            {
+                // K^p (q − (q̂ − γ)) = K^p q − K^p (q̂ − γ)
+                let mut target = q_hat.clone();
+                if self.law == MasterLaw::FormationCorrected {
+                    target -= &pair.gamma;
+                }
+                out.kp += &pair.kp;
+                out.kd += &pair.kd;
+                out.b += &pair.kp * target;
+                count += 1;
+            }
+        }
+        if count == 0 {
+            for pair in &self.pairs {
+                out.kd += &pair.kd;
+            }
+            out.kd /= self.pairs.len().max(1) as f64;
+            return;
+        }
+        let c = count as f64;
+        out.kp /= c;
+        out.kd /= c;
+        out.b /= c;
+    }
+
     /// The master's safe hold: τ_m = −(1/N) Σ_i K_i^d q̇_m + G_m(q_m), `eq:taum` with
     /// every position term removed.
     pub fn safe_hold(
@@ -148,6 +257,21 @@ impl SlaveController {
     /// The pair's gains.
     pub fn gains(&self) -> &PairGains {
         &self.pair
+    }
+
+    /// [`SlaveController::torque`] (`safe` false) or [`SlaveController::safe_hold`]
+    /// (`safe` true) as a [`LinearLaw`].
+    pub fn linear_law(&self, q_master_hat: &DVector<f64>, safe: bool, out: &mut LinearLaw) {
+        out.kd.copy_from(&self.pair.kd);
+        if safe {
+            out.kp.fill(0.0);
+            out.b.fill(0.0);
+        } else {
+            // K^p (q − γ − q̂_m) = K^p q − K^p (q̂_m + γ)
+            out.kp.copy_from(&self.pair.kp);
+            out.b
+                .copy_from(&(&self.pair.kp * (q_master_hat + &self.pair.gamma)));
+        }
     }
 
     /// The slave's safe hold, τ_si = −K_i^d q̇_si + G_si(q_si).

@@ -580,6 +580,9 @@ pub struct Plant {
     k_q: [DVector<f64>; 4],
     k_dq: [DVector<f64>; 4],
     stage: JointState,
+    /// τ at the current RK4 stage and G's buffer ([`Plant::integrate_staged`]).
+    stage_tau: DVector<f64>,
+    stage_grav: DVector<f64>,
 }
 
 impl Plant {
@@ -613,6 +616,8 @@ impl Plant {
             k_q: [z(), z(), z(), z()],
             k_dq: [z(), z(), z(), z()],
             stage: JointState { q: z(), dq: z() },
+            stage_tau: z(),
+            stage_grav: z(),
         }
     }
 
@@ -692,6 +697,58 @@ impl Plant {
             }
         }
         posed.memo = PoseMemo::new(q);
+    }
+
+    /// Advances the state from t to t + dt with one classical RK4 step, the control
+    /// torque evaluated from `law` at every stage: the continuous-time closed loop
+    /// (`eq:taum`/`eq:taus` with the holds fixed over the step), i.e.
+    /// [`crate::control::ControlUpdate::Stage`]. Always the generic path.
+    pub fn integrate_staged(&mut self, t: f64, dt: f64, law: &crate::control::LinearLaw) {
+        let half = 0.5 * dt;
+        let nodes = [0.0, half, half, dt];
+        let arm = self.arm.as_ref();
+        for s in 0..4 {
+            self.stage.q.copy_from(&self.state.q);
+            self.stage.dq.copy_from(&self.state.dq);
+            if s > 0 {
+                let c = nodes[s];
+                self.stage.q.axpy(c, &self.k_q[s - 1], 1.0);
+                self.stage.dq.axpy(c, &self.k_dq[s - 1], 1.0);
+            }
+            self.k_q[s].copy_from(&self.stage.dq);
+            law.torque(
+                arm,
+                &self.stage.q,
+                &self.stage.dq,
+                &mut self.stage_grav,
+                &mut self.stage_tau,
+            );
+            let (k_dq, _) = self.k_dq.split_at_mut(s + 1);
+            acceleration(
+                arm,
+                self.env.as_ref(),
+                &mut self.scratch,
+                &mut self.task,
+                t + nodes[s],
+                &self.stage,
+                &self.stage_tau,
+                &mut k_dq[s],
+            );
+        }
+        let w = dt / 6.0;
+        for (x, k) in [
+            (&mut self.state.q, &self.k_q),
+            (&mut self.state.dq, &self.k_dq),
+        ] {
+            for j in 0..x.len() {
+                x[j] += w * (k[0][j] + 2.0 * k[1][j] + 2.0 * k[2][j] + k[3][j]);
+            }
+        }
+        if let Some(posed) = &mut self.planar
+            && let [a, b] = self.state.q.as_slice()
+        {
+            posed.memo = PoseMemo::new([*a, *b]);
+        }
     }
 
     /// [`Plant::integrate`] for any n-DOF arm, through the trait's buffers.

@@ -11,7 +11,7 @@
 
 use crate::RobotId;
 use crate::config::{Scenario, dvec};
-use crate::control::{MasterController, PairGains, SlaveController};
+use crate::control::{ControlUpdate, LinearLaw, MasterController, PairGains, SlaveController};
 use crate::force::RobotEnvironment;
 use crate::hold::ZeroOrderHold;
 use crate::link::LinkWatch;
@@ -106,16 +106,23 @@ pub struct Robot {
     pub force: DVector<f64>,
     /// End-effector position at the last tick.
     pub position: DVector<f64>,
+    /// When τ is evaluated during a step (the scenario's `control_update`).
+    pub update: ControlUpdate,
+    /// The last tick's law as a function of the state, for
+    /// [`ControlUpdate::Stage`] (unused with `Step`).
+    pub law: LinearLaw,
 }
 
 impl Robot {
-    fn new(plant: Plant) -> Self {
+    fn new(plant: Plant, update: ControlUpdate) -> Self {
         let (n, task) = (plant.arm().dof(), plant.arm().task_dim());
         Robot {
             plant,
             tau: DVector::zeros(n),
             force: DVector::zeros(n),
             position: DVector::zeros(task),
+            update,
+            law: LinearLaw::zeros(n),
         }
     }
 
@@ -125,9 +132,14 @@ impl Robot {
         self.plant.end_effector(&mut self.position);
     }
 
-    /// Integrates over [t, t + dt] with the τ of the last tick.
+    /// Integrates over [t, t + dt]: with the τ of the last tick held
+    /// ([`ControlUpdate::Step`]), or with its law evaluated at every RK4 stage
+    /// ([`ControlUpdate::Stage`]).
     pub fn integrate(&mut self, t: f64, dt: f64) {
-        self.plant.integrate(t, dt, &self.tau);
+        match self.update {
+            ControlUpdate::Step => self.plant.integrate(t, dt, &self.tau),
+            ControlUpdate::Stage => self.plant.integrate_staged(t, dt, &self.law),
+        }
     }
 
     /// Writes this robot's q, q̇, τ, f and position into the block at `off`.
@@ -170,7 +182,7 @@ impl MasterNode {
         let plant = Plant::new(m.arm.build(), Box::new(env), dvec(&m.q0), dvec(&m.dq0));
         let pairs = (0..s.n_slaves()).map(|i| pair_gains(s, i)).collect();
         MasterNode {
-            robot: Robot::new(plant),
+            robot: Robot::new(plant, s.control_update),
             controller: MasterController::new(pairs, s.master_law),
             holds: vec![ZeroOrderHold::zero(s.dof); s.n_slaves()],
             members: vec![true; s.n_slaves()],
@@ -233,7 +245,8 @@ impl MasterNode {
     fn control_at(&mut self, step: i64, t: f64) {
         let r = &mut self.robot;
         let st = &r.plant.state;
-        if self.link.check(step) {
+        let live = self.link.check(step);
+        if live {
             self.controller.torque(
                 r.plant.arm(),
                 &st.q,
@@ -245,6 +258,14 @@ impl MasterNode {
         } else {
             self.controller
                 .safe_hold(r.plant.arm(), &st.q, &st.dq, &mut r.tau);
+        }
+        if r.update == ControlUpdate::Stage {
+            self.controller.linear_law(
+                self.holds.iter().map(ZeroOrderHold::value),
+                &self.in_average,
+                !live,
+                &mut r.law,
+            );
         }
         r.sense(t);
     }
@@ -278,7 +299,7 @@ impl SlaveNode {
         };
         let plant = Plant::new(c.arm.build(), Box::new(env), dvec(&c.q0), dvec(&c.dq0));
         SlaveNode {
-            robot: Robot::new(plant),
+            robot: Robot::new(plant, s.control_update),
             controller: SlaveController::new(pair_gains(s, index)),
             hold: ZeroOrderHold::zero(s.dof),
             index,
@@ -314,12 +335,17 @@ impl SlaveNode {
     fn control_at(&mut self, step: i64, t: f64) {
         let r = &mut self.robot;
         let st = &r.plant.state;
-        if self.link.check(step) {
+        let live = self.link.check(step);
+        if live {
             self.controller
                 .torque(r.plant.arm(), &st.q, &st.dq, self.hold.value(), &mut r.tau);
         } else {
             self.controller
                 .safe_hold(r.plant.arm(), &st.q, &st.dq, &mut r.tau);
+        }
+        if r.update == ControlUpdate::Stage {
+            self.controller
+                .linear_law(self.hold.value(), !live, &mut r.law);
         }
         r.sense(t);
     }
