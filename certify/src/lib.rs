@@ -40,6 +40,7 @@ mod gains;
 mod lmi;
 pub mod map;
 mod problem;
+pub mod sampled;
 mod tables;
 mod theorems;
 mod verdict;

@@ -22,6 +22,7 @@ use super::flags::{SolverArgs, build_problem};
 use super::print::{print_json, seconds, theorem};
 use crate::gains::Gains;
 use crate::problem::{DelayBounds, Problem};
+use crate::sampled::{InnerLoop, scenario_loops};
 use crate::verdict::Verdict;
 
 /// Arguments of `teleop certify check`.
@@ -75,6 +76,11 @@ struct Report {
     /// TOD only: where the weights were written.
     #[serde(skip_serializing_if = "Option::is_none")]
     weights_written: Option<PathBuf>,
+    /// Every robot's sampled inner loop at its dt (the master first): what the
+    /// theorems, continuous in the robots' dynamics, do not cover.
+    inner_loops: Vec<InnerLoop>,
+    /// Whether every inner loop is stable.
+    inner_loops_stable: bool,
 }
 
 #[derive(Debug, Serialize)]
@@ -161,7 +167,9 @@ pub(super) fn run(a: CheckArgs) -> Result<(), CliError> {
         }
     };
 
-    let certified = verdict.is_feasible();
+    let inner_loops = scenario_loops(&s);
+    let inner_loops_stable = inner_loops.iter().all(|l| l.stable);
+    let certified = verdict.is_feasible() && inner_loops_stable;
     let report = Report {
         command: "check",
         scenario: s.name.clone(),
@@ -178,6 +186,8 @@ pub(super) fn run(a: CheckArgs) -> Result<(), CliError> {
         margins: margin,
         free_weights: free,
         weights_written,
+        inner_loops,
+        inner_loops_stable,
     };
     if a.json {
         print_json(&report)?;
@@ -192,6 +202,23 @@ pub(super) fn run(a: CheckArgs) -> Result<(), CliError> {
     }
     if certified {
         return Ok(());
+    }
+    if !report.inner_loops_stable {
+        let reasons: Vec<String> = report
+            .inner_loops
+            .iter()
+            .filter_map(InnerLoop::refusal)
+            .collect();
+        let more = match reasons.len() {
+            0 | 1 => String::new(),
+            n => format!(" (and {} more robots)", n - 1),
+        };
+        return Err(CliError::Failed(format!(
+            "scenario `{}` is not certified: its sampled inner loop is unstable ({}): {}{more}",
+            report.scenario,
+            control_update_note(&s),
+            reasons.first().map_or("", String::as_str),
+        )));
     }
     let why = match &report.verdict {
         Verdict::Inconclusive { .. } => "could not be decided (solver inconclusive)",
@@ -221,6 +248,10 @@ fn print_text(r: &Report) {
         ""
     };
     match &r.verdict {
+        Verdict::Feasible(_) if !r.inner_loops_stable => println!(
+            "  NOT CERTIFIED: {} holds{weights_note}, but a robot's sampled inner loop is unstable at its dt (below)",
+            r.theorem
+        ),
         Verdict::Feasible(c) => println!(
             "  CERTIFIED by {}{weights_note}: every LMI holds with slack {:.3e}",
             r.theorem, c.slack
@@ -231,6 +262,7 @@ fn print_text(r: &Report) {
             describe(Some(other))
         ),
     }
+    print_inner_loops(&r.inner_loops);
     print_margins(&r.margins, r.sampling, r.mad);
     if let Some(f) = &r.free_weights {
         match &f.verdict {
@@ -260,6 +292,38 @@ fn print_text(r: &Report) {
             "  wrote {} (its slaves' tod_weight are the Q_i above)",
             p.display()
         );
+    }
+}
+
+/// One line for the inner loops when all are stable, one per robot otherwise.
+fn print_inner_loops(loops: &[InnerLoop]) {
+    match loops.iter().filter(|l| !l.stable).count() {
+        0 => {
+            let worst = loops.iter().map(|l| l.spectral_radius).fold(0.0, f64::max);
+            let margin = loops
+                .iter()
+                .map(|l| l.kd_max / l.kd.max(f64::MIN_POSITIVE))
+                .fold(f64::INFINITY, f64::min);
+            println!(
+                "  sampled inner loops stable at dt: spectral radius ≤ {worst:.6} over q₂ ∈ [−π, π]; K^d may grow {margin:.2}× (K^d·dt < 2·λ_min(M))"
+            );
+        }
+        _ => {
+            for l in loops.iter().filter_map(InnerLoop::refusal) {
+                println!("  UNSTABLE inner loop: {l}");
+            }
+        }
+    }
+}
+
+fn control_update_note(s: &Scenario) -> &'static str {
+    match s.control_update {
+        teleop_common::control::ControlUpdate::Step => {
+            "control_update = \"step\": τ held over each step"
+        }
+        teleop_common::control::ControlUpdate::Stage => {
+            "control_update = \"stage\": τ at every RK4 stage"
+        }
     }
 }
 
