@@ -131,6 +131,15 @@ pub const DIVERGED_ERROR: f64 = 100.0;
 /// … some joint velocity exceeds this many rad/s.
 pub const DIVERGED_VELOCITY: f64 = 1000.0;
 
+/// … or some joint velocity alternates in sign from step to step for this many
+/// consecutive steps, above [`OSCILLATION_VELOCITY`] at each: the signature of a held
+/// torque that overshoots every step (K^d·dt ≥ 2·λ_min(M), see `certify check`), a
+/// non-decaying oscillation that neither of the bounds above catches.
+pub const OSCILLATION_STEPS: u32 = 100;
+/// The speed (rad/s) above which a sign alternation counts towards
+/// [`OSCILLATION_STEPS`].
+pub const OSCILLATION_VELOCITY: f64 = 1.0;
+
 /// What `summary.json` reports of a run.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Summary {
@@ -171,6 +180,11 @@ pub struct SummaryBuilder {
     cost: f64,
     last_row: Vec<f64>,
     diverged_at: Option<f64>,
+    /// Per joint velocity column (master, then slaves): consecutive steps of sign
+    /// alternation above [`OSCILLATION_VELOCITY`].
+    alternations: Vec<u32>,
+    /// Whether the oscillation criterion (not the bounds) declared divergence.
+    oscillated: bool,
 }
 
 impl SummaryBuilder {
@@ -186,6 +200,8 @@ impl SummaryBuilder {
             cost: 0.0,
             last_row: vec![0.0; layout.width()],
             diverged_at: None,
+            alternations: vec![0; layout.dof * (layout.slaves + 1)],
+            oscillated: false,
         }
     }
 
@@ -228,11 +244,39 @@ impl SummaryBuilder {
         if t < self.duration - 0.5 * self.dt {
             self.cost += sq * self.dt;
         }
+        let oscillating = self.oscillation(row);
         self.last_row.copy_from_slice(row);
+        if oscillating && !bad && self.diverged_at.is_none() {
+            self.oscillated = true;
+        }
+        let bad = bad | oscillating;
         if bad && self.diverged_at.is_none() {
             self.diverged_at = Some(t);
         }
         bad
+    }
+
+    /// Counts, per joint velocity, the steps its sign has alternated from the previous
+    /// row's at a speed above [`OSCILLATION_VELOCITY`]; true once one reaches
+    /// [`OSCILLATION_STEPS`]. Reads the previous row before it is overwritten.
+    fn oscillation(&mut self, row: &[f64]) -> bool {
+        let l = self.layout;
+        let blocks = std::iter::once(l.master()).chain((0..l.slaves).map(|i| l.slave(i)));
+        let mut hit = false;
+        for (b, off) in blocks.enumerate() {
+            for j in 0..l.dof {
+                let c = off + l.dq() + j;
+                let (now, before) = (row[c], self.last_row[c]);
+                let n = &mut self.alternations[b * l.dof + j];
+                let flips = self.first_t != Some(row[0])
+                    && now * before < 0.0
+                    && now.abs() > OSCILLATION_VELOCITY
+                    && before.abs() > OSCILLATION_VELOCITY;
+                *n = if flips { *n + 1 } else { 0 };
+                hit |= *n >= OSCILLATION_STEPS;
+            }
+        }
+        hit
     }
 
     /// The summary of the rows fed so far.
@@ -270,9 +314,15 @@ impl SummaryBuilder {
             force_residual: residual.iter().map(|x| x * x).sum::<f64>().sqrt(),
             diverged: self.diverged_at.is_some(),
             diverged_at: self.diverged_at,
-            divergence_criterion: format!(
-                "a non-finite state, max_i |e_i|∞ > {DIVERGED_ERROR} rad, or a joint speed > {DIVERGED_VELOCITY} rad/s"
-            ),
+            divergence_criterion: if self.oscillated {
+                format!(
+                    "a non-decaying oscillation: a joint velocity alternated in sign from step to step for {OSCILLATION_STEPS} consecutive steps above {OSCILLATION_VELOCITY} rad/s"
+                )
+            } else {
+                format!(
+                    "a non-finite state, max_i |e_i|∞ > {DIVERGED_ERROR} rad, or a joint speed > {DIVERGED_VELOCITY} rad/s"
+                )
+            },
             end_time,
         }
     }
