@@ -249,3 +249,96 @@ fn rr_schedule_in_the_loop() {
         }
     }
 }
+
+/// q of every robot at every `every`-th step, for comparing runs at different dt.
+struct Positions {
+    every: i64,
+    layout: TraceLayout,
+    q: Vec<Vec<f64>>,
+}
+
+impl Observer for Positions {
+    fn row(&mut self, step: i64, row: &[f64]) {
+        if step % self.every == 0 {
+            let l = self.layout;
+            let blocks = std::iter::once(l.master()).chain((0..l.slaves).map(|i| l.slave(i)));
+            self.q
+                .push(blocks.flat_map(|o| row[o..o + l.dof].to_vec()).collect());
+        }
+    }
+}
+
+fn positions(s: &Scenario, every: i64) -> (Summary, Vec<Vec<f64>>) {
+    let mut sim = Simulation::new(s).expect("sim");
+    let mut obs = Positions {
+        every,
+        layout: sim.layout(),
+        q: Vec::new(),
+    };
+    let summary = sim.run(&mut obs);
+    (summary, obs.q)
+}
+
+fn max_gap(a: &[Vec<f64>], b: &[Vec<f64>]) -> f64 {
+    assert_eq!(a.len(), b.len());
+    a.iter()
+        .zip(b)
+        .flat_map(|(x, y)| x.iter().zip(y).map(|(u, v)| (u - v).abs()))
+        .fold(0.0, f64::max)
+}
+
+/// `control_update = "stage"` runs the paper's continuous controller: at dt = 1 ms it
+/// agrees with the same law at dt = 1/8 ms (RK4 of the continuous loop, fourth order)
+/// to better than 1e-5 rad (50 times closer than "step"), while the held torque of "step" (the default) is a first
+/// order departure, 1e-5 to 1e-3 rad from both. A constant delay keeps every arrival
+/// on both step grids.
+#[test]
+fn stage_is_the_continuous_law_and_step_departs_from_it_slightly() {
+    use teleop_common::control::ControlUpdate;
+    use teleop_common::delay::DelayModel;
+    let mut s = scenario("free-motion", ProtocolKind::Rr);
+    s.duration = 5.0;
+    s.delay = DelayModel::Constant { value: 0.05 };
+    let (_, step) = positions(&s, 1);
+    s.control_update = ControlUpdate::Stage;
+    s.validate().expect("stage is valid");
+    let (_, stage) = positions(&s, 1);
+    let mut fine = s.clone();
+    fine.dt = 0.001 / 8.0;
+    fine.validate().expect("fine dt is valid");
+    let (_, reference) = positions(&fine, 8);
+    let (gap_stage, gap_step) = (max_gap(&stage, &reference), max_gap(&step, &reference));
+    let step_vs_stage = max_gap(&step, &stage);
+    assert!(
+        gap_stage < 1e-5 && gap_step > 50.0 * gap_stage,
+        "stage vs continuous: {gap_stage}, step: {gap_step}"
+    );
+    assert!(
+        (1e-5..1e-3).contains(&step_vs_stage) && gap_step > 1e-5,
+        "step vs stage {step_vs_stage}, step vs continuous {gap_step}"
+    );
+}
+
+/// K^d = 40 at dt = 1 ms makes the held damping torque overshoot every step: the
+/// simulator calls the sign-for-sign oscillation divergence, naming the criterion
+/// (before, it reported `diverged: false`).
+#[test]
+fn kd_40_diverges_by_the_oscillation_criterion() {
+    let mut s = scenario("free-motion", ProtocolKind::Rr);
+    for c in &mut s.slaves {
+        c.kd = Gain::Scalar(40.0);
+    }
+    let summary = Simulation::new(&s).expect("sim").run(&mut ());
+    assert!(summary.diverged, "{summary:?}");
+    assert!(
+        summary
+            .divergence_criterion
+            .starts_with("a non-decaying oscillation"),
+        "{}",
+        summary.divergence_criterion
+    );
+    // The continuous controller with the same gains does not oscillate.
+    s.control_update = teleop_common::control::ControlUpdate::Stage;
+    let summary = Simulation::new(&s).expect("sim").run(&mut ());
+    assert!(!summary.diverged, "{summary:?}");
+}

@@ -168,7 +168,9 @@ pub struct MapCell {
     pub sampling: f64,
     /// MAD, seconds.
     pub mad: f64,
-    /// The solver's verdict: "feasible", "infeasible" or "inconclusive".
+    /// The solver's verdict: "feasible", "infeasible" or "inconclusive", or
+    /// "inner-loop-unstable" where the theorem holds but a robot's sampled inner loop
+    /// at its dt does not (see [`crate::sampled`]).
     pub verdict: &'static str,
     /// The certificate's slack when feasible.
     pub slack: Option<f64>,
@@ -406,10 +408,18 @@ fn one_cell(
         .certify(h, mad)
         .map_err(|e| MapError::Solver(e.to_string()))?;
     let (sim, cost, final_error) = simulate(base, h, mad, delay);
+    // A cell whose theorem holds is still not certified when a robot's sampled inner
+    // loop is unstable at its dt (`certify check` refuses it the same way).
+    let inner_stable = crate::sampled::scenario_loops(base)
+        .iter()
+        .all(|l| l.stable);
     Ok(MapCell {
         sampling: h,
         mad,
-        verdict: verdict.name(),
+        verdict: match verdict.name() {
+            "feasible" if !inner_stable => "inner-loop-unstable",
+            name => name,
+        },
         slack: match &verdict {
             Verdict::Feasible(c) => Some(c.slack),
             _ => None,

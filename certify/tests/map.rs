@@ -91,3 +91,48 @@ fn protocol_must_match() {
     let e = run_map(&s, &p, &grid, CellDelay::Max, 1, 2, &|_| {}).expect_err("mismatch");
     assert_eq!(e, MapError::ProtocolMismatch);
 }
+
+/// The certified region lies inside the simulated-stable one for K^d up to 100 at
+/// dt = 1 ms: a cell certified (theorem and sampled inner loop) converges in the
+/// simulator, and every cell with K^d·dt ≥ 2·λ_min(M) is marked
+/// "inner-loop-unstable" rather than certified (the theorem alone certifies it).
+#[test]
+fn certified_region_is_inside_the_simulated_stable_one_up_to_kd_100() {
+    use teleop_certify::map::SimOutcome;
+    use teleop_common::config::Gain;
+    for kd in [20.0, 35.0, 40.0, 60.0, 100.0] {
+        let mut s = scenario();
+        s.duration = 8.0;
+        for c in &mut s.slaves {
+            c.kd = Gain::Scalar(kd);
+        }
+        let p = rr_problem(&s);
+        let grid = Grid::new(0.2, 2, 0.1, 2, s.dt).expect("grid");
+        let r = run_map(&s, &p, &grid, CellDelay::Max, 2, 2, &|_| {}).expect("map");
+        for c in &r.cells {
+            if c.verdict == "feasible" {
+                assert!(
+                    matches!(c.sim, SimOutcome::Converged { .. }),
+                    "K^d = {kd}, h = {}, MAD = {}: certified but {:?}",
+                    c.sampling,
+                    c.mad,
+                    c.sim
+                );
+            }
+            if kd >= 40.0 {
+                assert_ne!(c.verdict, "feasible", "K^d = {kd} certified");
+                assert!(
+                    matches!(c.sim, SimOutcome::Diverged { .. }),
+                    "K^d = {kd}: {:?}",
+                    c.sim
+                );
+            }
+        }
+        if kd <= 35.0 {
+            assert!(
+                r.cells.iter().any(|c| c.verdict == "feasible"),
+                "K^d = {kd}"
+            );
+        }
+    }
+}
