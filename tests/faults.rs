@@ -819,3 +819,182 @@ fn lockstep_cannot_be_rejoined() {
     expect_exit(&results, Role::Slave(1), 0, 0);
     assert_no_leftovers(&prefix);
 }
+
+/// Whether process `pid` still runs (a zombie has ended).
+fn running(pid: u32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|s| {
+        s.rsplit_once(") ")
+            .is_some_and(|(_, rest)| !rest.starts_with('Z'))
+    })
+}
+
+/// A robot that said hello and is SIGKILLed before every robot joined (slave 2 of
+/// this run never starts) ends the join at once: the scheduler exits 1 naming it
+/// within seconds, not after its join timeout (8 s here, 30 s by default).
+#[test]
+fn a_robot_killed_before_the_join_ends_it_at_once() {
+    let tmp = TempDir::new("fault-join-dead");
+    let dir = tmp.path();
+    let prefix = format!("t{}-joindead", std::process::id());
+    let flags = ["--slaves", "2", "--duration", "5", "--join-timeout", "8"];
+    let tb = Testbed::start(dir, &prefix, 1, &[&flags[..], &["--quiet"]].concat());
+    std::thread::sleep(Duration::from_millis(1500));
+    let scheduler = tb
+        .latest(Role::Scheduler)
+        .map(|i| tb.procs[i].pid())
+        .expect("scheduler");
+    tb.signal(Role::Slave(1), Signal::Kill);
+    let killed = Instant::now();
+    while running(scheduler) && killed.elapsed() < Duration::from_secs(20) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let took = killed.elapsed();
+    let results = tb.wait(Duration::from_secs(40));
+    let sched = nth(&results, Role::Scheduler, 0);
+    assert!(
+        took < Duration::from_secs(3),
+        "the scheduler took {took:?}: {}",
+        sched.stderr()
+    );
+    assert_eq!(sched.code, Some(1), "{}", sched.stderr());
+    assert!(
+        sched.stderr().contains("slave1 (pid ")
+            && sched.stderr().contains("died before every robot joined"),
+        "{}",
+        sched.stderr()
+    );
+    let master = nth(&results, Role::Master, 0);
+    assert!(!master.hung, "{}", master.stderr());
+    expect_exit(&results, Role::Slave(1), 0, -1);
+    assert_no_leftovers(&prefix);
+}
+
+/// iceoryx2's "No config file was loaded" warning stays out of every process's
+/// stderr, even with a dead node without details on the machine (a process killed
+/// while creating its node), which iceoryx2 would clean with its global
+/// configuration: a process's stderr holds only what the testbed says.
+#[test]
+fn no_iceoryx2_config_warning_in_the_logs() {
+    let tmp = TempDir::new("fault-no-config-warning");
+    let dir = tmp.path();
+    let prefix = format!("t{}-nowarn", std::process::id());
+    // What such a node leaves in iceoryx2's default root: its directory and a
+    // service tag, no details. Removed at the end (nothing else can remove it).
+    struct Fake(std::path::PathBuf);
+    impl Drop for Fake {
+        fn drop(&mut self) {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
+    let fake = Fake(
+        Path::new("/tmp/iceoryx2/nodes")
+            .join(format!("9999999999999999999999{:011}", std::process::id())),
+    );
+    std::fs::create_dir_all(&fake.0).expect("fake node");
+    std::fs::write(fake.0.join(format!("iox2_{:040}.service_tag", 0)), "")
+        .expect("fake service tag");
+    let tb = Testbed::start(dir, &prefix, 2, &["--slaves", "2", "--duration", "1"]);
+    let results = tb.wait(Duration::from_secs(40));
+    expect_all_ok(&results);
+    for r in &results {
+        assert!(
+            !r.stderr().contains("No config file was loaded"),
+            "{}:\n{}",
+            r.role,
+            r.stderr()
+        );
+    }
+    let cleanup = run_in(dir, "scheduler", &["cleanup", "--prefix", &prefix]).expect_code(0);
+    assert!(
+        !cleanup.stderr().contains("No config file"),
+        "{}",
+        cleanup.describe()
+    );
+    assert_no_leftovers(&prefix);
+}
+
+/// A SIGKILLed launcher (`scripts/run.sh`, a 30 s run) leaves no process running
+/// unmonitored: each gets SIGTERM from the kernel, stops as on Ctrl-C within a few
+/// seconds, and writes its stats.
+#[test]
+fn a_killed_launcher_stops_its_processes_cleanly() {
+    let tmp = TempDir::new("fault-launcher-kill");
+    let prefix = format!("t{}-lkill", std::process::id());
+    let (child, out) = run_sh(tmp.path(), &prefix, &["--duration", "30"]);
+    let pids = wait_for_pids(&prefix, 5);
+    std::thread::sleep(Duration::from_millis(2000));
+    let ok = std::process::Command::new("kill")
+        .args(["-KILL", &child.id().to_string()])
+        .status()
+        .is_ok_and(|s| s.success());
+    assert!(ok, "kill -KILL the launcher");
+    finish(child, Duration::from_secs(5));
+    let deadline = Instant::now() + Duration::from_secs(8);
+    while pids.iter().any(|(_, p)| running(*p)) && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let left: Vec<&(String, u32)> = pids.iter().filter(|(_, p)| running(*p)).collect();
+    for (_, p) in &left {
+        let _ = std::process::Command::new("kill")
+            .args(["-KILL", &p.to_string()])
+            .status();
+    }
+    assert!(
+        left.is_empty(),
+        "still running after the launcher died: {left:?}"
+    );
+    for role in ["scheduler", "master", "slave1", "slave2", "slave3"] {
+        let stats = read_json(&out.join(format!("{role}.stats.json")));
+        assert!(stats.is_object(), "{role}");
+    }
+    let master = read_json(&out.join("master.stats.json"));
+    assert_eq!(master["ended"], "stopped", "{master}");
+    assert_no_leftovers(&prefix);
+}
+
+/// A live session owns its prefix: a second scheduler on it is refused (exit 2,
+/// naming the live scheduler's pid) before it creates a port or its run directory,
+/// a second master likewise, and the live run finishes untouched.
+#[test]
+fn a_second_run_on_a_live_prefix_is_refused() {
+    let tmp = TempDir::new("fault-prefix-owned");
+    let dir = tmp.path();
+    let prefix = format!("t{}-owned", std::process::id());
+    let tb = Testbed::start(dir, &prefix, 3, &["--duration", "4", "--quiet"]);
+    std::thread::sleep(Duration::from_millis(1000));
+    let live = tb
+        .latest(Role::Scheduler)
+        .map(|i| tb.procs[i].pid())
+        .expect("scheduler");
+    let second = |name: &str, extra: &[&str]| {
+        std::process::Command::new(teleop_tests::bin(name))
+            .args(extra)
+            .args(["--prefix", &prefix, "--out", "second", "--quiet"])
+            .args(["--join-timeout", "2"])
+            .current_dir(dir)
+            .env("IOX2_LOG_LEVEL", "Warn")
+            .output()
+            .expect("second process")
+    };
+    let sched = second("scheduler", &[]);
+    let err = String::from_utf8_lossy(&sched.stderr);
+    assert_eq!(sched.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains(&format!("the scheduler of a live run is pid {live}")),
+        "{err}"
+    );
+    assert!(!dir.join("second").exists(), "nothing written");
+    let master = second("master", &[]);
+    let err = String::from_utf8_lossy(&master.stderr);
+    assert_ne!(master.status.code(), Some(0), "{err}");
+    assert!(err.contains("the master of a live run is pid"), "{err}");
+    let results = tb.wait(Duration::from_secs(40));
+    expect_all_ok(&results);
+    let stats = read_json(&dir.join("run/scheduler.stats.json"));
+    assert_eq!(
+        stats["rejoins"].as_array().map(Vec::len),
+        Some(0),
+        "{stats}"
+    );
+    assert_no_leftovers(&prefix);
+}

@@ -334,6 +334,26 @@ impl Proc {
     }
 }
 
+/// Run in a forked child before exec: SIGTERM when the launcher dies, so that a
+/// SIGKILLed launcher does not leave its processes running unmonitored to the
+/// scheduled end; each stops as on Ctrl-C, its files written. `launcher` is the pid
+/// that forked us: if it died before the prctl took effect, we were already
+/// re-parented and SIGTERM ourselves now. The signal follows the launcher's forking
+/// *thread*, so a launcher spawns only from threads that live as long as the run.
+fn die_with_parent(launcher: u32) -> io::Result<()> {
+    // SAFETY: prctl(PR_SET_PDEATHSIG) only sets a flag of this process; it is
+    // async-signal-safe.
+    if unsafe { libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) } == -1 {
+        return Err(io::Error::last_os_error());
+    }
+    // SAFETY: getppid(2) and raise(3) are async-signal-safe; SIGTERM is at its
+    // default (reset_in_child ran first), so the raise ends this child before exec.
+    if unsafe { libc::getppid() } as u32 != launcher && unsafe { libc::raise(libc::SIGTERM) } != 0 {
+        return Err(io::Error::last_os_error());
+    }
+    Ok(())
+}
+
 fn open_pidfd(pid: u32) -> Option<OwnedFd> {
     // SAFETY: pidfd_open(2) takes a pid and flags and returns a new fd or −1.
     let fd = unsafe { libc::syscall(libc::SYS_pidfd_open, pid as libc::pid_t, 0) };
@@ -410,10 +430,14 @@ impl Testbed {
                 Some(path)
             }
         };
-        // SAFETY: the closure only calls signal(2), async-signal-safe, between fork
-        // and exec.
+        let launcher = std::process::id();
+        // SAFETY: the closure only calls signal(2), prctl(2), getppid(2) and raise(3),
+        // async-signal-safe, between fork and exec, and allocates nothing.
         unsafe {
-            cmd.pre_exec(signal::reset_in_child);
+            cmd.pre_exec(move || {
+                signal::reset_in_child()?;
+                die_with_parent(launcher)
+            });
         }
         let mut child = cmd.spawn().map_err(|source| LaunchError::Spawn {
             role,

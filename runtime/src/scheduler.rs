@@ -10,7 +10,8 @@ use crate::jitter::JitterRecorder;
 use crate::robot::{check_testbed_limits, stop_flag, write_json};
 use crate::timing::{now_ns, sleep_for};
 use crate::transport::{
-    SchedulerPorts, ServiceNames, alive_nodes, cleanup_dead_nodes, services_of_run,
+    SchedulerPorts, ServiceNames, TransportError, alive_nodes, cleanup_dead_nodes,
+    dead_nodes_among, node_name, services_of_run,
 };
 use crate::wire::{
     ClockMode, ControlMsg, DeliveryMsg, MAX_DOF, PAYLOAD_LAYOUT, Receivers, Session, Status,
@@ -67,6 +68,8 @@ pub struct Scheduler {
     jitter: Option<JitterRecorder>,
     quiet: bool,
     out: std::path::PathBuf,
+    /// The run's `--prefix`, which names its processes' iceoryx2 nodes.
+    prefix: String,
 }
 
 fn role_name(sender: u32) -> String {
@@ -217,10 +220,41 @@ impl Scheduler {
         self.latest[robot].is_some_and(|(kk, _)| kk == k)
     }
 
+    /// A robot that died while the others join would make every process wait out
+    /// the join timeout: one that said hello and whose process is gone, or one whose
+    /// iceoryx2 node was left dead before its hello (SIGKILLed while starting), ends
+    /// the join at once, named.
+    fn check_joining_alive(&self, seen: &[bool]) -> Result<(), ProcessError> {
+        let gone = |who: String, pid: u32| {
+            Err(ProcessError::Timeout(format!(
+                "{who} (pid {pid}) died before every robot joined: stopping the run"
+            )))
+        };
+        for (r, pid) in self.pids.iter().enumerate() {
+            if seen[r] && process_gone(*pid) {
+                return gone(role_name(r as u32), *pid);
+            }
+        }
+        let waiting: Vec<String> = (0..self.robots())
+            .filter(|r| !seen[*r])
+            .map(|r| node_name(&self.prefix, &role_name(r as u32)))
+            .collect();
+        if let Some((node, pid)) = dead_nodes_among(&waiting).into_iter().next() {
+            let who = node
+                .strip_prefix(&format!("{}-", self.prefix))
+                .unwrap_or(&node)
+                .to_string();
+            return gone(who, pid);
+        }
+        Ok(())
+    }
+
     /// Waits until every robot has said hello.
     fn join(&mut self) -> Result<(), ProcessError> {
         let deadline = now_ns() + self.timeout_ns;
         let mut seen = vec![false; self.robots()];
+        // Listing the nodes takes a walk over shared memory: every 50 ms is enough.
+        let mut next_check = now_ns();
         while !seen.iter().all(|x| *x) {
             if self.stop.load(Ordering::SeqCst) {
                 return Err(ProcessError::Timeout(
@@ -232,6 +266,10 @@ impl Scheduler {
                 seen[m.sender as usize] = true;
                 self.pids[m.sender as usize] = m.pid;
                 self.joins[m.sender as usize] = 1;
+            }
+            if now_ns() >= next_check {
+                self.check_joining_alive(&seen)?;
+                next_check = now_ns() + 50_000_000;
             }
             if now_ns() > deadline {
                 let missing: Vec<String> = (0..self.robots())
@@ -520,7 +558,12 @@ pub fn run(a: &ProcessArgs) -> Result<(), ProcessError> {
     ServiceNames::new(&a.prefix)?;
     cleanup_dead_nodes();
     let (rt, _rt_guard) = crate::rt::apply("scheduler", a.rt_request());
-    let ports = SchedulerPorts::open(&a.prefix, s.n_slaves(), a.transport)?;
+    let ports =
+        SchedulerPorts::open(&a.prefix, s.n_slaves(), a.transport).map_err(|e| match e {
+            // Another run's prefix is bad input (exit 2), refused before any port exists.
+            TransportError::PrefixInUse { .. } => ProcessError::BadInput(e.to_string()),
+            e => e.into(),
+        })?;
     std::fs::create_dir_all(&a.out)
         .map_err(|e| ProcessError::io(format!("cannot create {}", a.out.display()), e))?;
     let scenario_path = a.out.join("scenario.toml");
@@ -556,6 +599,7 @@ pub fn run(a: &ProcessArgs) -> Result<(), ProcessError> {
         jitter: None,
         quiet: a.quiet,
         out: a.out.clone(),
+        prefix: a.prefix.clone(),
         latest: vec![None; n + 1],
         master_q: DVector::zeros(s.dof),
         slave_q: vec![DVector::zeros(s.dof); n],

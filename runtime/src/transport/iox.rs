@@ -5,6 +5,7 @@ use super::{
     NodeError, PortError, Pub, Publish, ReceiveFailure, SendFailure, ServiceError, Sub, Subscribe,
     TransportError,
 };
+use iceoryx2::node::NodeView;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
@@ -85,9 +86,22 @@ impl ServiceNames {
     }
 }
 
-/// The iceoryx2 configuration every process uses: the defaults, never a file.
+/// The iceoryx2 configuration every process uses: the defaults, never a file, except
+/// that a node does not clean up dead nodes on creation and destruction: iceoryx2
+/// 0.10 would clean a dead node without details with the global configuration, whose
+/// first use prints "No config file was loaded" on every process's stderr (pushing
+/// the real error out of the launcher's tail); [`cleanup_dead_nodes`] does it instead.
 pub fn config() -> Config {
-    Config::default()
+    let mut c = Config::default();
+    c.global.node.cleanup_dead_nodes_on_creation = false;
+    c.global.node.cleanup_dead_nodes_on_destruction = false;
+    c
+}
+
+/// The iceoryx2 node name of `role` (`scheduler`, `master`, `slave3`) in run
+/// `prefix`: how one process of a run finds another in the node list.
+pub fn node_name(prefix: &str, role: &str) -> String {
+    format!("{prefix}-{role}")
 }
 
 /// A node of this process, with iceoryx2's own signal handling off (we use ctrlc).
@@ -106,7 +120,12 @@ pub fn node(name: &str) -> Result<Node<ipc::Service>, TransportError> {
 pub fn cleanup_dead_nodes() -> usize {
     let mut cleaned = 0;
     let _ = Node::<ipc::Service>::list(&config(), |state| {
+        // A node without details (its process was killed while creating it) is
+        // skipped: iceoryx2 0.10 would clean it with the global configuration, whose
+        // first use loads no file here and says so in a warning on every process's
+        // stderr, and that clean-up fails anyway (nothing of a run was registered).
         if let NodeState::Dead(view) = state
+            && view.details().is_some()
             && view.try_remove_stale_resources().is_ok()
         {
             cleaned += 1;
@@ -114,6 +133,40 @@ pub fn cleanup_dead_nodes() -> usize {
         CallbackProgression::Continue
     });
     cleaned
+}
+
+/// pid of a live iceoryx2 node named `name` other than `own` (this process's own
+/// node), if there is one: the process that owns that role of a live run.
+pub fn live_node(name: &str, own: Option<&Node<ipc::Service>>) -> Option<u32> {
+    let mut found = None;
+    let _ = Node::<ipc::Service>::list(&config(), |state| {
+        if let NodeState::Alive(view) = &state
+            && own.is_none_or(|n| n.id() != view.id())
+            && let Some(d) = view.details()
+            && d.name().as_str() == name
+        {
+            found = Some(d.process_id().value() as u32);
+            return CallbackProgression::Stop;
+        }
+        CallbackProgression::Continue
+    });
+    found
+}
+
+/// Those of `names` that are the names of dead iceoryx2 nodes (their process ended
+/// without removing them: SIGKILLed, say), with the pid each had.
+pub fn dead_nodes_among(names: &[String]) -> Vec<(String, u32)> {
+    let mut dead = Vec::new();
+    let _ = Node::<ipc::Service>::list(&config(), |state| {
+        if let NodeState::Dead(view) = &state
+            && let Some(d) = view.details()
+            && names.iter().any(|n| n == d.name().as_str())
+        {
+            dead.push((d.name().as_str().to_string(), d.process_id().value() as u32));
+        }
+        CallbackProgression::Continue
+    });
+    dead
 }
 
 /// Number of live iceoryx2 nodes on this machine.

@@ -13,7 +13,10 @@ pub mod iox;
 pub mod ports;
 pub mod udp;
 
-pub use iox::{ServiceNames, alive_nodes, cleanup_dead_nodes, services_of_run};
+pub use iox::{
+    ServiceNames, alive_nodes, cleanup_dead_nodes, dead_nodes_among, live_node, node_name,
+    services_of_run,
+};
 pub use ports::{RobotPorts, SchedulerPorts};
 
 use iceoryx2::node::NodeCreationFailure;
@@ -33,6 +36,16 @@ pub enum TransportError {
     BadPrefix(String),
     /// The iceoryx2 node could not be created.
     Node(NodeError),
+    /// A live process of another run (or of this one) already holds this role on the
+    /// prefix: a second scheduler, or a second process of one robot.
+    PrefixInUse {
+        /// The run prefix.
+        prefix: String,
+        /// The role (`scheduler`, `master`, `slave2`).
+        role: String,
+        /// pid of the live process holding it, from its iceoryx2 node's details.
+        pid: u32,
+    },
     /// A service could not be opened or created (e.g. a run with another N uses the
     /// same prefix).
     Service {
@@ -124,6 +137,10 @@ impl fmt::Display for TransportError {
             TransportError::Node(NodeError::Create(e)) => {
                 write!(f, "cannot create the iceoryx2 node: {e:?}")
             }
+            TransportError::PrefixInUse { prefix, role, pid } => write!(
+                f,
+                "--prefix `{prefix}` is in use: the {role} of a live run is pid {pid}; pick another --prefix or stop that run"
+            ),
             TransportError::Service { name, source } => {
                 let reason = match source {
                     ServiceError::Name(e) => format!("{e:?}"),

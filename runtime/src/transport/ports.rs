@@ -1,6 +1,8 @@
 //! The ports each role of a run opens, over iceoryx2 or UDP.
 
-use super::iox::{ServiceNames, node, publisher, run_qos, subscriber};
+use super::iox::{
+    ServiceNames, cleanup_dead_nodes, live_node, node, node_name, publisher, run_qos, subscriber,
+};
 use super::{PortError, Pub, Sub, Transport, TransportError, udp};
 use crate::wire::{ControlMsg, DeliveryMsg, SampleMsg, StatusMsg};
 use iceoryx2::prelude::*;
@@ -48,7 +50,10 @@ impl SchedulerPorts {
     /// Opens (or creates) the run's services as the scheduler.
     pub fn open(prefix: &str, slaves: usize, transport: Transport) -> Result<Self, TransportError> {
         let names = ServiceNames::new(prefix)?;
-        let iox_node = node(&format!("{prefix}-scheduler"))?;
+        let iox_node = node(&node_name(prefix, "scheduler"))?;
+        // A live session owns its prefix: a second scheduler would take its ports.
+        // Checked with our own node up, so two started at once both see the other.
+        owns_role(prefix, "scheduler", &iox_node)?;
         if transport == Transport::Udp {
             let plan = udp::PortPlan::new(prefix, slaves);
             return Ok(SchedulerPorts {
@@ -69,6 +74,33 @@ impl SchedulerPorts {
             control: publisher(&iox_node, names.name("control"), q.control)?,
             iox_node,
         })
+    }
+}
+
+/// Refuses unless `own` is the only live iceoryx2 node of `role` on `prefix`, before
+/// any port is created.
+fn owns_role(prefix: &str, role: &str, own: &Node<ipc::Service>) -> Result<(), TransportError> {
+    match live_node(&node_name(prefix, role), Some(own)) {
+        Some(pid) => Err(TransportError::PrefixInUse {
+            prefix: prefix.into(),
+            role: role.into(),
+            pid,
+        }),
+        None => Ok(()),
+    }
+}
+
+/// What iceoryx2 would do as the node goes (see [`super::iox::config`]): clean what
+/// processes killed meanwhile left.
+impl Drop for SchedulerPorts {
+    fn drop(&mut self) {
+        cleanup_dead_nodes();
+    }
+}
+
+impl Drop for RobotPorts {
+    fn drop(&mut self) {
+        cleanup_dead_nodes();
     }
 }
 
@@ -95,7 +127,11 @@ impl RobotPorts {
         transport: Transport,
     ) -> Result<Self, TransportError> {
         let names = ServiceNames::new(prefix)?;
-        let iox_node = node(&format!("{prefix}-{robot}"))?;
+        let role = robot.to_string();
+        let iox_node = node(&node_name(prefix, &role))?;
+        // One process per robot: a restart finds its predecessor's node dead and
+        // joins; a robot of a second run on this prefix finds it alive and refuses.
+        owns_role(prefix, &role, &iox_node)?;
         if transport == Transport::Udp {
             let plan = udp::PortPlan::new(prefix, slaves);
             let deliveries = match robot {
