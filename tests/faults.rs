@@ -998,3 +998,57 @@ fn a_second_run_on_a_live_prefix_is_refused() {
     );
     assert_no_leftovers(&prefix);
 }
+
+/// A delivery due at the robots' last step (constant T_k = h, so t_k of k = 19 is the
+/// end of a 2 s run) that the scheduler can only send once that step has come is due
+/// after the end: its `applied` is empty, no `applied` in grants.csv is after the end,
+/// the master applied exactly the deliveries grants.csv calls applied, and
+/// `teleop check` counts it due after the end.
+#[test]
+fn a_delivery_due_at_the_end_is_not_marked_applied_after_it() {
+    let tmp = TempDir::new("fault-due-at-end");
+    let dir = tmp.path();
+    let prefix = format!("t{}-dueend", std::process::id());
+    let shown = run_in(dir, "teleop", &["scenarios", "show", "free-motion"]).expect_code(0);
+    let paper = "[delay]\nmodel = \"paper\"\noffset = 0.04\namplitude = 0.06\n";
+    let text = shown
+        .stdout()
+        .replace(paper, "[delay]\nmodel = \"constant\"\nvalue = 0.1\n");
+    assert!(text.contains("value = 0.1"), "{text}");
+    std::fs::write(dir.join("at-end.toml"), text).expect("write scenario");
+    let flags = [
+        "--scenario",
+        "at-end.toml",
+        "--slaves",
+        "2",
+        "--duration",
+        "2",
+    ];
+    let tb = Testbed::start(dir, &prefix, 2, &[&flags[..], &["--quiet"]].concat());
+    let results = tb.wait(Duration::from_secs(40));
+    expect_all_ok(&results);
+    assert_no_leftovers(&prefix);
+    let log = read_grants(&dir.join("run"), 2);
+    let end = 2_000_000_000;
+    let at_end = log
+        .records()
+        .iter()
+        .find(|r| r.grant.arrival_ns == end)
+        .expect("a grant due at the end");
+    assert_eq!(at_end.applied_ns, None, "k = {}", at_end.grant.k);
+    let applied: Vec<i64> = log.records().iter().filter_map(|r| r.applied_ns).collect();
+    assert!(applied.iter().all(|a| *a < end), "{applied:?}");
+    let master = read_json(&dir.join("run/master.stats.json"));
+    assert_eq!(
+        master["deliveries"].as_u64(),
+        Some(applied.len() as u64),
+        "{master}"
+    );
+    let check = run_in(dir, "teleop", &["check", "run"]);
+    assert_eq!(check.code(), 0, "{}", check.describe());
+    assert!(
+        check.stdout().contains("2 due after the end"),
+        "{}",
+        check.describe()
+    );
+}

@@ -368,6 +368,16 @@ impl Scheduler {
             }
             let due = clock.now(&ev);
             while let Some(p) = self.network.pop_arrived(due) {
+                // Sent once the robots' last step has come (a late wake at t_k = the
+                // end, a stall), a delivery may reach some robots and not others: it
+                // is not sent, and is due after the end in grants.csv, not applied
+                // at a time no robot ran. In lockstep the time is t_k itself, never
+                // later, so every delivery is sent.
+                let sent = clock.now(&ev);
+                if sent >= end && sent > p.grant.arrival_ns {
+                    self.network.recycle(p);
+                    continue;
+                }
                 self.deliver(&p, step_at_or_after(p.grant.arrival_ns, dt_ns))?;
                 let applied = clock.now(&ev);
                 self.log.applied(p.grant.k, applied);

@@ -72,7 +72,10 @@ pub fn run(a: CheckArgs) -> Result<(), CliError> {
                     return Some(format!("k = {}: lost, yet applied", g.k));
                 }
                 (_, _, Some(_)) => 0,
-                (_, _, None) if g.arrival_ns > end_ns || stopped_early => 3,
+                // Due at the robots' last step (t_k after the last step that
+                // integrates), a delivery the scheduler could not send before that
+                // step came is due after the end too.
+                (_, _, None) if g.arrival_ns > end_ns - s.dt_ns() || stopped_early => 3,
                 (_, _, None) => {
                     return Some(format!(
                         "k = {}: granted, due at t_k = {} s within the run, never applied",
