@@ -66,13 +66,15 @@ impl std::error::Error for ProcessError {
 }
 
 impl ExitStatus for ProcessError {
-    /// 2 for bad input or a mismatch, 3 for a link lost past the grace period
+    /// 2 for bad input, a mismatch or a prefix a live run holds, 3 for a link lost
+    /// past the grace period
     /// (everything recorded is written), 1 otherwise.
     fn exit_code(&self) -> u8 {
         match self {
             ProcessError::BadInput(_)
             | ProcessError::Mismatch(_)
-            | ProcessError::Transport(TransportError::BadPrefix(_)) => 2,
+            | ProcessError::Transport(TransportError::BadPrefix(_))
+            | ProcessError::Transport(TransportError::PrefixInUse { .. }) => 2,
             ProcessError::LinkLost(_) => 3,
             _ => 1,
         }

@@ -10,7 +10,8 @@ use crate::jitter::JitterRecorder;
 use crate::robot::{check_testbed_limits, stop_flag, write_json};
 use crate::timing::{now_ns, sleep_for};
 use crate::transport::{
-    SchedulerPorts, ServiceNames, alive_nodes, cleanup_dead_nodes, services_of_run,
+    SchedulerPorts, ServiceNames, alive_nodes, cleanup_dead_nodes, dead_nodes_among, node_name,
+    services_of_run,
 };
 use crate::wire::{
     ClockMode, ControlMsg, DeliveryMsg, MAX_DOF, PAYLOAD_LAYOUT, Receivers, Session, Status,
@@ -67,6 +68,8 @@ pub struct Scheduler {
     jitter: Option<JitterRecorder>,
     quiet: bool,
     out: std::path::PathBuf,
+    /// The run's `--prefix`, which names its processes' iceoryx2 nodes.
+    prefix: String,
 }
 
 /// How long a refusing scheduler stays after its Stop (ns): robots poll their
@@ -233,10 +236,41 @@ impl Scheduler {
         }
     }
 
+    /// A robot that died while the others join would make every process wait out
+    /// the join timeout: one that said hello and whose process is gone, or one whose
+    /// iceoryx2 node was left dead before its hello (SIGKILLed while starting), ends
+    /// the join at once, named.
+    fn check_joining_alive(&self, seen: &[bool]) -> Result<(), ProcessError> {
+        let gone = |who: String, pid: u32| {
+            Err(ProcessError::Timeout(format!(
+                "{who} (pid {pid}) died before every robot joined: stopping the run"
+            )))
+        };
+        for (r, pid) in self.pids.iter().enumerate() {
+            if seen[r] && process_gone(*pid) {
+                return gone(role_name(r as u32), *pid);
+            }
+        }
+        let waiting: Vec<String> = (0..self.robots())
+            .filter(|r| !seen[*r])
+            .map(|r| node_name(&self.prefix, &role_name(r as u32)))
+            .collect();
+        if let Some((node, pid)) = dead_nodes_among(&waiting).into_iter().next() {
+            let who = node
+                .strip_prefix(&format!("{}-", self.prefix))
+                .unwrap_or(&node)
+                .to_string();
+            return gone(who, pid);
+        }
+        Ok(())
+    }
+
     /// Waits until every robot has said hello.
     fn join(&mut self) -> Result<(), ProcessError> {
         let deadline = now_ns() + self.timeout_ns;
         let mut seen = vec![false; self.robots()];
+        // Listing the nodes takes a walk over shared memory: every 50 ms is enough.
+        let mut next_check = now_ns();
         while !seen.iter().all(|x| *x) {
             if self.stop.load(Ordering::SeqCst) {
                 return Err(ProcessError::Timeout(
@@ -251,6 +285,10 @@ impl Scheduler {
                 seen[m.sender as usize] = true;
                 self.pids[m.sender as usize] = m.pid;
                 self.joins[m.sender as usize] = 1;
+            }
+            if now_ns() >= next_check {
+                self.check_joining_alive(&seen)?;
+                next_check = now_ns() + 50_000_000;
             }
             if now_ns() > deadline {
                 let missing: Vec<String> = (0..self.robots())
@@ -349,6 +387,16 @@ impl Scheduler {
             }
             let due = clock.now(&ev);
             while let Some(p) = self.network.pop_arrived(due) {
+                // Sent once the robots' last step has come (a late wake at t_k = the
+                // end, a stall), a delivery may reach some robots and not others: it
+                // is not sent, and is due after the end in grants.csv, not applied
+                // at a time no robot ran. In lockstep the time is t_k itself, never
+                // later, so every delivery is sent.
+                let sent = clock.now(&ev);
+                if sent >= end && sent > p.grant.arrival_ns {
+                    self.network.recycle(p);
+                    continue;
+                }
                 self.deliver(&p, step_at_or_after(p.grant.arrival_ns, dt_ns))?;
                 let applied = clock.now(&ev);
                 self.log.applied(p.grant.k, applied);
@@ -539,6 +587,7 @@ pub fn run(a: &ProcessArgs) -> Result<(), ProcessError> {
     ServiceNames::new(&a.prefix)?;
     cleanup_dead_nodes();
     let (rt, _rt_guard) = crate::rt::apply("scheduler", a.rt_request());
+    // Another run's live prefix is refused here, before any port exists (exit 2).
     let ports = SchedulerPorts::open(&a.prefix, s.n_slaves(), a.transport)?;
     std::fs::create_dir_all(&a.out)
         .map_err(|e| ProcessError::io(format!("cannot create {}", a.out.display()), e))?;
@@ -575,6 +624,7 @@ pub fn run(a: &ProcessArgs) -> Result<(), ProcessError> {
         jitter: None,
         quiet: a.quiet,
         out: a.out.clone(),
+        prefix: a.prefix.clone(),
         latest: vec![None; n + 1],
         master_q: DVector::zeros(s.dof),
         slave_q: vec![DVector::zeros(s.dof); n],

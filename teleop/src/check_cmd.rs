@@ -63,7 +63,8 @@ pub fn run(a: CheckArgs) -> Result<(), CliError> {
 
     let expected = (end_ns / s.sampling_ns() + 1) as usize;
     let stopped_early = scheduler.as_ref().is_some_and(|x| x.stopped_early);
-    let counts = tally(records, end_ns, stopped_early);
+    let last_ns = end_ns - s.dt_ns();
+    let counts = tally(records, last_ns, stopped_early);
     let accounted = grants.problem.as_ref().map(RunDirError::why).or_else(|| {
         if records.len() != expected && !stopped_early {
             return Some(format!(
@@ -73,7 +74,7 @@ pub fn run(a: CheckArgs) -> Result<(), CliError> {
         }
         for r in records {
             let g = r.grant;
-            match class_of(r, end_ns, stopped_early) {
+            match class_of(r, last_ns, stopped_early) {
                 Class::LostApplied => {
                     return Some(format!("k = {}: lost, yet applied", g.k));
                 }
@@ -225,14 +226,18 @@ enum Class {
 }
 
 /// The class of record `r` in a run ending at `end_ns`.
-fn class_of(r: &GrantRecord, end_ns: i64, stopped_early: bool) -> Class {
+/// `last_ns`: the last instant a delivery can still take effect, the start of the
+/// last step that integrates; a packet due later, never applied, is due after the end
+/// (the scheduler does not send what it could only send once the robots' last step
+/// had come).
+fn class_of(r: &GrantRecord, last_ns: i64, stopped_early: bool) -> Class {
     let g = r.grant;
     match (g.slave, g.fault, r.applied_ns) {
         (None, _, _) => Class::Ungranted,
         (_, Fault::Loss, None) => Class::Lost,
         (_, Fault::Loss, Some(_)) => Class::LostApplied,
         (_, _, Some(_)) => Class::Delivered,
-        (_, _, None) if g.arrival_ns > end_ns || stopped_early => Class::AfterEnd,
+        (_, _, None) if g.arrival_ns > last_ns || stopped_early => Class::AfterEnd,
         (_, _, None) => Class::NeverApplied,
     }
 }
@@ -249,10 +254,10 @@ struct Counts {
 }
 
 /// Counts every line read, whether or not a check fails on it.
-fn tally(records: &[GrantRecord], end_ns: i64, stopped_early: bool) -> Counts {
+fn tally(records: &[GrantRecord], last_ns: i64, stopped_early: bool) -> Counts {
     let mut c = Counts::default();
     for r in records {
-        *match class_of(r, end_ns, stopped_early) {
+        *match class_of(r, last_ns, stopped_early) {
             Class::Delivered => &mut c.delivered,
             Class::Ungranted => &mut c.ungranted,
             Class::Lost => &mut c.lost,
