@@ -119,7 +119,7 @@ fn cases() -> Vec<Case> {
             "unknown-field",
             FILE,
             Some(|t| sub(t, "mad = 0.1\n", "mad = 0.1\nmda = 0.2\n")),
-            "teleop: cannot read scenario unknown-field.toml: line 7, column 1: unknown field `mda`, expected one of `name`, `description`, `dof`, `dt`, `sampling`, `mad`, `duration`, `protocol`, `rr_order`, `master_law`, `delay`, `wall`, `link`, `faults`, `master`, `slaves`",
+            "teleop: cannot read scenario unknown-field.toml: line 7, column 1: unknown field `mda`, expected one of `name`, `description`, `dof`, `dt`, `sampling`, `mad`, `duration`, `protocol`, `rr_order`, `master_law`, `control_update`, `delay`, `wall`, `link`, `faults`, `master`, `slaves`",
         ),
         sim(
             "missing-field",

@@ -54,7 +54,7 @@ pub use problem::{
 };
 pub use tables::{
     PAPER_PRECISION, PaperTables, Quantity, TableCell, TablesError, TablesOptions, caption,
-    paper_tables,
+    paper_tables, tolerance,
 };
 /// The protocol decides the theorem: Round-Robin is Theorem 1 (`eq:LMI_RR`),
 /// Try-Once-Discard Lemma 3 (`eq:Omega_TOD`) with Theorem 2 (`eq:LMI_TOD`).

@@ -23,6 +23,17 @@ use crate::theorems::TodReading;
 /// rather than rounds: 2/3 appears as 0.6666).
 pub const PAPER_PRECISION: f64 = 1e-4;
 
+/// How far a printed cell may be from ours and still agree: [`PAPER_PRECISION`] for
+/// a MATI or h_M = MATI + MAD, N times it for h_S = N·MATI + MAD, which the paper
+/// computes from its own four-decimal MATI (Table II's h_S = 1.3332 is 2 × 0.6666,
+/// the truncated 2/3, not a misprint of 4/3).
+pub fn tolerance(quantity: Quantity, slaves: usize) -> f64 {
+    match quantity {
+        Quantity::HS => slaves as f64 * PAPER_PRECISION,
+        Quantity::Mati | Quantity::HM => PAPER_PRECISION,
+    }
+}
+
 /// The quantity a cell shows.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -274,7 +285,7 @@ pub fn paper_tables(options: &TablesOptions) -> Result<PaperTables, TablesError>
             };
             let agrees = match (ours, paper) {
                 (None, None) => true,
-                (Some(o), Some(p)) => (o - p).abs() <= PAPER_PRECISION + 1e-12,
+                (Some(o), Some(p)) => (o - p).abs() <= tolerance(quantity, job.slaves) + 1e-12,
                 _ => false,
             };
             cells.push(TableCell {

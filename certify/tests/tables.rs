@@ -4,6 +4,7 @@
 use teleop_certify::closed_form::{round_robin_mati_sup_common_damping, tod_h_m_sup};
 use teleop_certify::{
     PAPER_PRECISION, ProtocolKind, Quantity, TableCell, TablesOptions, TodReading, paper_tables,
+    tolerance,
 };
 
 use ProtocolKind::{Rr, Tod};
@@ -28,6 +29,7 @@ const AGREEING: &[(u8, ProtocolKind, usize, f64)] = &[
     (1, Tod, 3, 0.0),
     (1, Tod, 3, 0.2),
     (1, Tod, 3, 0.5),
+    (2, Rr, 2, 0.0),
     (2, Rr, 2, 0.2),
     (2, Rr, 3, 0.0),
     (2, Rr, 3, 0.2),
@@ -58,7 +60,7 @@ fn tables_agree_with_the_paper_where_the_paper_is_right() {
         let c = cell(&t.cells, table, protocol, n, mad);
         match (c.ours, c.paper) {
             (Some(o), Some(p)) => assert!(
-                (o - p).abs() <= PAPER_PRECISION + 1e-12,
+                (o - p).abs() <= tolerance(c.quantity, n) + 1e-12,
                 "T{table} {protocol} N={n} MAD={mad}: ours {o}, paper {p}"
             ),
             (None, None) => {}
@@ -67,7 +69,14 @@ fn tables_agree_with_the_paper_where_the_paper_is_right() {
         assert!(c.agrees);
     }
 
-    // The other five cells, each against the hand-derived supremum, not the paper.
+    // Table II's h_S = 1.3332 is the paper's 2 × 0.6666 (its truncated 2/3): ours is
+    // 4/3, within N times the paper's precision, and agrees.
+    let c = cell(&t.cells, 2, Rr, 2, 0.0);
+    assert_eq!(c.quantity, Quantity::HS);
+    assert!(c.agrees && (c.ours.expect("certified") - 4.0 / 3.0).abs() < 1e-4);
+    assert!((c.ours.expect("certified") - 1.3332).abs() > PAPER_PRECISION);
+
+    // The other four cells, each against the hand-derived supremum, not the paper.
     let rr = |kps: &[f64], mad: f64| round_robin_mati_sup_common_damping(kps, 20.0, mad);
     let near = |found: Option<f64>, sup: f64| {
         let f = found.expect("certifiable");
@@ -76,9 +85,6 @@ fn tables_agree_with_the_paper_where_the_paper_is_right() {
     let c = cell(&t.cells, 1, Tod, 2, 0.2);
     near(c.ours, tod_h_m_sup(2, 20.0, 20.0) - 0.2); // paper 0.2431
     assert!(!c.agrees);
-    let c = cell(&t.cells, 2, Rr, 2, 0.0);
-    assert_eq!(c.quantity, Quantity::HS);
-    near(c.ours, 2.0 * rr(&[20.0, 20.0], 0.0).expect("sup")); // paper 1.3332
     let c = cell(&t.cells, 2, Rr, 2, 0.5);
     near(c.ours, 2.0 * rr(&[20.0, 20.0], 0.5).expect("sup") + 0.5); // paper 1.6666
     let c = cell(&t.cells, 3, Rr, 3, 0.5);

@@ -110,11 +110,12 @@ pub(super) fn run_mati(a: MatiArgs) -> Result<(), CliError> {
     })?;
     let ctx = context(&p, b.mati_max.is_some(), b.refusal.as_ref());
     if a.json {
-        return print_json(&MatiReport {
+        print_json(&MatiReport {
             command: "mati",
             context: ctx,
             bound: &b,
-        });
+        })?;
+        return nothing_certified(b.mati_max.is_none(), b.mad);
     }
     println!(
         "{}, N = {}, n = {}, MAD = {} s",
@@ -141,7 +142,18 @@ pub(super) fn run_mati(a: MatiArgs) -> Result<(), CliError> {
     if let Some(c) = &b.certificate {
         print_certificate(c);
     }
-    Ok(())
+    nothing_certified(b.mati_max.is_none(), b.mad)
+}
+
+/// Exit 1 when no MATI is certified, as `check` does for an uncertified scenario,
+/// so a script can tell "certified" from "answered".
+fn nothing_certified(none: bool, mad: f64) -> Result<(), CliError> {
+    match none {
+        true => Err(CliError::Failed(format!(
+            "no MATI is certified at MAD = {mad} s"
+        ))),
+        false => Ok(()),
+    }
 }
 
 /// Runs `teleop certify mad`.

@@ -100,12 +100,6 @@ impl GainArgs {
         match &self.gains {
             Some(path) => self.read_file(path),
             None => {
-                let slaves = self.slaves.ok_or_else(|| {
-                    bad(
-                        "--slaves N is required (or give full matrices with --gains FILE.toml)"
-                            .into(),
-                    )
-                })?;
                 let kp = self
                     .kp
                     .as_deref()
@@ -114,6 +108,19 @@ impl GainArgs {
                     .kd
                     .as_deref()
                     .ok_or_else(|| bad("--kd K[,K…] is required (or --gains FILE.toml)".into()))?;
+                // A list of gains says how many slaves there are; a single value does
+                // not.
+                let listed = kp.split(',').count().max(kd.split(',').count());
+                let slaves = match self.slaves {
+                    Some(n) => n,
+                    None if listed > 1 => listed,
+                    None => {
+                        return Err(bad(
+                            "--slaves N is required with single gains (or give a list, --kp 10,20,30, or full matrices with --gains FILE.toml)"
+                                .into(),
+                        ));
+                    }
+                };
                 let kp = parse_list("--kp", kp, slaves)?;
                 let kd = parse_list("--kd", kd, slaves)?;
                 Gains::scalar(slaves, self.dof.unwrap_or(2), &kp, &kd)
@@ -212,6 +219,14 @@ mod tests {
         assert!(m.contains("--kp value `abc` is not a number"), "{m}");
         let m = message(args(None, "20", "20").resolve());
         assert!(m.contains("--slaves N is required"), "{m}");
+        // A list says N.
+        assert_eq!(
+            args(None, "10,20,30", "20")
+                .resolve()
+                .expect("inferred")
+                .slaves(),
+            3
+        );
         let m = message(args(Some(0), "20", "20").resolve());
         assert!(m.contains("--slaves 0"), "{m}");
     }

@@ -69,7 +69,7 @@ pub(super) fn run(a: TablesArgs) -> Result<(), CliError> {
         println!();
     }
     println!(
-        "{agreeing} of {} cells agree with the paper to {PAPER_PRECISION} s; {differing} differ (marked DIFFERS).",
+        "{agreeing} of {} cells agree with the paper to {PAPER_PRECISION} s (an h_S cell to N times that: the paper computes it from its own four-decimal MATI); {differing} differ (marked DIFFERS).",
         tables.cells.len()
     );
     println!(
