@@ -735,15 +735,7 @@ impl Plant {
                 &mut k_dq[s],
             );
         }
-        let w = dt / 6.0;
-        for (x, k) in [
-            (&mut self.state.q, &self.k_q),
-            (&mut self.state.dq, &self.k_dq),
-        ] {
-            for j in 0..x.len() {
-                x[j] += w * (k[0][j] + 2.0 * k[1][j] + 2.0 * k[2][j] + k[3][j]);
-            }
-        }
+        rk4_combine(&mut self.state, &self.k_q, &self.k_dq, dt);
         if let Some(posed) = &mut self.planar
             && let [a, b] = self.state.q.as_slice()
         {
@@ -780,14 +772,17 @@ impl Plant {
                 &mut k_dq[s],
             );
         }
-        let w = dt / 6.0;
-        for (x, k) in [
-            (&mut self.state.q, &self.k_q),
-            (&mut self.state.dq, &self.k_dq),
-        ] {
-            for j in 0..x.len() {
-                x[j] += w * (k[0][j] + 2.0 * k[1][j] + 2.0 * k[2][j] + k[3][j]);
-            }
+        rk4_combine(&mut self.state, &self.k_q, &self.k_dq, dt);
+    }
+}
+
+/// x ← x + dt/6 · (k₀ + 2k₁ + 2k₂ + k₃) for q and q̇: RK4's last line, in one order
+/// of operations for every integrator (the determinism contract).
+fn rk4_combine(state: &mut JointState, k_q: &[DVector<f64>; 4], k_dq: &[DVector<f64>; 4], dt: f64) {
+    let w = dt / 6.0;
+    for (x, k) in [(&mut state.q, k_q), (&mut state.dq, k_dq)] {
+        for j in 0..x.len() {
+            x[j] += w * (k[0][j] + 2.0 * k[1][j] + 2.0 * k[2][j] + k[3][j]);
         }
     }
 }
