@@ -342,3 +342,34 @@ fn kd_40_diverges_by_the_oscillation_criterion() {
     let summary = Simulation::new(&s).expect("sim").run(&mut ());
     assert!(!summary.diverged, "{summary:?}");
 }
+
+/// K^p = 100, K^d = 5 with delays up to 0.5 s is unstable, but more slowly than a
+/// step: for 30 s its velocities stay at 10–800 rad/s and its error at 1–90 rad
+/// without reaching the bounds (before, `diverged: false`). The stall criterion
+/// calls it divergence within the first 10 s and names itself.
+#[test]
+fn a_slow_unstable_oscillation_diverges_by_the_stall_criterion() {
+    use teleop_common::delay::DelayModel;
+    let mut s = scenario("free-motion", ProtocolKind::Rr);
+    s.duration = 30.0;
+    s.mad = 0.5;
+    s.delay = DelayModel::Paper {
+        offset: 0.2,
+        amplitude: 0.3,
+    };
+    for c in &mut s.slaves {
+        c.kp = Gain::Scalar(100.0);
+        c.kd = Gain::Scalar(5.0);
+    }
+    s.validate().expect("valid");
+    let summary = Simulation::new(&s).expect("sim").run(&mut ());
+    assert!(summary.diverged, "{summary:?}");
+    assert!(
+        summary
+            .divergence_criterion
+            .starts_with("a non-decaying motion"),
+        "{}",
+        summary.divergence_criterion
+    );
+    assert!(summary.diverged_at.is_some_and(|t| t < 10.0), "{summary:?}");
+}

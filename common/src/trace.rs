@@ -140,6 +140,85 @@ pub const OSCILLATION_STEPS: u32 = 100;
 /// [`OSCILLATION_STEPS`].
 pub const OSCILLATION_VELOCITY: f64 = 1.0;
 
+/// … or the error stops decreasing while the velocities stay large: for this many
+/// consecutive windows of [`STALL_WINDOW`] s, the RMS over the window of the joint
+/// velocities of every robot, √(mean Σ q̇²), stays above [`STALL_VELOCITY`] and the
+/// window's maximum of max_i |e_i|∞ is no smaller than the previous window's. This
+/// catches an oscillation slower than a step that grows (or holds) without reaching
+/// the bounds within the run (K^p = 100, K^d = 5 with delays up to 0.5 s: 200–800
+/// rad/s and 20–90 rad of error for 30 s). The built-in scenarios stay below 1 rad/s
+/// RMS after their first second, and an arm held still against a wall (error
+/// constant, velocities ≈ 0) is not a stall.
+pub const STALL_WINDOWS: u32 = 3;
+/// The window length (s) of the stall criterion.
+pub const STALL_WINDOW: f64 = 1.0;
+/// The RMS joint speed (rad/s) above which a window counts towards [`STALL_WINDOWS`].
+pub const STALL_VELOCITY: f64 = 5.0;
+
+/// Which criterion declared a run diverged.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Criterion {
+    /// A non-finite state, the error bound or the speed bound.
+    Bounds,
+    /// Step-to-step sign alternation of a joint velocity.
+    Alternation,
+    /// The error stopped decreasing while the velocities stayed large.
+    Stall,
+}
+
+/// The stall criterion's running window (see [`STALL_WINDOWS`]).
+#[derive(Debug, Clone)]
+struct StallWindow {
+    /// Steps in a window: STALL_WINDOW / dt, rounded.
+    steps: u32,
+    /// Steps fed into the current window.
+    filled: u32,
+    /// Max of max_i |e_i|∞ over the current window.
+    error: f64,
+    /// Σ over the current window of Σ q̇².
+    speed_sq: f64,
+    /// The previous whole window's maximum error.
+    previous_error: Option<f64>,
+    /// Consecutive whole windows that met the criterion.
+    stalled: u32,
+}
+
+impl StallWindow {
+    fn new(dt: f64) -> Self {
+        StallWindow {
+            steps: ((STALL_WINDOW / dt).round() as u32).max(1),
+            filled: 0,
+            error: 0.0,
+            speed_sq: 0.0,
+            previous_error: None,
+            stalled: 0,
+        }
+    }
+
+    /// Feeds one step's max_i |e_i|∞ and Σ q̇²; true once [`STALL_WINDOWS`] windows in
+    /// a row met the criterion.
+    fn push(&mut self, error: f64, speed_sq: f64) -> bool {
+        self.error = self.error.max(error);
+        self.speed_sq += speed_sq;
+        self.filled += 1;
+        if self.filled < self.steps {
+            return false;
+        }
+        let rms = (self.speed_sq / f64::from(self.steps)).sqrt();
+        let not_decreasing = self.previous_error.is_some_and(|p| self.error >= p);
+        self.stalled = if rms > STALL_VELOCITY && not_decreasing {
+            self.stalled + 1
+        } else {
+            0
+        };
+        self.previous_error = Some(self.error);
+        self.filled = 0;
+        self.error = 0.0;
+        self.speed_sq = 0.0;
+        self.stalled >= STALL_WINDOWS
+    }
+}
+
 /// What `summary.json` reports of a run.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Summary {
@@ -183,8 +262,10 @@ pub struct SummaryBuilder {
     /// Per joint velocity column (master, then slaves): consecutive steps of sign
     /// alternation above [`OSCILLATION_VELOCITY`].
     alternations: Vec<u32>,
-    /// Whether the oscillation criterion (not the bounds) declared divergence.
-    oscillated: bool,
+    /// The stall criterion's window.
+    stall: StallWindow,
+    /// Which criterion declared divergence, once one has.
+    criterion: Option<Criterion>,
 }
 
 impl SummaryBuilder {
@@ -201,7 +282,8 @@ impl SummaryBuilder {
             last_row: vec![0.0; layout.width()],
             diverged_at: None,
             alternations: vec![0; layout.dof * (layout.slaves + 1)],
-            oscillated: false,
+            stall: StallWindow::new(dt),
+            criterion: None,
         }
     }
 
@@ -221,6 +303,8 @@ impl SummaryBuilder {
             dq.iter()
                 .fold(false, |b, v| b | (v.abs() > DIVERGED_VELOCITY))
         };
+        let speed_sq = |dq: &[f64]| dq.iter().map(|v| v * v).sum::<f64>();
+        let mut v_sq = speed_sq(&row[l.master() + l.dq()..][..l.dof]);
         let slaves = row[l.slave(0)..].chunks_exact(l.slave_width());
         for (block, max_last) in slaves.zip(&mut self.max_last) {
             let (mut e_inf, mut e_sq) = (0.0_f64, 0.0);
@@ -234,6 +318,7 @@ impl SummaryBuilder {
                 *max_last = max_last.max(e_inf);
             }
             bad |= too_fast(&block[l.dq()..][..l.dof]);
+            v_sq += speed_sq(&block[l.dq()..][..l.dof]);
         }
         bad |= too_fast(&row[l.master() + l.dq()..][..l.dof]) || worst > DIVERGED_ERROR;
         // NaN counts as above: a non-finite error is not settled.
@@ -245,15 +330,22 @@ impl SummaryBuilder {
             self.cost += sq * self.dt;
         }
         let oscillating = self.oscillation(row);
+        let stalled = self.stall.push(worst, v_sq);
         self.last_row.copy_from_slice(row);
-        if oscillating && !bad && self.diverged_at.is_none() {
-            self.oscillated = true;
-        }
-        let bad = bad | oscillating;
-        if bad && self.diverged_at.is_none() {
+        let criterion = if bad {
+            Some(Criterion::Bounds)
+        } else if oscillating {
+            Some(Criterion::Alternation)
+        } else if stalled {
+            Some(Criterion::Stall)
+        } else {
+            None
+        };
+        if let (Some(c), None) = (criterion, self.criterion) {
+            self.criterion = Some(c);
             self.diverged_at = Some(t);
         }
-        bad
+        criterion.is_some()
     }
 
     /// Counts, per joint velocity, the steps its sign has alternated from the previous
@@ -314,14 +406,16 @@ impl SummaryBuilder {
             force_residual: residual.iter().map(|x| x * x).sum::<f64>().sqrt(),
             diverged: self.diverged_at.is_some(),
             diverged_at: self.diverged_at,
-            divergence_criterion: if self.oscillated {
-                format!(
+            divergence_criterion: match self.criterion {
+                Some(Criterion::Alternation) => format!(
                     "a non-decaying oscillation: a joint velocity alternated in sign from step to step for {OSCILLATION_STEPS} consecutive steps above {OSCILLATION_VELOCITY} rad/s"
-                )
-            } else {
-                format!(
+                ),
+                Some(Criterion::Stall) => format!(
+                    "a non-decaying motion: for {STALL_WINDOWS} consecutive {STALL_WINDOW} s windows the joint velocities' RMS stayed above {STALL_VELOCITY} rad/s and max_i |e_i|∞ did not decrease from one window to the next"
+                ),
+                Some(Criterion::Bounds) | None => format!(
                     "a non-finite state, max_i |e_i|∞ > {DIVERGED_ERROR} rad, or a joint speed > {DIVERGED_VELOCITY} rad/s"
-                )
+                ),
             },
             end_time,
         }
@@ -369,5 +463,61 @@ mod tests {
         assert!((s.cost - (2.0 + 0.5 + 2e-6)).abs() < 1e-12, "{}", s.cost);
         assert_eq!(s.max_error_last_second, vec![0.002, 0.002]);
         assert!(!s.diverged);
+    }
+
+    /// Feeds `seconds` of rows at dt = 1 ms: every joint velocity `speed(t)`, every
+    /// error `error(t)`; returns the summary.
+    fn feed(seconds: f64, speed: impl Fn(f64) -> f64, error: impl Fn(f64) -> f64) -> Summary {
+        let l = TraceLayout {
+            dof: 1,
+            slaves: 2,
+            task: 1,
+        };
+        let dt = 0.001;
+        let mut b = SummaryBuilder::new(l, seconds, dt);
+        let steps = (seconds / dt).round() as u64;
+        for k in 0..=steps {
+            let t = k as f64 * dt;
+            let mut row = vec![0.0; l.width()];
+            row[0] = t;
+            row[l.master() + l.dq()] = speed(t);
+            for i in 0..l.slaves {
+                row[l.slave(i) + l.dq()] = speed(t);
+                row[l.slave(i) + l.error()] = error(t);
+            }
+            if b.push(&row) {
+                break;
+            }
+        }
+        b.finish()
+    }
+
+    /// An oscillation of 10 rad/s with a period of 0.5 s (no step-to-step sign
+    /// alternation, far below the speed bound) whose error grows slowly is divergence by
+    /// the stall criterion, declared at the end of the fourth 1 s window (the first
+    /// has no predecessor to compare with).
+    #[test]
+    fn a_large_motion_whose_error_does_not_decrease_is_a_stall() {
+        use std::f64::consts::TAU;
+        let s = feed(10.0, |t| 10.0 * (TAU * 2.0 * t).sin(), |t| 1.0 + 0.01 * t);
+        assert!(s.diverged, "{s:?}");
+        assert!(s.divergence_criterion.starts_with("a non-decaying motion"));
+        assert_eq!(s.diverged_at, Some(3.999));
+        assert_eq!(s.settling_time, None);
+    }
+
+    /// The same motion with an error that halves every second is a decaying
+    /// transient, and a still arm with a constant error (held against a wall) is not a
+    /// stall either.
+    #[test]
+    fn a_decreasing_error_or_a_still_arm_is_not_a_stall() {
+        use std::f64::consts::TAU;
+        let s = feed(10.0, |t| 10.0 * (TAU * 2.0 * t).sin(), |t| 0.5f64.powf(t));
+        assert!(!s.diverged, "{s:?}");
+        let s = feed(10.0, |_| 0.01, |_| 0.76);
+        assert!(!s.diverged, "{s:?}");
+        // Just below the speed threshold: 4.9 rad/s RMS.
+        let s = feed(10.0, |_| 4.9 / 3f64.sqrt(), |t| 1.0 + t);
+        assert!(!s.diverged, "{s:?}");
     }
 }
