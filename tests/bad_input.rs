@@ -891,3 +891,49 @@ fn a_robot_refused_during_join_exits_2_naming_both_fingerprints() {
     );
     teleop_tests::assert_no_leftovers(&prefix);
 }
+
+/// A stderr that cannot be written (`2>/dev/full`, a full disk under the log) does
+/// not turn the documented exit code into a panic's 101: bad input still exits 2;
+/// and a stdout that cannot be written fails the command with exit 1 instead of
+/// panicking.
+#[test]
+fn an_unwritable_stderr_or_stdout_keeps_the_exit_code() {
+    use std::process::{Command, Stdio};
+    let full = || {
+        std::fs::OpenOptions::new()
+            .write(true)
+            .open("/dev/full")
+            .expect("/dev/full")
+    };
+    for (name, args) in [
+        ("master", &["--duration", "-1"][..]),
+        ("slave", &["--id", "1", "--join-timeout", "nan"][..]),
+        ("scheduler", &["--slaves", "1025"][..]),
+        ("teleop", &["sim", "--sampling", "1e-12"][..]),
+        ("teleop-certify", &["check", "--scenario", "nope"][..]),
+        ("teleop-launch", &["run", "--prefix", "a/b"][..]),
+        ("teleop-launch", &["soak", "--duration", "1"][..]),
+    ] {
+        let st = Command::new(teleop_tests::bin(name))
+            .args(args)
+            .stdout(Stdio::null())
+            .stderr(full())
+            .status()
+            .expect("run");
+        assert_eq!(st.code(), Some(2), "{name} {args:?} with 2>/dev/full: {st}");
+    }
+    let tmp = teleop_tests::TempDir::new("stdout-full");
+    let out = tmp.path().join("sim");
+    let r = Command::new(teleop_tests::bin("teleop"))
+        .args(["sim", "--duration", "1", "--out"])
+        .arg(&out)
+        .stdout(full())
+        .output()
+        .expect("run");
+    assert_eq!(r.status.code(), Some(1), "{r:?}");
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert!(
+        err.contains("teleop: cannot write standard output: No space left on device"),
+        "{err}"
+    );
+}

@@ -279,6 +279,39 @@ fn killed_scheduler_sends_robots_to_safe_hold_then_exit() {
     assert!(lines >= 12, "{lines} lines of grants.csv survive");
     run_in(dir, "scheduler", &["cleanup", "--prefix", &prefix]).expect_code(0);
     assert_no_leftovers(&prefix);
+
+    // `teleop check` holds the short log to account up to its last whole line, even
+    // with the last line cut mid-write, and checks that every robot held safely.
+    let check = run_in(dir, "teleop", &["check", "run"]);
+    assert_eq!(check.code(), 0, "{}", check.describe());
+    assert!(
+        check.stdout().contains("note  no scheduler.stats.json")
+            && check
+                .stdout()
+                .contains("ok    safe hold after the scheduler died"),
+        "{}",
+        check.describe()
+    );
+    let path = dir.join("run/grants.csv");
+    let text = std::fs::read_to_string(&path).expect("grants.csv");
+    std::fs::write(&path, &text[..text.len() - 7]).expect("cut grants.csv");
+    let check = run_in(dir, "teleop", &["check", "run"]);
+    assert_eq!(check.code(), 0, "{}", check.describe());
+    let whole = format!("{} instants", lines - 1);
+    assert!(check.stdout().contains(&whole), "{}", check.describe());
+    // A robot that ran on to its end with no scheduler is caught.
+    let stats = dir.join("run/slave2.stats.json");
+    let text = std::fs::read_to_string(&stats).expect("stats");
+    std::fs::write(&stats, text.replace("\"link-lost\"", "\"finished\"")).expect("write");
+    let check = run_in(dir, "teleop", &["check", "run"]);
+    assert_eq!(check.code(), 1, "{}", check.describe());
+    assert!(
+        check
+            .stdout()
+            .contains("FAIL  safe hold after the scheduler died: slave2 ended `finished`"),
+        "{}",
+        check.describe()
+    );
 }
 
 /// The master killed: the slaves hold safely and leave after the grace period, and
@@ -1051,4 +1084,139 @@ fn a_delivery_due_at_the_end_is_not_marked_applied_after_it() {
         "{}",
         check.describe()
     );
+}
+
+/// A run directory on a filesystem too small for the run (a 400 KiB tmpfs, mounted
+/// in a mount namespace of the test's own that vanishes with it): no process panics
+/// (exit 1, never 101, even with its log on the full disk), run.sh says the run
+/// directory is full and exits 1, no stats file is left empty or cut (each is whole
+/// JSON or absent), and a trace that could not be written whole is `.partial`, never
+/// a short `.trace.csv`; nothing is left in shared memory.
+#[test]
+fn a_full_run_directory_is_reported_and_nothing_is_half_written() {
+    let tmp = TempDir::new("fault-full");
+    let dir = tmp.path();
+    let prefix = format!("t{}-full", std::process::id());
+    let tiny = dir.join("tiny");
+    std::fs::create_dir(&tiny).expect("mount point");
+    // SAFETY: geteuid has no preconditions and cannot fail.
+    let root = unsafe { libc::geteuid() } == 0;
+    let mut cmd = std::process::Command::new("unshare");
+    if !root {
+        cmd.arg("--map-root-user");
+    }
+    // run.sh on the tmpfs, then a copy of what it left, taken before the namespace
+    // (and the tmpfs) goes.
+    let script = r#"mount -t tmpfs -o size=400k tmpfs "$1" || exit 99
+tiny=$1 copy=$2; shift 2
+env --default-signal=INT,TERM bash "$@"; rc=$?
+cp -a "$tiny/run" "$copy"; exit $rc"#;
+    let copy = dir.join("copy");
+    let output = cmd
+        .args([
+            "--mount",
+            "--propagation",
+            "private",
+            "sh",
+            "-c",
+            script,
+            "sh",
+        ])
+        .arg(&tiny)
+        .arg(&copy)
+        .arg(repo_root().join("scripts/run.sh"))
+        .args(["--prefix", &prefix, "--out"])
+        .arg(tiny.join("run"))
+        .args([
+            "--no-report",
+            "--quiet",
+            "--clock",
+            "lockstep",
+            "--duration",
+            "2",
+        ])
+        .env("IOX2_LOG_LEVEL", "Warn")
+        .output()
+        .expect("unshare");
+    let r = Run {
+        command: format!("unshare … scripts/run.sh --prefix {prefix} (400 KiB tmpfs)"),
+        output,
+    };
+    assert_eq!(r.code(), 1, "{}", r.describe());
+    let err = r.stderr();
+    assert!(
+        err.contains("is full (") && !err.contains("101"),
+        "{}",
+        r.describe()
+    );
+    assert!(err.contains("exited with status 1"), "{}", r.describe());
+    assert_no_leftovers(&prefix);
+    assert!(
+        std::fs::read_dir(&tiny).map_or(0, |d| d.count()) == 0,
+        "the tmpfs went with the namespace"
+    );
+    let mut partial = 0;
+    for role in ["master", "slave1", "slave2", "slave3", "scheduler"] {
+        let stats = copy.join(format!("{role}.stats.json"));
+        if stats.exists() {
+            let text = std::fs::read_to_string(&stats).expect("stats");
+            serde_json::from_str::<serde_json::Value>(&text)
+                .unwrap_or_else(|e| panic!("{role}.stats.json is cut ({e}): {text:?}"));
+        }
+        if role == "scheduler" {
+            continue;
+        }
+        let trace = copy.join(format!("{role}.trace.csv"));
+        if trace.exists() {
+            let rows = std::fs::read_to_string(&trace)
+                .expect("trace")
+                .lines()
+                .count();
+            assert_eq!(rows, 2002, "{role}.trace.csv is short and not marked");
+        } else {
+            assert!(copy.join(format!("{role}.trace.csv.partial")).exists());
+            partial += 1;
+        }
+    }
+    assert!(partial > 0, "400 KiB cannot hold four traces");
+}
+
+/// Every robot's trace file, made a link to /dev/full (a disk full for that file
+/// alone), fails to write: each robot still writes its stats whole and exits 1
+/// naming the full filesystem, the trace is renamed `.partial`, and `teleop merge`
+/// says which trace is missing and why.
+#[test]
+fn a_trace_that_cannot_be_written_is_marked_partial() {
+    let tmp = TempDir::new("fault-partial");
+    let dir = tmp.path();
+    let prefix = format!("t{}-partial", std::process::id());
+    let out = dir.join("run");
+    std::fs::create_dir(&out).expect("run dir");
+    std::os::unix::fs::symlink("/dev/full", out.join("slave1.trace.csv")).expect("link");
+    let (child, _) = run_sh(dir, &prefix, &["--clock", "lockstep", "--duration", "2"]);
+    let r = finish(child, Duration::from_secs(120));
+    assert_eq!(r.code(), 1, "{}", r.describe());
+    let err = r.stderr();
+    assert!(
+        err.contains("slave1 exited with status 1")
+            && err.contains("slave1: trace: No space left on device")
+            && err.contains("slave1.trace.csv.partial")
+            && err.contains("the run directory's filesystem is full"),
+        "{}",
+        r.describe()
+    );
+    assert!(!out.join("slave1.trace.csv").exists());
+    assert!(out.join("slave1.trace.csv.partial").is_symlink());
+    let stats = read_json(&out.join("slave1.stats.json"));
+    assert_eq!(stats["steps"], 2001, "{stats}");
+    let merge = run_in(dir, "teleop", &["merge", "run"]);
+    assert!(
+        merge.code() == 1
+            && merge
+                .stdout()
+                .contains("its writer failed and left slave1.trace.csv.partial"),
+        "{}",
+        merge.describe()
+    );
+    assert_no_leftovers(&prefix);
 }

@@ -24,7 +24,7 @@
 //! let gains = Gains::scalar(3, 2, &[20.0], &[20.0])?;
 //! let problem = Problem::builder(ProtocolKind::Rr, gains).build()?;
 //! let bound = problem.max_mati(0.2)?;
-//! println!("{:?}", bound.mati_max); // ≈ 0.4, Table I
+//! teleop_cli::outln!("{:?}", bound.mati_max); // ≈ 0.4, Table I
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 

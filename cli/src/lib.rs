@@ -6,6 +6,7 @@
 //! → exit code).
 
 pub mod error;
+pub mod output;
 pub mod scenario;
 
 pub use error::{CliError, ExitStatus};
@@ -14,7 +15,8 @@ pub use scenario::ScenarioArgs;
 use std::process::ExitCode;
 
 /// Runs a binary's `run` and turns its result into the documented exit code, the
-/// error on stderr prefixed with `name`.
+/// error on stderr prefixed with `name`; 1 when stdout could not be written
+/// (see [`output`]).
 pub fn main_with<E: ExitStatus + std::fmt::Display>(
     name: &str,
     run: impl FnOnce() -> Result<(), E>,
@@ -25,11 +27,20 @@ pub fn main_with<E: ExitStatus + std::fmt::Display>(
     unsafe {
         libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
-    match run() {
-        Ok(()) => ExitCode::SUCCESS,
+    let code = match run() {
+        Ok(()) => 0,
         Err(e) => {
-            eprintln!("{name}: {e}");
-            ExitCode::from(e.exit_code())
+            crate::say!("{name}: {e}");
+            e.exit_code()
         }
+    };
+    // Output that could not be written is a failure of the command, whatever it
+    // computed.
+    match output::stdout_error() {
+        Some(e) if code == 0 => {
+            crate::say!("{name}: cannot write standard output: {e}");
+            ExitCode::from(1)
+        }
+        _ => ExitCode::from(code),
     }
 }

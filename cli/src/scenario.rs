@@ -34,7 +34,7 @@ fn parse_outage(s: &str) -> Result<Outage, String> {
 #[derive(Debug, Clone, clap::Args)]
 pub struct ScenarioArgs {
     /// Built-in scenario (free-motion, bounded-force, wall-contact) or a TOML file.
-    #[arg(long, default_value = "free-motion", value_name = "NAME|FILE")]
+    #[arg(long, default_value = teleop_common::config::DEFAULT_SCENARIO, value_name = "NAME|FILE")]
     pub scenario: String,
     /// Scheduling protocol: rr (Round-Robin) or tod (Try-Once-Discard).
     #[arg(long, value_name = "rr|tod")]

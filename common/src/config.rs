@@ -324,6 +324,9 @@ pub struct Overrides {
     pub link_timeout: Option<u32>,
 }
 
+/// The scenario every command runs when `--scenario` is not given.
+pub const DEFAULT_SCENARIO: &str = "free-motion";
+
 /// Radius (rad) of the circle `--slaves N` spreads formation offsets on: the size of
 /// the paper's own γ_i.
 pub const FORMATION_RADIUS: f64 = 0.3;

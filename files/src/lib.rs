@@ -25,7 +25,17 @@ use serde::Serialize;
 use std::path::Path;
 
 /// Writes `value` as pretty JSON with a final newline: every JSON file of a run.
+/// The file appears whole or not at all: it is written beside as `<path>.tmp` and
+/// renamed, and a failed write (a full disk) removes the `.tmp`, so that no reader
+/// finds an empty or cut `stats.json`.
 pub fn write_json<T: Serialize>(path: &Path, value: &T) -> std::io::Result<()> {
     let text = serde_json::to_string_pretty(value).map_err(std::io::Error::other)?;
-    std::fs::write(path, text + "\n")
+    let mut tmp = path.as_os_str().to_owned();
+    tmp.push(".tmp");
+    let tmp = std::path::PathBuf::from(tmp);
+    let written = std::fs::write(&tmp, text + "\n").and_then(|()| std::fs::rename(&tmp, path));
+    if written.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    written
 }

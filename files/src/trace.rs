@@ -91,17 +91,39 @@ pub struct RowSink {
     full: Handoff<Vec<f64>>,
     empty: mpsc::Receiver<Vec<f64>>,
     writer: Option<std::thread::JoinHandle<std::io::Result<()>>>,
+    /// The file, renamed to `<file>.partial` when a write fails.
+    path: Option<std::path::PathBuf>,
+}
+
+/// Renames `path` to `<path>.partial` after a write error, so that no reader takes
+/// the rows before it for the whole trace; the error says where they are.
+pub fn mark_partial(path: &std::path::Path, e: std::io::Error) -> std::io::Error {
+    let mut partial = path.as_os_str().to_owned();
+    partial.push(".partial");
+    let partial = std::path::PathBuf::from(partial);
+    let kept = match std::fs::rename(path, &partial) {
+        Ok(()) => format!("the rows written before it are in {}", partial.display()),
+        Err(r) => format!(
+            "{} is cut short (renaming it to {} failed: {r})",
+            path.display(),
+            partial.display()
+        ),
+    };
+    std::io::Error::new(e.kind(), format!("{e}; {kept}"))
 }
 
 impl RowSink {
     /// Starts a writer thread writing `header` and then the rows to `path`.
     pub fn create(path: &std::path::Path, header: &[String]) -> std::io::Result<Self> {
         let file = std::fs::File::create(path)?;
-        Self::spawn(
+        let mut sink = Self::spawn(
             std::io::BufWriter::with_capacity(1 << 20, file),
             header,
             ROWS_PER_BLOCK,
         )
+        .map_err(|e| mark_partial(path, e))?;
+        sink.path = Some(path.to_path_buf());
+        Ok(sink)
     }
 
     /// Starts a writer thread writing `header` and then blocks of `rows_per_block`
@@ -140,6 +162,7 @@ impl RowSink {
             full: Handoff::new(full_tx, BLOCKS),
             empty: empty_rx,
             writer: Some(writer),
+            path: None,
         })
     }
 
@@ -168,7 +191,9 @@ impl RowSink {
         self.full.send(full);
     }
 
-    /// Writes what is queued, stops the writer and reports its I/O result.
+    /// Writes what is queued, stops the writer and reports its I/O result; after a
+    /// write error the file is renamed `<file>.partial` (a full disk leaves a cut
+    /// trace that must not pass for a whole one).
     pub fn finish(mut self) -> std::io::Result<()> {
         self.close()
     }
@@ -180,11 +205,15 @@ impl RowSink {
         }
         // Closing the channel ends the writer's loop.
         self.full.close();
-        match self.writer.take() {
+        let result = match self.writer.take() {
             Some(h) => h
                 .join()
                 .unwrap_or_else(|_| Err(std::io::Error::other("trace writer panicked"))),
             None => Ok(()),
+        };
+        match (result, self.path.take()) {
+            (Err(e), Some(path)) => Err(mark_partial(&path, e)),
+            (r, _) => r,
         }
     }
 }

@@ -23,6 +23,21 @@ use teleop_common::config::{BUILTIN_NAMES, ConfigError};
 
 /// The name messages start with: the command users type.
 const NAME: &str = "run.sh";
+/// A run directory with less room than this after a failed run is called full: a
+/// process's last writes (a block of trace rows, its stats) did not fit.
+const FULL_BELOW: u64 = 1 << 20;
+
+/// Bytes an unprivileged process may still write on the filesystem of `path`.
+fn free_bytes(path: &Path) -> Option<u64> {
+    use std::os::unix::ffi::OsStrExt;
+    let c = std::ffi::CString::new(path.as_os_str().as_bytes()).ok()?;
+    // SAFETY: statvfs is plain old data, for which all-zero bytes are a valid value.
+    let mut st: libc::statvfs = unsafe { std::mem::zeroed() };
+    // SAFETY: `c` is a NUL-terminated path and `st` a properly sized, writable
+    // statvfs that the call fills in; it is read only if the call returns 0.
+    let rc = unsafe { libc::statvfs(c.as_ptr(), &mut st) };
+    (rc == 0).then(|| st.f_bavail.saturating_mul(st.f_frsize))
+}
 /// Processes flush and exit on a signal; ones that have not within this are killed.
 const STOP_GRACE: Duration = Duration::from_secs(15);
 /// After the watchdog's SIGTERM, SIGKILL this much later.
@@ -36,7 +51,7 @@ const POLL: Duration = Duration::from_millis(100);
 pub struct RunArgs {
     /// Built-in scenario (free-motion, bounded-force, wall-contact) or a TOML file
     /// (relative to the working directory; a built-in name wins).
-    #[arg(long, default_value = "free-motion", value_name = "NAME|FILE")]
+    #[arg(long, default_value = teleop_common::config::DEFAULT_SCENARIO, value_name = "NAME|FILE")]
     pub scenario: String,
     /// Scheduling protocol.
     #[arg(long, value_name = "rr|tod", allow_hyphen_values = true)]
@@ -334,7 +349,9 @@ fn preflight(lay: &Layout, args: &RunArgs, scenario: &str) -> Result<(), RunErro
     match status.code() {
         Some(0) => Ok(()),
         Some(1) if args.uncertified => {
-            eprintln!("{NAME}: WARNING: running an uncertified configuration (--uncertified)");
+            teleop_cli::say!(
+                "{NAME}: WARNING: running an uncertified configuration (--uncertified)"
+            );
             Ok(())
         }
         Some(1) => Err(RunError::Uncertified),
@@ -358,7 +375,7 @@ pub fn main(args: RunArgs) -> ExitCode {
     match run(args) {
         Ok(code) => ExitCode::from(code),
         Err(e) => {
-            eprintln!("{NAME}: {e}");
+            teleop_cli::say!("{NAME}: {e}");
             ExitCode::from(e.exit_code())
         }
     }
@@ -428,7 +445,7 @@ fn run(args: RunArgs) -> Result<u8, RunError> {
         env: Vec::new(),
     };
     let mut tb = Testbed::start(spec, n)?;
-    eprintln!(
+    teleop_cli::say!(
         "{NAME}: {scenario}, N = {n}, clock {}, prefix {prefix}: {} processes started; logs in {}",
         args.clock,
         tb.procs.len(),
@@ -446,16 +463,23 @@ fn run(args: RunArgs) -> Result<u8, RunError> {
             (None, None) => "ended".to_string(),
         };
         let log = out.join(format!("{}.log", r.role));
-        eprintln!("{NAME}: {} {how} (see {})", r.role, log.display());
+        teleop_cli::say!("{NAME}: {} {how} (see {})", r.role, log.display());
         failed = true;
         for line in layout::last_lines(&log, 3) {
-            eprintln!("    {line}");
+            teleop_cli::say!("    {line}");
         }
     }
 
+    if failed && let Some(free) = free_bytes(&out).filter(|&b| b < FULL_BELOW) {
+        // The processes' own messages may be cut: their logs are on this filesystem.
+        teleop_cli::say!(
+            "{NAME}: the run directory {} is full ({free} bytes free): logs, traces and stats may be cut short; free space or give --out on another filesystem",
+            out.display()
+        );
+    }
     let cleanup = cleanup(&lay, &prefix, &out);
     if !cleanup {
-        eprintln!(
+        teleop_cli::say!(
             "{NAME}: warning: 'scheduler cleanup --prefix {prefix}' failed (see {}); iceoryx2 resources may be left in /dev/shm",
             out.join("cleanup.log").display()
         );
@@ -467,7 +491,7 @@ fn run(args: RunArgs) -> Result<u8, RunError> {
     {
         Ok(st) => st.code().unwrap_or(1),
         Err(e) => {
-            eprintln!("{NAME}: cannot run teleop merge: {e}");
+            teleop_cli::say!("{NAME}: cannot run teleop merge: {e}");
             1
         }
     };
@@ -480,10 +504,10 @@ fn run(args: RunArgs) -> Result<u8, RunError> {
             .status()
             .is_ok_and(|s| s.success());
         if !ok {
-            eprintln!("{NAME}: warning: teleop report failed");
+            teleop_cli::say!("{NAME}: warning: teleop report failed");
         }
     }
-    println!("run directory: {}", out.display());
+    teleop_cli::outln!("run directory: {}", out.display());
     // A signal during the merge is honoured too: the caller asked to stop.
     sup.forward(None);
     Ok(exit_code(sup.interrupted, failed, merge))
@@ -562,7 +586,7 @@ impl Supervisor {
             let who = tb.as_mut().map(|t| roles(&t.signal_running(sig)));
             let who = who.unwrap_or_default();
             let who = if who.is_empty() { "nobody" } else { &who };
-            eprintln!(
+            teleop_cli::say!(
                 "{NAME}: {}: forwarded to {who}; waiting for them to flush",
                 sig.name()
             );
@@ -584,7 +608,7 @@ impl Supervisor {
             match (self.watchdog, self.stop) {
                 (Watchdog::Armed, _) if now >= self.deadline => {
                     let who = roles(&tb.signal_running(Signal::Term));
-                    eprintln!(
+                    teleop_cli::say!(
                         "{NAME}: watchdog: still running after {} s (duration + 60 s): {who}; sent SIGTERM",
                         self.limit_s
                     );
@@ -593,7 +617,7 @@ impl Supervisor {
                 }
                 (Watchdog::Termed(at), _) if now >= at + TERM_GRACE => {
                     let who = roles(&tb.signal_running(Signal::Kill));
-                    eprintln!(
+                    teleop_cli::say!(
                         "{NAME}: watchdog: still running 5 s after SIGTERM: {who}; sent SIGKILL"
                     );
                     self.watchdog = Watchdog::Killed;
@@ -601,7 +625,7 @@ impl Supervisor {
                 (_, StopDeadline::At(at)) if now >= at => {
                     let sig = self.interrupted.map_or("SIGINT", Signal::name);
                     let who = roles(&tb.signal_running(Signal::Kill));
-                    eprintln!("{NAME}: not stopped 15 s after {sig}: {who}; sent SIGKILL");
+                    teleop_cli::say!("{NAME}: not stopped 15 s after {sig}: {who}; sent SIGKILL");
                     self.stop = StopDeadline::Fired;
                     self.failed = true;
                 }

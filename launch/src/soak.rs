@@ -3,10 +3,13 @@
 //! (SIGSTOP, then SIGCONT) and restarted (SIGTERM, then started again) on a schedule
 //! drawn from --seed; with `--faults all` the master is killed (and restarted) and
 //! stalled, the scheduler stalled, and one slave's link cut off (one `--outage`,
-//! drawn from the seed: the testbed takes one per run). Then it checks that:
+//! drawn from the seed: the testbed takes one per run), and at the end, 8 s before
+//! the session's, the scheduler SIGKILLed. Then it checks that:
 //!   - no process hung: every process ends within duration + 60 s (watchdog);
 //!   - the scheduler and the master exit 0, and every slave process that was not
-//!     killed by the soak exits 0;
+//!     killed by the soak exits 0; with `--faults all`, every robot process running
+//!     when the scheduler was SIGKILLed holds safely and exits 3 (link lost for the
+//!     grace period) within the grace period and the link timeout, plus 1.5 s;
 //!   - `teleop check` holds: every grant accounted for, in order, none to a lost
 //!     slave, no stale delivery, every rejoin granted again within one RR cycle;
 //!   - the resident memory of the long-lived processes (scheduler, master) grows by
@@ -35,6 +38,26 @@ use teleop_files::stats::SchedulerStats;
 const NAME: &str = "soak.sh";
 /// Faults stop this long before the end: a restarted slave needs time to join.
 const QUIET_END_S: u64 = 10;
+/// With `--faults all`, faults stop this long before the end: a stall (at most 3 s)
+/// begun before then is over before the scheduler's final SIGKILL.
+const QUIET_END_ALL_S: u64 = 12;
+/// With `--faults all`, the scheduler is SIGKILLed this long before the end: more
+/// than the robots' grace period (5 s in the default scenario) and link timeout
+/// (0.3 s), so that a robot that holds safely and exits 3 is told apart from one
+/// that runs to its end and exits 0.
+const FINAL_KILL_BEFORE_END_S: u64 = 8;
+/// Slack on the exit-3 bound after the final kill: the soak polls every 100 ms and a
+/// robot writes its files before it exits.
+const FINAL_KILL_SLACK_MS: u64 = 1500;
+
+/// The last second faults may start at.
+fn quiet_from(set: &Settings) -> u64 {
+    let quiet = match set.faults {
+        Faults::All => QUIET_END_ALL_S,
+        Faults::Slaves => QUIET_END_S,
+    };
+    set.duration.saturating_sub(quiet)
+}
 /// Every process ends within this long after the session.
 const WATCHDOG_S: u64 = 60;
 /// RSS is sampled this often during the session.
@@ -282,6 +305,9 @@ pub struct SoakReport {
     pub faults_by_role: BTreeMap<String, BTreeMap<String, u64>>,
     /// The link outage given to every process (`--faults all`).
     pub outage: Option<LinkOutage>,
+    /// The scheduler's SIGKILL at the end and each robot's exit after it
+    /// (`--faults all`).
+    pub final_scheduler_kill: Option<FinalKillReport>,
     /// The fault schedule drawn from the seed.
     pub schedule: Vec<Fault>,
 }
@@ -292,7 +318,7 @@ pub fn main(args: SoakArgs) -> ExitCode {
         Ok(true) => ExitCode::SUCCESS,
         Ok(false) => ExitCode::from(1),
         Err(e) => {
-            eprintln!("{NAME}: {e}");
+            teleop_cli::say!("{NAME}: {e}");
             ExitCode::from(teleop_cli::ExitStatus::exit_code(&e))
         }
     }
@@ -385,6 +411,37 @@ fn status_text(st: ExitStatus) -> String {
     }
 }
 
+/// The scheduler's final SIGKILL (`--faults all`) and what followed.
+struct FinalKill {
+    at: Instant,
+    at_s: u64,
+    /// Indices of the robot processes running at the kill.
+    robots: Vec<usize>,
+    /// For each, how long after the kill it was seen to have exited.
+    exited: Vec<Option<Duration>>,
+}
+
+/// What `soak.json` says of the scheduler's final SIGKILL.
+#[derive(Debug, Clone, Serialize)]
+pub struct FinalKillReport {
+    /// Seconds into the session.
+    pub at_s: u64,
+    /// The bound on each robot's exit after it (s): grace + link timeout + slack.
+    pub bound_s: f64,
+    /// Each robot process running at the kill.
+    pub robots: Vec<FinalKillRobot>,
+}
+
+/// One robot process after the scheduler's final SIGKILL.
+#[derive(Debug, Clone, Serialize)]
+pub struct FinalKillRobot {
+    pub robot: String,
+    /// Its exit (`3` expected), or `running`.
+    pub exit: String,
+    /// Seconds from the kill to its exit, to 0.1 s.
+    pub after_s: Option<f64>,
+}
+
 /// The session with its faults: processes started, faults applied on schedule,
 /// RSS sampled; returns whether each process was killed on purpose.
 struct Session<'a> {
@@ -397,6 +454,7 @@ struct Session<'a> {
     counts: Counts,
     begin: Instant,
     set: &'a Settings,
+    final_kill: Option<FinalKill>,
 }
 
 impl Session<'_> {
@@ -459,7 +517,7 @@ impl Session<'_> {
                 std::thread::sleep(Duration::from_millis(restart_after_ms));
                 self.spawn(who)?;
                 self.counts.restarts += 1;
-                eprintln!(
+                teleop_cli::say!(
                     "{NAME}: t = {now} s: SIGKILL {} (pid {pid}), restarted",
                     who
                 );
@@ -471,7 +529,7 @@ impl Session<'_> {
                 self.counts.stops += 1;
                 self.counts.done(fault.role, "stop");
                 self.counts.stopped_s += stall_s;
-                eprintln!(
+                teleop_cli::say!(
                     "{NAME}: t = {now} s: SIGSTOP {} (pid {pid}) for {stall_s} s",
                     who
                 );
@@ -503,7 +561,7 @@ impl Session<'_> {
                 self.spawn(who)?;
                 self.counts.restarts += 1;
                 self.counts.done(fault.role, "term");
-                eprintln!(
+                teleop_cli::say!(
                     "{NAME}: t = {now} s: SIGTERM {} (pid {pid}), restarted",
                     who
                 );
@@ -514,12 +572,18 @@ impl Session<'_> {
 
     /// The session: faults on schedule until the quiet end, RSS every 5 s.
     fn run(&mut self, schedule: &[Fault]) -> Result<(), SoakError> {
-        let quiet_from = self.set.duration.saturating_sub(QUIET_END_S);
+        let quiet_from = quiet_from(self.set);
         let mut next = schedule.iter().peekable();
         let mut next_rss = 0;
+        let kill_at = self.set.duration.saturating_sub(FINAL_KILL_BEFORE_END_S);
         while self.now() < self.set.duration {
             interrupted()?;
+            self.watch_final_kill();
             let now = self.now();
+            if self.set.faults == Faults::All && self.final_kill.is_none() && now >= kill_at {
+                self.kill_scheduler(now)?;
+                continue;
+            }
             if now >= next_rss {
                 self.rss.sample(&mut self.tb, now)?;
                 next_rss = now + RSS_EVERY_S;
@@ -528,13 +592,64 @@ impl Session<'_> {
                 if now < quiet_from {
                     self.apply(f, now)?;
                 } else {
-                    eprintln!("{NAME}: t = {now} s: skipped, in the last {QUIET_END_S} s: {f}");
+                    let quiet = self.set.duration - quiet_from;
+                    teleop_cli::say!("{NAME}: t = {now} s: skipped, in the last {quiet} s: {f}");
                 }
                 continue;
             }
-            std::thread::sleep(Duration::from_millis(500));
+            // After the final kill, robots' exits are timed to 100 ms.
+            let nap = if self.final_kill.is_some() { 100 } else { 500 };
+            std::thread::sleep(Duration::from_millis(nap));
         }
         Ok(())
+    }
+
+    /// The final fault of `--faults all`: SIGKILL the scheduler and note which robot
+    /// processes are running, each of which must then exit 3 within the bound.
+    fn kill_scheduler(&mut self, now: u64) -> Result<(), SoakError> {
+        let Some(&idx) = self.current.get(&Role::Scheduler) else {
+            return Ok(());
+        };
+        let pid = self.tb.procs[idx].pid();
+        let robots: Vec<usize> = self
+            .current
+            .iter()
+            .filter(|(role, _)| **role != Role::Scheduler)
+            .map(|(_, &i)| i)
+            .filter(|&i| self.tb.procs[i].status().is_none())
+            .collect();
+        if self.tb.procs[idx].status().is_some() {
+            // Already gone: reported as ended early by the exit-code check.
+            return Ok(());
+        }
+        self.tb.procs[idx].signal(Signal::Kill)?;
+        self.reap(idx)?;
+        self.killed[idx] = true;
+        self.counts.kills += 1;
+        self.counts.done(Target::Scheduler, "kill");
+        teleop_cli::say!(
+            "{NAME}: t = {now} s: SIGKILL scheduler (pid {pid}), the final fault: {} robot processes must hold safely and exit 3",
+            robots.len()
+        );
+        self.final_kill = Some(FinalKill {
+            at: Instant::now(),
+            at_s: now,
+            exited: vec![None; robots.len()],
+            robots,
+        });
+        Ok(())
+    }
+
+    /// Notes when each robot running at the final kill has exited.
+    fn watch_final_kill(&mut self) {
+        let Some(fk) = self.final_kill.as_mut() else {
+            return;
+        };
+        for (slot, &i) in fk.exited.iter_mut().zip(&fk.robots) {
+            if slot.is_none() && self.tb.procs[i].status().is_some() {
+                *slot = Some(fk.at.elapsed());
+            }
+        }
     }
 
     /// Watchdog: every process ends within a minute of the session's end; those that
@@ -545,10 +660,12 @@ impl Session<'_> {
         for idx in 0..self.tb.procs.len() {
             while self.tb.procs[idx].status().is_none() && Instant::now() < deadline {
                 interrupted()?;
+                self.watch_final_kill();
                 let t = self.now();
                 self.rss.sample(&mut self.tb, t)?;
-                std::thread::sleep(Duration::from_millis(500));
+                std::thread::sleep(Duration::from_millis(100));
             }
+            self.watch_final_kill();
             if self.tb.procs[idx].status().is_none() {
                 let p = &self.tb.procs[idx];
                 hung.push(format!("{} (pid {})", p.role, p.pid()));
@@ -593,21 +710,21 @@ fn soak(args: SoakArgs) -> Result<bool, SoakError> {
         seed: set.seed,
         slaves: set.slaves,
         every: set.every,
-        quiet_from: set.duration.saturating_sub(QUIET_END_S),
+        quiet_from: quiet_from(&set),
         faults: set.faults,
     };
     let schedule = plan.draw();
     let outage = plan.outage();
-    eprintln!(
+    teleop_cli::say!(
         "{NAME}: schedule of seed {} ({} faults):",
         set.seed,
         schedule.len()
     );
     for f in &schedule {
-        eprintln!("{NAME}:   {f}");
+        teleop_cli::say!("{NAME}:   {f}");
     }
     if let Some(o) = &outage {
-        eprintln!(
+        teleop_cli::say!(
             "{NAME}:   t = {} s to {} s: slave{}'s link cut off (--outage {})",
             o.from_s,
             o.to_s,
@@ -655,6 +772,7 @@ fn soak(args: SoakArgs) -> Result<bool, SoakError> {
         counts: Counts::default(),
         begin: Instant::now(),
         set: &set,
+        final_kill: None,
     };
     s.spawn(Role::Scheduler)?;
     s.spawn(Role::Master)?;
@@ -662,7 +780,7 @@ fn soak(args: SoakArgs) -> Result<bool, SoakError> {
         s.spawn(Role::Slave(i))?;
     }
     s.begin = Instant::now();
-    eprintln!(
+    teleop_cli::say!(
         "{NAME}: {} s, N = {}, {}, seed {}, prefix {prefix}; run in {}",
         set.duration,
         set.slaves,
@@ -686,9 +804,57 @@ fn soak(args: SoakArgs) -> Result<bool, SoakError> {
     if !s.counts.early.is_empty() {
         failed.push(format!("ended early: {}", s.counts.early.join(" ")));
     }
+    // Every robot running at the scheduler's final SIGKILL: exit 3 within the bound.
+    let grace = teleop_common::config::Scenario::builtin(teleop_common::config::DEFAULT_SCENARIO)
+        .map_or(5.0, |sc| {
+            sc.link.grace + f64::from(sc.link.timeout) * sc.sampling
+        });
+    let bound = Duration::from_secs_f64(grace) + Duration::from_millis(FINAL_KILL_SLACK_MS);
+    let mut held = Vec::new();
+    let final_kill = s.final_kill.as_ref().map(|fk| FinalKillReport {
+        at_s: fk.at_s,
+        bound_s: bound.as_secs_f64(),
+        robots: fk
+            .robots
+            .iter()
+            .zip(&fk.exited)
+            .map(|(&i, after)| {
+                let p = &mut s.tb.procs[i];
+                let st = p.status();
+                let exit = st.map_or("running".to_string(), status_text);
+                let log = p.log().map(|l| l.display().to_string()).unwrap_or_default();
+                match (st.and_then(|x| x.code()), after) {
+                    (Some(3), Some(a)) if *a <= bound => {}
+                    (Some(3), Some(a)) => held.push(format!(
+                        "{}#{i} exited 3 {:.1} s after the scheduler's SIGKILL (bound {:.1} s)",
+                        p.role,
+                        a.as_secs_f64(),
+                        bound.as_secs_f64()
+                    )),
+                    _ => held.push(format!(
+                        "{}#{i} exit {exit} after the scheduler's SIGKILL, not 3 (see {log})",
+                        p.role
+                    )),
+                }
+                FinalKillRobot {
+                    robot: p.role.to_string(),
+                    exit,
+                    after_s: after.map(|a| (a.as_secs_f64() * 10.0).round() / 10.0),
+                }
+            })
+            .collect(),
+    });
+    if !held.is_empty() {
+        failed.push(format!("safe hold: {}", held.join(" ")));
+    }
+    let after_kill: Vec<usize> = s
+        .final_kill
+        .iter()
+        .flat_map(|fk| fk.robots.clone())
+        .collect();
     let mut bad_exit = Vec::new();
     for (idx, p) in s.tb.procs.iter_mut().enumerate() {
-        if s.killed[idx] {
+        if s.killed[idx] || after_kill.contains(&idx) {
             continue;
         }
         let st = p.status();
@@ -716,7 +882,7 @@ fn soak(args: SoakArgs) -> Result<bool, SoakError> {
 
     let check_path = out.join("check.txt");
     let check_rc = run_check(&lay, &out, &check_path)?;
-    print!(
+    teleop_cli::out!(
         "{}",
         std::fs::read_to_string(&check_path).unwrap_or_default()
     );
@@ -738,10 +904,18 @@ fn soak(args: SoakArgs) -> Result<bool, SoakError> {
     let grants = std::fs::read_to_string(out.join("grants.csv"))
         .map(|t| t.lines().count().saturating_sub(1))
         .unwrap_or(0);
+    // The scheduler's count; after its final SIGKILL (no stats), the restarted
+    // processes that left files, each of which joined.
     let rejoins = std::fs::read_to_string(out.join("scheduler.stats.json"))
         .ok()
         .and_then(|t| serde_json::from_str::<SchedulerStats>(&t).ok())
-        .map_or(0, |st| st.rejoins.len());
+        .map(|st| st.rejoins.len())
+        .or_else(|| {
+            let dir = teleop_files::run_dir::RunDir::open(&out).ok()?;
+            let robots = teleop_common::RobotId::all(set.slaves);
+            Some(robots.map(|r| dir.restarts(r).len()).sum())
+        })
+        .unwrap_or(0);
     let c = &s.counts;
     let report = SoakReport {
         duration_s: set.duration,
@@ -763,6 +937,7 @@ fn soak(args: SoakArgs) -> Result<bool, SoakError> {
         faults: set.faults,
         faults_by_role: c.by_role.clone(),
         outage,
+        final_scheduler_kill: final_kill,
         schedule,
     };
     let json = out.join("soak.json");
@@ -771,24 +946,31 @@ fn soak(args: SoakArgs) -> Result<bool, SoakError> {
         source,
     })?;
 
-    eprintln!(
+    teleop_cli::say!(
         "{NAME}: {} s: {} kills, {} stops ({} s stalled), {} restarts, {rejoins} rejoins, {grants} grants",
-        set.duration, c.kills, c.stops, c.stopped_s, c.restarts
+        set.duration,
+        c.kills,
+        c.stops,
+        c.stopped_s,
+        c.restarts
     );
     for (role, g) in &growth {
-        eprintln!(
+        teleop_cli::say!(
             "{NAME}: {role} RSS {} KiB at 10 s → {} KiB at the end ({} KiB, bound {})",
-            g.at_10s, g.end, g.growth, set.rss_bound
+            g.at_10s,
+            g.end,
+            g.growth,
+            set.rss_bound
         );
     }
-    eprintln!("{NAME}: {cleanup}");
+    teleop_cli::say!("{NAME}: {cleanup}");
     if !failed.is_empty() {
         for f in &failed {
-            eprintln!("{NAME}: FAILED: {f}");
+            teleop_cli::say!("{NAME}: FAILED: {f}");
         }
         return Ok(false);
     }
-    eprintln!("{NAME}: passed; figures in {}", json.display());
+    teleop_cli::say!("{NAME}: passed; figures in {}", json.display());
     Ok(true)
 }
 

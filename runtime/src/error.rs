@@ -48,6 +48,14 @@ impl std::fmt::Display for ProcessError {
             ProcessError::BadInput(m) | ProcessError::Timeout(m) | ProcessError::LinkLost(m) => {
                 f.write_str(m)
             }
+            ProcessError::Io { what, source }
+                if source.kind() == std::io::ErrorKind::StorageFull =>
+            {
+                write!(
+                    f,
+                    "{what}: {source} (the run directory's filesystem is full: free space or give --out on another)"
+                )
+            }
             ProcessError::Io { what, source } => write!(f, "{what}: {source}"),
             ProcessError::Mismatch(m) => write!(f, "refusing to join: {m}"),
             ProcessError::Transport(e) => write!(f, "{e}"),

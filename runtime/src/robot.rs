@@ -416,20 +416,25 @@ impl<N: RobotNode> RobotProcess<N> {
         self.status(Status::Done, j)
     }
 
+    /// Writes every file it can: a failure of one (a full disk) does not keep the
+    /// others from being tried; the first failure is reported.
     fn finish(&mut self) -> Result<(), ProcessError> {
         let trace = self.trace.take().map(RowSink::finish).transpose();
-        if let Some(rec) = self.jitter.take() {
-            let summaries = rec
-                .finish(now_ns())
-                .map_err(|e| ProcessError::io(format!("{}: latency files", self.stem), e))?;
-            for (name, s) in summaries {
-                self.stats.latency.insert(name.to_string(), s);
+        let latency = match self.jitter.take().map(|rec| rec.finish(now_ns())) {
+            Some(Ok(summaries)) => {
+                for (name, s) in summaries {
+                    self.stats.latency.insert(name.to_string(), s);
+                }
+                Ok(())
             }
-        }
+            Some(Err(e)) => Err(ProcessError::io(format!("{}: latency files", self.stem), e)),
+            None => Ok(()),
+        };
         let path = self.out.join(format!("{}.stats.json", self.stem));
-        write_json(&path, &self.stats)?;
+        let stats = write_json(&path, &self.stats);
         trace.map_err(|e| ProcessError::io(format!("{}: trace", self.stem), e))?;
-        Ok(())
+        latency?;
+        stats
     }
 }
 

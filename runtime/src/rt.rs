@@ -32,7 +32,7 @@ pub fn apply(role: &str, req: RtRequest) -> (RtReport, RtGuard) {
         ..RtReport::default()
     };
     let fail = |report: &mut RtReport, what: String| {
-        eprintln!("{role}: {what}; continuing without it");
+        teleop_cli::say!("{role}: {what}; continuing without it");
         report.failures.push(what);
     };
     if let Some(prio) = req.fifo {

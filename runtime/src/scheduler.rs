@@ -140,7 +140,7 @@ impl Scheduler {
             k: self.network.next_k(),
         });
         if !self.quiet {
-            eprintln!(
+            teleop_cli::say!(
                 "scheduler: {} rejoined (pid {}, incarnation {incarnation})",
                 role_name(m.sender),
                 m.pid
@@ -185,7 +185,7 @@ impl Scheduler {
                 // refused, named once, and ignored.
                 Err(e) if self.running => {
                     if !self.stats.refused.iter().any(|r| r.pid == m.pid) {
-                        eprintln!("scheduler: ignoring pid {}: {e}", m.pid);
+                        teleop_cli::say!("scheduler: ignoring pid {}: {e}", m.pid);
                         self.stats.refused.push(Refused {
                             pid: m.pid,
                             reason: e.to_string(),
@@ -547,7 +547,7 @@ impl StatusLine {
         } else {
             0
         };
-        eprintln!(
+        teleop_cli::say!(
             "T: scheduler ({:>6}) C: {:>7} lateness µs Min: {:>6} Act: {:>6} Avg: {:>6} Max: {:>6}",
             std::process::id(),
             grants,
@@ -565,7 +565,7 @@ pub fn cleanup(prefix: &str) -> Result<(), ProcessError> {
     {
         let cleaned = cleanup_dead_nodes();
         let left = services_of_run(prefix);
-        eprintln!(
+        teleop_cli::say!(
             "scheduler cleanup: removed {cleaned} dead node(s); {} iceoryx2 node(s) alive; {} service(s) of prefix {} left",
             alive_nodes(),
             left.len(),

@@ -35,7 +35,7 @@ pub fn run(a: CyclictestArgs) -> Result<(), CliError> {
         }
     }
     if overflows > 0 {
-        eprintln!(
+        teleop_cli::say!(
             "teleop: {overflows} cyclictest samples overflowed its histogram and are not in {}",
             a.output.display()
         );

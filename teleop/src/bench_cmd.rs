@@ -227,6 +227,6 @@ pub fn run(a: BenchTableArgs) -> Result<(), CliError> {
             a.work.display()
         )));
     }
-    println!("{}", table(&a.work, &a.duration, &a.policy).join("\n"));
+    teleop_cli::outln!("{}", table(&a.work, &a.duration, &a.policy).join("\n"));
     Ok(())
 }

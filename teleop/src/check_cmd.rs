@@ -20,6 +20,15 @@
 //! - **rejoin**: under Round-Robin, a slave that rejoined (`scheduler.stats.json`) is
 //!   granted again within N + 1 instants of its Start.
 //!
+//! - **safe hold after the scheduler died** (only when `scheduler.stats.json` is
+//!   missing: the scheduler did not finish, e.g. SIGKILLed): the last process of
+//!   every robot ended `link-lost`, held safely past the grace period, or was itself
+//!   killed (no stats).
+//!
+//! A scheduler that did not finish leaves `grants.csv` short of the run's instants
+//! (its writer flushes once a second) and perhaps a last line cut off: then the file
+//! is checked up to its last whole line, and a note says so.
+//!
 //! The closing line counts every line of `grants.csv` by kind, failed checks or not.
 //!
 //! Exit codes: 0 every check holds; 1 some check fails; 2 the run directory cannot be
@@ -46,17 +55,34 @@ pub struct CheckArgs {
 pub fn run(a: CheckArgs) -> Result<(), CliError> {
     let (dir, s) = read_scenario(&a.run_dir)?;
     let n = s.n_slaves();
-    let grants = read_grants(&dir, n)?;
+    let mut grants = read_grants(&dir, n)?;
     // A scheduler stats file that cannot be read counts as a run not stopped early,
     // with no rejoins: the grant checks still hold it to account.
     let scheduler = dir.scheduler_stats().ok();
+    // One that is missing: the scheduler did not finish, and its grant log ends where
+    // its writer last flushed.
+    let scheduler_died = !dir.file("scheduler.stats.json").exists();
+    if scheduler_died {
+        if matches!(grants.problem, Some(RunDirError::CutOff { .. })) {
+            grants.problem = None;
+        }
+        let last = grants.log.records().last().map(|r| r.grant);
+        teleop_cli::outln!(
+            "note  no scheduler.stats.json: the scheduler did not finish; grants.csv is checked up to its last whole line ({})",
+            last.map_or("none".to_string(), |g| format!(
+                "k = {}, s_k = {} s",
+                g.k,
+                g.s_k_ns as f64 / 1e9
+            ))
+        );
+    }
     let records = grants.log.records();
     let end_ns = s.total_steps() * s.dt_ns();
     let mut failures = Vec::new();
     let mut report = |name: &str, problem: Option<String>| match problem {
-        None => println!("ok    {name}"),
+        None => teleop_cli::outln!("ok    {name}"),
         Some(p) => {
-            println!("FAIL  {name}: {p}");
+            teleop_cli::outln!("FAIL  {name}: {p}");
             failures.push(name.to_string());
         }
     };
@@ -66,7 +92,8 @@ pub fn run(a: CheckArgs) -> Result<(), CliError> {
     let last_ns = end_ns - s.dt_ns();
     let counts = tally(records, last_ns, stopped_early);
     let accounted = grants.problem.as_ref().map(RunDirError::why).or_else(|| {
-        if records.len() != expected && !stopped_early {
+        let short_ok = scheduler_died && records.len() < expected;
+        if records.len() != expected && !stopped_early && !short_ok {
             return Some(format!(
                 "{} sampling instants where the scenario has {expected}",
                 records.len()
@@ -129,7 +156,18 @@ pub fn run(a: CheckArgs) -> Result<(), CliError> {
     });
     report("never a lost slave", granted_lost);
     if s.protocol == ProtocolKind::Rr {
-        let missing = scheduler.as_ref().map_or(0, |x| x.missing_samples);
+        // The scheduler's count of instants with a sample missing bounds the passes
+        // over a slave that was unheard but not lost; one that died took it along.
+        let missing = match (&scheduler, scheduler_died) {
+            (Some(x), _) => x.missing_samples,
+            (None, true) => {
+                teleop_cli::outln!(
+                    "note  round-robin order: passes over a slave unheard but not lost are not bounded (missing_samples died with the scheduler)"
+                );
+                u64::MAX
+            }
+            (None, false) => 0,
+        };
         let order = s.rr_order0();
         let broken = rr_order_broken(&grants.log, &order, s.link.timeout, missing);
         report("round-robin order", broken);
@@ -181,6 +219,9 @@ pub fn run(a: CheckArgs) -> Result<(), CliError> {
         }
     }
     report("rejoin", late);
+    if scheduler_died {
+        report("safe hold after the scheduler died", not_held(&dir, n));
+    }
 
     // Lines a check refused are counted too, so that a failed run still says
     // what its file holds; "never applied" and "lost, yet applied" only when any.
@@ -191,7 +232,7 @@ pub fn run(a: CheckArgs) -> Result<(), CliError> {
     if counts.lost_applied > 0 {
         odd += &format!(", {} lost, yet applied", counts.lost_applied);
     }
-    println!(
+    teleop_cli::outln!(
         "{} instants: {} delivered, {} ungranted, {} lost, {} due after the end{odd}; {} robot processes, {} rejoins",
         records.len(),
         counts.delivered,
@@ -340,6 +381,24 @@ fn rr_order_broken(log: &GrantLog, order: &[usize], timeout: u32, missing: u64) 
         next = Some((pb + 1) % n);
     }
     None
+}
+
+/// The first robot whose last process ended otherwise than `link-lost` although the
+/// scheduler died: with no scheduler, a robot's link is lost, and it must hold safely
+/// for the grace period and end so. A last process without stats (killed in turn)
+/// says nothing.
+fn not_held(dir: &RunDir, slaves: usize) -> Option<String> {
+    RobotId::all(slaves).find_map(|robot| {
+        let last = dir.restarts(robot).last().copied().unwrap_or(0);
+        let stem = robot.stem(last);
+        let st = dir.robot_stats(Process::Robot(robot, last)).ok()?;
+        (st.ended != "link-lost").then(|| {
+            format!(
+                "{stem} ended `{}` at step {}, not `link-lost`",
+                st.ended, st.steps
+            )
+        })
+    })
 }
 
 /// The first grant to a slave at an instant no process of it was running: the

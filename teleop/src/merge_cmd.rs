@@ -363,7 +363,7 @@ fn read_stats(
                 if let Some((found, own)) = role
                     && found != own
                 {
-                    eprintln!("teleop merge: warning: {name} says role `{found}`");
+                    teleop_cli::say!("teleop merge: warning: {name} says role `{found}`");
                 }
                 out.push(ProcessEntry {
                     process,
@@ -524,8 +524,13 @@ pub fn run(a: MergeArgs) -> Result<(), CliError> {
         diverged,
         short,
     } = merge_rows(&s, &layout, &mut robots, &mut trace, &mut summary)
-        .map_err(|e| io_failed(&trace_path, e))?;
-    trace.finish().map_err(|e| io_failed(&trace_path, e))?;
+        .and_then(|m| trace.finish().map(|_| m))
+        .map_err(|e| {
+            io_failed(
+                &trace_path,
+                teleop_files::trace::mark_partial(&trace_path, e),
+            )
+        })?;
 
     // Which files fell short of what the run needed: every step unless it diverged.
     let needed_rows = usize::try_from(if diverged {
@@ -545,7 +550,15 @@ pub fn run(a: MergeArgs) -> Result<(), CliError> {
         let rows = robot.rows();
         let first = &mut robot.parts[0];
         if rows < needed_rows {
-            let why = first.problem.take().unwrap_or_else(|| "ends early".into());
+            let mut why = first.problem.take().unwrap_or_else(|| "ends early".into());
+            // The process's writer failed (a full disk) and kept what it had written
+            // aside, where no reader takes it for the whole trace.
+            if dir.join(format!("{}.partial", first.name)).exists() {
+                why += &format!(
+                    "; its writer failed and left {}.partial (see its log)",
+                    first.name
+                );
+            }
             incomplete.push((
                 first.name.clone(),
                 format!("{rows} of {needed_rows} rows (restarts included); {why}"),
@@ -553,9 +566,10 @@ pub fn run(a: MergeArgs) -> Result<(), CliError> {
         } else if !short && !diverged && first.reader.is_some() {
             let mut t = 0.0;
             if let Next::Row = first.next(&mut scratch, &mut t) {
-                eprintln!(
+                teleop_cli::say!(
                     "teleop merge: warning: {} has rows after t = {} s (the scenario's end); ignored",
-                    first.name, s.duration
+                    first.name,
+                    s.duration
                 );
             }
         }
@@ -616,9 +630,9 @@ pub fn run(a: MergeArgs) -> Result<(), CliError> {
 
     print_table(&s, &run, &processes, merged_steps);
     for (file, why) in &incomplete {
-        println!("  incomplete: {file}: {why}");
+        teleop_cli::outln!("  incomplete: {file}: {why}");
     }
-    println!(
+    teleop_cli::outln!(
         "wrote {} and {}",
         trace_path.display(),
         summary_path.display()
@@ -643,23 +657,27 @@ pub fn run(a: MergeArgs) -> Result<(), CliError> {
 fn print_table(s: &Scenario, r: &RunSummary, p: &Processes, rows: i64) {
     crate::summary_print::print_summary(s, r, crate::summary_print::Source::Merged { rows });
     let m = &r.summary;
-    println!(
+    teleop_cli::outln!(
         "  {:<8} {:>22} {:>8}",
-        "slave", "max |e| last 1 s (rad)", "grants"
+        "slave",
+        "max |e| last 1 s (rad)",
+        "grants"
     );
     for (i, e) in m.max_error_last_second.iter().enumerate() {
         let g = r.grants.per_slave.get(i).copied().unwrap_or(0);
-        println!("  {:<8} {e:>22.3e} {g:>8}", i + 1);
+        teleop_cli::outln!("  {:<8} {e:>22.3e} {g:>8}", i + 1);
     }
-    println!(
+    teleop_cli::outln!(
         "  {:<10} {:>9} {:>13}",
-        "process", "overruns", "missed steps"
+        "process",
+        "overruns",
+        "missed steps"
     );
     let show = |v: Option<u64>| v.map_or("-".to_string(), |x| x.to_string());
     let first = RobotId::all(s.n_slaves()).map(|r| Process::Robot(r, 0));
     for process in first.chain([Process::Scheduler]) {
         let stats = p.robot(process);
-        println!(
+        teleop_cli::outln!(
             "  {:<10} {:>9} {:>13}",
             process.stem(),
             show(stats.map(|x| x.overruns)),

@@ -121,7 +121,7 @@ pub fn run_sim(a: SimArgs) -> Result<(), CliError> {
         .map_err(|e| io_failed(&summary_path, e))?;
     if !a.quiet {
         print_summary(&s, &run, wall);
-        println!("wrote {}", out.display());
+        teleop_cli::outln!("wrote {}", out.display());
     }
     Ok(())
 }
@@ -129,7 +129,7 @@ pub fn run_sim(a: SimArgs) -> Result<(), CliError> {
 fn print_summary(s: &Scenario, r: &RunSummary, wall: f64) {
     crate::summary_print::print_summary(s, r, crate::summary_print::Source::Simulated { wall });
     for (i, e) in r.summary.max_error_last_second.iter().enumerate() {
-        println!(
+        teleop_cli::outln!(
             "  slave {}: max |e| over the last second = {e:.3e} rad, grants = {}",
             i + 1,
             r.grants.per_slave[i]
@@ -143,7 +143,7 @@ pub fn run_scenarios(a: ScenariosArgs) -> Result<(), CliError> {
         None => {
             for name in BUILTIN_NAMES {
                 if let Some(s) = Scenario::builtin(name) {
-                    println!(
+                    teleop_cli::outln!(
                         "{name:<14} N = {}, h = {} s, MAD = {} s, {}: {}",
                         s.n_slaves(),
                         s.sampling,
@@ -157,7 +157,7 @@ pub fn run_scenarios(a: ScenariosArgs) -> Result<(), CliError> {
         }
         Some(ScenariosAction::Show { name }) => {
             let s = Scenario::load(&name).map_err(|e| CliError::BadInput(e.to_string()))?;
-            print!("{}", s.to_toml());
+            teleop_cli::out!("{}", s.to_toml());
             Ok(())
         }
     }

@@ -35,7 +35,7 @@ pub fn print_summary(s: &Scenario, r: &RunSummary, source: Source) {
             m.end_time, s.duration
         ),
     };
-    println!(
+    teleop_cli::outln!(
         "{} / {}: N = {}, h = {} s, MAD = {} s{ran}",
         s.name,
         s.protocol,
@@ -58,7 +58,7 @@ pub fn print_summary(s: &Scenario, r: &RunSummary, source: Source) {
                 .map_or("no".to_string(), |t| format!("YES at t = {t} s"))
         ),
     };
-    println!(
+    teleop_cli::outln!(
         "  settling (max |e_i| < {} rad): {settle}; {tail}",
         m.settling_threshold
     );

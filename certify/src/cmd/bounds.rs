@@ -117,22 +117,25 @@ pub(super) fn run_mati(a: MatiArgs) -> Result<(), CliError> {
         })?;
         return nothing_certified(b.mati_max.is_none(), b.mad);
     }
-    println!(
+    teleop_cli::outln!(
         "{}, N = {}, n = {}, MAD = {} s",
-        ctx.theorem, ctx.slaves, ctx.dof, b.mad
+        ctx.theorem,
+        ctx.slaves,
+        ctx.dof,
+        b.mad
     );
     match b.mati_max {
         Some(m) => {
             let hs = b.h_s.map_or(String::new(), |h| {
                 format!(", h_S = N·MATI + MAD = {} s", seconds(h))
             });
-            println!(
+            teleop_cli::outln!(
                 "  max MATI = {} s   (h_M = MATI + MAD = {} s{hs})",
                 seconds(m),
                 seconds(b.h_m.unwrap_or(m + b.mad))
             );
         }
-        None => println!(
+        None => teleop_cli::outln!(
             "  nothing certifiable: at MATI = {} s {}",
             p.tolerance(),
             describe(b.refusal.as_ref())
@@ -173,22 +176,25 @@ pub(super) fn run_mad(a: MadArgs) -> Result<(), CliError> {
             bound: &b,
         });
     }
-    println!(
+    teleop_cli::outln!(
         "{}, N = {}, n = {}, h = MATI = {} s",
-        ctx.theorem, ctx.slaves, ctx.dof, b.mati
+        ctx.theorem,
+        ctx.slaves,
+        ctx.dof,
+        b.mati
     );
     match b.mad_max {
         Some(d) => {
             let hs = b
                 .h_s
                 .map_or(String::new(), |h| format!(", h_S = {} s", seconds(h)));
-            println!(
+            teleop_cli::outln!(
                 "  max MAD = {} s   (h_M = {} s{hs})",
                 seconds(d),
                 seconds(b.h_m.unwrap_or(d + b.mati))
             );
         }
-        None => println!(
+        None => teleop_cli::outln!(
             "  nothing certifiable: even MAD = 0 {}",
             describe(b.refusal.as_ref())
         ),
@@ -217,25 +223,32 @@ pub(super) fn describe(v: Option<&Verdict>) -> String {
 
 fn print_search(s: &Search, found: bool, what: &str) {
     if found {
-        println!(
+        teleop_cli::outln!(
             "  certified up to the value above, not at {:.6} s (bisection tolerance {} s; {} solver calls, {} inconclusive)",
-            s.not_certified_at, s.tolerance, s.solves, s.inconclusive
+            s.not_certified_at,
+            s.tolerance,
+            s.solves,
+            s.inconclusive
         );
     } else {
-        println!(
+        teleop_cli::outln!(
             "  ({} solver calls, {} inconclusive; no {what} is certified)",
-            s.solves, s.inconclusive
+            s.solves,
+            s.inconclusive
         );
     }
 }
 
 pub(super) fn print_certificate(c: &Certificate) {
-    println!(
+    teleop_cli::outln!(
         "  certificate: every LMI holds with slack {:.3e} (margin demanded {:.3e}); solver {} in {} iterations",
-        c.slack, c.demanded_margin, c.solver.status, c.solver.iterations
+        c.slack,
+        c.demanded_margin,
+        c.solver.status,
+        c.solver.iterations
     );
     for (i, q) in c.q.iter().enumerate() {
-        println!("  TOD weight Q_{} = {}", i + 1, matrix(q));
+        teleop_cli::outln!("  TOD weight Q_{} = {}", i + 1, matrix(q));
     }
 }
 

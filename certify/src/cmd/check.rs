@@ -195,7 +195,7 @@ pub(super) fn run(a: CheckArgs) -> Result<(), CliError> {
         print_text(&report);
     }
     if s.faults.max_delay(mad) > mad {
-        eprintln!(
+        teleop_cli::say!(
             "teleop certify check: warning: faults.spike_delay = {} s exceeds MAD = {mad} s: the delay spikes it injects are outside what this certificate covers",
             s.faults.spike_delay
         );
@@ -232,7 +232,7 @@ pub(super) fn run(a: CheckArgs) -> Result<(), CliError> {
 
 fn print_text(r: &Report) {
     let hs = r.h_s.map_or(String::new(), |v| format!(", h_S = {v} s"));
-    println!(
+    teleop_cli::outln!(
         "scenario `{}`: {}, N = {}, n = {}, h = {} s, MAD = {} s (h_M = {} s{hs})",
         r.scenario,
         r.protocol.as_str().to_uppercase(),
@@ -248,15 +248,16 @@ fn print_text(r: &Report) {
         ""
     };
     match &r.verdict {
-        Verdict::Feasible(_) if !r.inner_loops_stable => println!(
+        Verdict::Feasible(_) if !r.inner_loops_stable => teleop_cli::outln!(
             "  NOT CERTIFIED: {} holds{weights_note}, but a robot's sampled inner loop is unstable at its dt (below)",
             r.theorem
         ),
-        Verdict::Feasible(c) => println!(
+        Verdict::Feasible(c) => teleop_cli::outln!(
             "  CERTIFIED by {}{weights_note}: every LMI holds with slack {:.3e}",
-            r.theorem, c.slack
+            r.theorem,
+            c.slack
         ),
-        other => println!(
+        other => teleop_cli::outln!(
             "  NOT CERTIFIED by {}{weights_note}: {}",
             r.theorem,
             describe(Some(other))
@@ -267,28 +268,28 @@ fn print_text(r: &Report) {
     if let Some(f) = &r.free_weights {
         match &f.verdict {
             Verdict::Feasible(c) => {
-                println!(
+                teleop_cli::outln!(
                     "  with free TOD weights Q_i (the theorem's best): certified, slack {:.3e}",
                     c.slack
                 );
                 for (i, q) in c.q.iter().enumerate() {
-                    println!("    Q_{} = {}", i + 1, matrix(q));
+                    teleop_cli::outln!("    Q_{} = {}", i + 1, matrix(q));
                 }
             }
-            other => println!(
+            other => teleop_cli::outln!(
                 "  with free TOD weights Q_i (the theorem's best): {}",
                 describe(Some(other))
             ),
         }
         print_margins(&f.margins, r.sampling, r.mad);
         if !r.certified && f.verdict.is_feasible() && r.weights_written.is_none() {
-            println!(
+            teleop_cli::outln!(
                 "  → certified with the weights Q_i above: --write-weights FILE writes a copy of the scenario that uses them"
             );
         }
     }
     if let Some(p) = &r.weights_written {
-        println!(
+        teleop_cli::outln!(
             "  wrote {} (its slaves' tod_weight are the Q_i above)",
             p.display()
         );
@@ -304,13 +305,13 @@ fn print_inner_loops(loops: &[InnerLoop]) {
                 .iter()
                 .map(|l| l.kd_max / l.kd.max(f64::MIN_POSITIVE))
                 .fold(f64::INFINITY, f64::min);
-            println!(
+            teleop_cli::outln!(
                 "  sampled inner loops stable at dt: spectral radius ≤ {worst:.6} over q₂ ∈ [−π, π]; K^d may grow {margin:.2}× (K^d·dt < 2·λ_min(M))"
             );
         }
         _ => {
             for l in loops.iter().filter_map(InnerLoop::refusal) {
-                println!("  UNSTABLE inner loop: {l}");
+                teleop_cli::outln!("  UNSTABLE inner loop: {l}");
             }
         }
     }
@@ -329,30 +330,30 @@ fn control_update_note(s: &Scenario) -> &'static str {
 
 fn print_margins(m: &Margins, h: f64, mad: f64) {
     match (m.mati_max, m.mati_margin) {
-        (Some(max), Some(margin)) if margin >= 0.0 => println!(
+        (Some(max), Some(margin)) if margin >= 0.0 => teleop_cli::outln!(
             "    largest certified h at MAD = {mad} s: {} s (h may grow by {} s)",
             seconds(max),
             seconds(margin)
         ),
-        (Some(max), Some(margin)) => println!(
+        (Some(max), Some(margin)) => teleop_cli::outln!(
             "    largest certified h at MAD = {mad} s: {} s (h = {h} s exceeds it by {:.5} s)",
             seconds(max),
             -margin
         ),
-        _ => println!("    no h is certified at MAD = {mad} s"),
+        _ => teleop_cli::outln!("    no h is certified at MAD = {mad} s"),
     }
     match (m.mad_max, m.mad_margin) {
-        (Some(max), Some(margin)) if margin >= 0.0 => println!(
+        (Some(max), Some(margin)) if margin >= 0.0 => teleop_cli::outln!(
             "    largest certified MAD at h = {h} s: {} s (MAD may grow by {} s)",
             seconds(max),
             seconds(margin)
         ),
-        (Some(max), Some(margin)) => println!(
+        (Some(max), Some(margin)) => teleop_cli::outln!(
             "    largest certified MAD at h = {h} s: {} s (MAD = {mad} s exceeds it by {:.5} s)",
             seconds(max),
             -margin
         ),
-        _ => println!("    no MAD is certified at h = {h} s, not even 0"),
+        _ => teleop_cli::outln!("    no MAD is certified at h = {h} s, not even 0"),
     }
 }
 

@@ -185,11 +185,11 @@ pub(super) fn run(a: MapArgs) -> Result<(), CliError> {
         .map_err(|e| CliError::Failed(e.to_string()))?;
     summarise(&result);
     if !text {
-        println!(
+        teleop_cli::outln!(
             "  note: no TrueType font found (set TELEOP_PLOT_FONT to a .ttf file): the plot has no text"
         );
     }
-    println!(
+    teleop_cli::outln!(
         "wrote {}/map.csv, map.json, map.svg, map.png",
         out.display()
     );
@@ -205,7 +205,7 @@ fn summarise(r: &MapResult) {
         .iter()
         .filter(|c| c.sim.name() == "converged")
         .count();
-    println!(
+    teleop_cli::outln!(
         "{} / {}: {} cells (h ≤ {} s, MAD ≤ {} s, horizon {} s)",
         r.scenario,
         r.protocol.as_str().to_uppercase(),
@@ -214,10 +214,10 @@ fn summarise(r: &MapResult) {
         r.grid.mad.last().copied().unwrap_or(0.0),
         r.horizon
     );
-    println!(
+    teleop_cli::outln!(
         "  certified: {total_certified} cells, {certified_ok} of them converged in simulation"
     );
-    println!(
+    teleop_cli::outln!(
         "  not certified: {} cells, {uncertified_ok} of them converged in simulation anyway",
         uncertified.len()
     );
@@ -233,7 +233,7 @@ fn summarise(r: &MapResult) {
             .iter()
             .find(|b| (b.mad - mad).abs() <= 1e-12)
             .and_then(|b| b.mati_max);
-        println!(
+        teleop_cli::outln!(
             "  MAD = {mad:.3} s: certified MATI {}; largest converged h on the grid {}",
             cert.map_or("none".to_string(), |m| format!("{} s", seconds(m))),
             sim.map_or("none".to_string(), |h| format!("{h} s"))

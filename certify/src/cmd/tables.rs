@@ -58,27 +58,33 @@ pub(super) fn run(a: TablesArgs) -> Result<(), CliError> {
         });
     }
     for table in 1..=4u8 {
-        println!("{}", caption(table));
-        println!(
+        teleop_cli::outln!("{}", caption(table));
+        teleop_cli::outln!(
             "  {:<12} {:>2} {:>5}  {:>8}  {:>9}  {:>9}  ",
-            "theorem", "N", "MAD", "quantity", "ours", "paper"
+            "theorem",
+            "N",
+            "MAD",
+            "quantity",
+            "ours",
+            "paper"
         );
         for c in tables.cells.iter().filter(|c| c.table == table) {
-            println!("  {}", row(c));
+            teleop_cli::outln!("  {}", row(c));
         }
-        println!();
+        teleop_cli::outln!();
     }
-    println!(
+    teleop_cli::outln!(
         "{agreeing} of {} cells agree with the paper to {PAPER_PRECISION} s (an h_S cell to N times that: the paper computes it from its own four-decimal MATI); {differing} differ (marked DIFFERS).",
         tables.cells.len()
     );
-    println!(
+    teleop_cli::outln!(
         "Ours are certified lower bounds (bisection to {} s), truncated to 5 decimals; \"-\" means not certifiable.",
         DEFAULT_TOLERANCE
     );
-    println!(
+    teleop_cli::outln!(
         "Theorem 2 reading: {:?}. Computed in {:.3} s.",
-        tables.reading, elapsed
+        tables.reading,
+        elapsed
     );
     Ok(())
 }

@@ -165,7 +165,7 @@ pub fn run(a: ReportArgs) -> Result<(), CliError> {
     fs::write(&md_path, md)
         .map_err(|e| CliError::Failed(format!("cannot write {}: {e}", md_path.display())))?;
 
-    println!(
+    teleop_cli::outln!(
         "wrote {} and {} figures (SVG and PNG, {}×{} px or taller) to {}",
         md_path.display(),
         all.len(),
@@ -174,7 +174,7 @@ pub fn run(a: ReportArgs) -> Result<(), CliError> {
         out.display()
     );
     for f in &all {
-        println!("  {}.svg  {}.png  {}", f.stem, f.stem, f.title);
+        teleop_cli::outln!("  {}.svg  {}.png  {}", f.stem, f.stem, f.title);
     }
     Ok(())
 }
