@@ -1,18 +1,35 @@
 #!/usr/bin/env bash
 # Installs the Debian packages the build and the benchmarks need, when missing.
 # As root it runs apt-get; otherwise it prints the exact command and fails.
+#
+#   scripts/deps.sh           the build, the tests, the benchmarks
+#   scripts/deps.sh --netns   also what `run.sh --netns` needs: iproute2 and
+#                             iceoryx2's Zenoh tunnel (`iox2-link-tunnel-zenoh`,
+#                             cargo install: about 8 minutes on 2 cores, once)
 set -euo pipefail
+netns=0
+[ "${1:-}" = "--netns" ] && netns=1
+pkgs=(libopenblas-dev libgfortran-12-dev rt-tests)
+[ "$netns" = 1 ] && pkgs+=(iproute2 util-linux)
 need=()
-for p in libopenblas-dev libgfortran-12-dev rt-tests; do
+for p in "${pkgs[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q 'install ok installed' || need+=("$p")
 done
-[ ${#need[@]} -eq 0 ] && exit 0
-if [ "$(id -u)" -eq 0 ]; then
-  echo "deps: installing ${need[*]}" >&2
-  export DEBIAN_FRONTEND=noninteractive
-  apt-get update -qq
-  apt-get install -y -qq "${need[@]}" >/dev/null
-else
-  echo "deps: missing Debian packages; run: sudo apt-get install -y ${need[*]}" >&2
-  exit 1
+if [ ${#need[@]} -gt 0 ]; then
+  if [ "$(id -u)" -eq 0 ]; then
+    echo "deps: installing ${need[*]}" >&2
+    export DEBIAN_FRONTEND=noninteractive
+    apt-get update -qq
+    apt-get install -y -qq "${need[@]}" >/dev/null
+  else
+    echo "deps: missing Debian packages; run: sudo apt-get install -y ${need[*]}" >&2
+    exit 1
+  fi
+fi
+if [ "$netns" = 1 ]; then
+  tunnel=iox2-link-tunnel-zenoh
+  if ! command -v "$tunnel" >/dev/null && [ ! -x "$HOME/.cargo/bin/$tunnel" ]; then
+    echo "deps: installing $tunnel (iceoryx2's Zenoh tunnel, about 8 minutes on 2 cores)" >&2
+    cargo install --locked -q iceoryx2-integrations-zenoh-link-tunnel-cli --version 0.10.0
+  fi
 fi

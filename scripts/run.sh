@@ -11,16 +11,18 @@
 #                  [--transport iceoryx2|udp] [--fifo PRIO] [--cpu N] [--mlockall]
 #                  [--dma-latency] [--quiet] [--join-timeout S]
 #                  [--loss P] [--spike P:DELAY] [--outage I:FROM:TO] [--fault-seed S]
-#                  [--link-timeout N]
+#                  [--link-timeout N] [--netns]
 #
 # Exit code: 0 when every process exited 0 and the merged run is complete and did
 # not diverge; 1 when a process failed, the watchdog fired or the merge found a
 # diverged or incomplete run; 2 for bad options; 130/143 after Ctrl-C/SIGTERM.
 set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
+netns=
+for a in "$@"; do [ "$a" = "--netns" ] && netns=--netns; done
 (
   cd "$root"
-  scripts/deps.sh
+  scripts/deps.sh $netns
   cargo build --release --locked -q -p master -p slave -p scheduler -p teleop \
     -p teleop-certify -p teleop-launch
 )

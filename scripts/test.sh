@@ -1,10 +1,13 @@
 #!/usr/bin/env bash
-# The test suite, exactly as CI runs it: system packages, a release build of every
-# binary (the end-to-end tests run them), every test of the workspace, then a
-# 2-minute soak of the process testbed with every process faulted (--faults all).
+# The test suite, exactly as CI runs it: system packages (and, as root, the Zenoh
+# tunnel), a release build of every binary (the end-to-end tests run them), every
+# test of the workspace, then a 2-minute soak of the process testbed with every
+# process faulted (--faults all).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-scripts/deps.sh
+# As root (CI), also what the --netns tests need: iproute2 and iceoryx2's Zenoh
+# tunnel (cargo install, about 8 minutes on 2 cores the first time).
+if [ "$(id -u)" -eq 0 ]; then scripts/deps.sh --netns; else scripts/deps.sh; fi
 cargo build --workspace --release --locked
 cargo test --workspace --release --locked
 rm -rf target/soak-ci

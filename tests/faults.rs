@@ -529,7 +529,7 @@ fn a_new_run_starts_cleanly_after_every_process_was_killed() {
     assert_no_leftovers(&prefix);
 }
 
-fn repo_root() -> std::path::PathBuf {
+pub(crate) fn repo_root() -> std::path::PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
         .parent()
         .expect("the tests crate sits in the workspace")
@@ -537,7 +537,11 @@ fn repo_root() -> std::path::PathBuf {
 }
 
 /// Starts `scripts/run.sh` with `args`; returns the child and its run directory.
-fn run_sh(dir: &Path, prefix: &str, args: &[&str]) -> (std::process::Child, std::path::PathBuf) {
+pub(crate) fn run_sh(
+    dir: &Path,
+    prefix: &str,
+    args: &[&str],
+) -> (std::process::Child, std::path::PathBuf) {
     let out = dir.join("run");
     // A test run started in the background (CI's, say) inherits SIGINT ignored, and
     // a shell cannot trap a signal ignored on entry: give run.sh the default back.
@@ -557,7 +561,7 @@ fn run_sh(dir: &Path, prefix: &str, args: &[&str]) -> (std::process::Child, std:
 }
 
 /// Waits (bounded) for `child`, killing it at `limit`; returns what it printed.
-fn finish(mut child: std::process::Child, limit: Duration) -> Run {
+pub(crate) fn finish(mut child: std::process::Child, limit: Duration) -> Run {
     let deadline = Instant::now() + limit;
     while child.try_wait().ok().flatten().is_none() {
         if Instant::now() > deadline {
@@ -573,7 +577,7 @@ fn finish(mut child: std::process::Child, limit: Duration) -> Run {
 }
 
 /// Until every process of run `prefix` is up (each has its iceoryx2 node).
-fn wait_for_pids(prefix: &str, count: usize) -> Vec<(String, u32)> {
+pub(crate) fn wait_for_pids(prefix: &str, count: usize) -> Vec<(String, u32)> {
     let deadline = Instant::now() + Duration::from_secs(60);
     loop {
         let out = std::process::Command::new("pgrep")

@@ -198,6 +198,7 @@ impl Testbed {
             flags: common,
             output: teleop_launch::Output::Capture,
             env: vec![("IOX2_LOG_LEVEL".into(), "Warn".into())],
+            enter: Default::default(),
         };
         Testbed(teleop_launch::Testbed::start(spec, slaves).unwrap_or_else(|e| panic!("{e}")))
     }

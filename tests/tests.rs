@@ -6,6 +6,7 @@ mod bad_input;
 mod check;
 mod faults;
 mod merge;
+mod netns;
 mod report;
 mod scenarios;
 mod sim_cli;

@@ -5,6 +5,7 @@
 //! seeded fault [`schedule`] and [`rss`] sampling.
 
 pub mod layout;
+pub mod netns;
 pub mod rss;
 pub mod run;
 pub mod schedule;

@@ -117,6 +117,10 @@ pub struct RunArgs {
     /// Link supervision: sampling intervals of silence after which a link is lost.
     #[arg(long, value_name = "N", allow_hyphen_values = true)]
     pub link_timeout: Option<String>,
+    /// Every process on a host of its own: a network namespace and private shared
+    /// memory each, joined by veth links and a Zenoh tunnel per host (root only).
+    #[arg(long)]
+    pub netns: bool,
 }
 
 /// Why `run` stopped before or around its processes.
@@ -141,6 +145,9 @@ pub enum RunError {
     Setup(std::io::Error),
     /// A process could not be started or waited for (exit 1).
     Launch(LaunchError),
+    /// `--netns`: the hosts could not be set up (exit 2 when the user must fix
+    /// something first: root, a missing tool; 1 otherwise).
+    Netns(crate::netns::NetnsError),
 }
 
 impl fmt::Display for RunError {
@@ -162,6 +169,7 @@ impl fmt::Display for RunError {
             }
             RunError::Setup(e) => write!(f, "{e}"),
             RunError::Launch(e) => write!(f, "{e}"),
+            RunError::Netns(e) => write!(f, "{e}"),
         }
     }
 }
@@ -174,6 +182,7 @@ impl std::error::Error for RunError {
                 Some(e)
             }
             RunError::Launch(e) => Some(e),
+            RunError::Netns(e) => Some(e),
             RunError::BadOption(_) | RunError::CertifyFailed(_) | RunError::Uncertified => None,
         }
     }
@@ -190,6 +199,7 @@ impl ExitStatus for RunError {
             | RunError::OutDir { .. }
             | RunError::Setup(_)
             | RunError::Launch(_) => 1,
+            RunError::Netns(e) => e.exit_code(),
         }
     }
 }
@@ -360,6 +370,43 @@ fn preflight(lay: &Layout, args: &RunArgs, scenario: &str) -> Result<(), RunErro
     }
 }
 
+/// Starts each host's tunnel once its process has created the services it uses
+/// (the scheduler 5, a robot 4), so that no tunnel creates one with defaults first.
+fn start_tunnels(
+    hosts: &mut crate::netns::Hosts,
+    tunnel: &Path,
+    lay: &Layout,
+    prefix: &str,
+    out: &Path,
+) -> Result<(), RunError> {
+    let scheduler = lay.bin("scheduler");
+    for k in 0..hosts.hosts.len() {
+        let role = hosts.hosts[k].role;
+        let want = if role == crate::testbed::Role::Scheduler {
+            5
+        } else {
+            4
+        };
+        let enter = hosts.enter(role).unwrap_or_default();
+        let ready = || {
+            let Some((program, args)) = enter.split_first() else {
+                return true;
+            };
+            Command::new(program)
+                .args(args)
+                .arg(&scheduler)
+                .args(["services", "--prefix", prefix])
+                .stderr(Stdio::null())
+                .output()
+                .is_ok_and(|o| String::from_utf8_lossy(&o.stdout).lines().count() >= want)
+        };
+        hosts
+            .start_tunnel(k, tunnel, prefix, out, ready)
+            .map_err(RunError::Netns)?;
+    }
+    Ok(())
+}
+
 /// The runs's exit code from how it went.
 fn exit_code(interrupted: Option<Signal>, failed: bool, merge: i32) -> u8 {
     match interrupted {
@@ -413,6 +460,19 @@ fn run(args: RunArgs) -> Result<u8, RunError> {
     check_slaves(n)?;
     let limit = watchdog_limit(loaded.duration);
 
+    // --netns: root and every tool checked before anything is written or started.
+    let tunnel = match args.netns {
+        true => {
+            if args.transport.as_deref() == Some("udp") {
+                return Err(RunError::BadOption(
+                    "--transport udp with --netns: the hosts reach each other through the Zenoh tunnel, which carries iceoryx2 (allowed: --transport iceoryx2)".into(),
+                ));
+            }
+            Some(crate::netns::preflight().map_err(RunError::Netns)?)
+        }
+        false => None,
+    };
+
     preflight(&lay, &args, &scenario)?;
 
     let mut flags: Vec<String> = vec![
@@ -443,8 +503,35 @@ fn run(args: RunArgs) -> Result<u8, RunError> {
             naming: LogNaming::Role,
         },
         env: Vec::new(),
+        enter: Default::default(),
     };
+    let mut spec = spec;
+    let mut hosts = None;
+    if tunnel.is_some() {
+        for name in crate::netns::remove_stale() {
+            teleop_cli::say!("{NAME}: removed {name}, left by a run that was killed");
+        }
+        let roles: Vec<crate::testbed::Role> = std::iter::once(crate::testbed::Role::Scheduler)
+            .chain(std::iter::once(crate::testbed::Role::Master))
+            .chain((1..=n).map(crate::testbed::Role::Slave))
+            .collect();
+        let h = crate::netns::Hosts::create(&roles, &lay.root).map_err(RunError::Netns)?;
+        for &role in &roles {
+            if let Some(e) = h.enter(role) {
+                spec.enter.insert(role, e);
+            }
+        }
+        hosts = Some(h);
+    }
     let mut tb = Testbed::start(spec, n)?;
+    if let (Some(h), Some(tunnel)) = (hosts.as_mut(), tunnel.as_deref()) {
+        start_tunnels(h, tunnel, &lay, &prefix, &out)?;
+        teleop_cli::say!(
+            "{NAME}: {} hosts (network and mount namespaces {}…), a Zenoh tunnel each",
+            h.hosts.len(),
+            h.hosts[0].netns
+        );
+    }
     teleop_cli::say!(
         "{NAME}: {scenario}, N = {n}, clock {}, prefix {prefix}: {} processes started; logs in {}",
         args.clock,
@@ -477,6 +564,8 @@ fn run(args: RunArgs) -> Result<u8, RunError> {
             out.display()
         );
     }
+    // The hosts go before the merge: their shared memory with them.
+    drop(hosts);
     let cleanup = cleanup(&lay, &prefix, &out);
     if !cleanup {
         teleop_cli::say!(
@@ -759,6 +848,7 @@ mod tests {
                 naming: LogNaming::Role,
             },
             env: vec![],
+            enter: Default::default(),
         };
         let mut tb = Testbed::start(spec, 1).expect("start");
         let begin = Instant::now();

@@ -763,6 +763,7 @@ fn soak(args: SoakArgs) -> Result<bool, SoakError> {
             naming: LogNaming::RoleAndIndex,
         },
         env: Vec::new(),
+        enter: Default::default(),
     };
     let mut s = Session {
         tb: Testbed::new(spec),

@@ -110,6 +110,9 @@ pub struct Spec {
     pub output: Output,
     /// Environment variables set for every process.
     pub env: Vec<(OsString, OsString)>,
+    /// Per role, a command that runs the process elsewhere (`nsenter …` into its
+    /// host under `--netns`); the process runs directly when its role has none.
+    pub enter: std::collections::BTreeMap<Role, Vec<OsString>>,
 }
 
 impl Spec {
@@ -340,6 +343,20 @@ impl Proc {
 /// that forked us: if it died before the prctl took effect, we were already
 /// re-parented and SIGTERM ourselves now. The signal follows the launcher's forking
 /// *thread*, so a launcher spawns only from threads that live as long as the run.
+/// Makes `cmd`'s process start with default signal handling and end with
+/// SIGTERM when the launcher dies (PR_SET_PDEATHSIG survives exec, `nsenter`'s too).
+pub(crate) fn die_with_launcher(cmd: &mut Command) {
+    let launcher = std::process::id();
+    // SAFETY: the closure only calls signal(2), prctl(2), getppid(2) and raise(3),
+    // async-signal-safe, between fork and exec, and allocates nothing.
+    unsafe {
+        cmd.pre_exec(move || {
+            signal::reset_in_child()?;
+            die_with_parent(launcher)
+        });
+    }
+}
+
 fn die_with_parent(launcher: u32) -> io::Result<()> {
     // SAFETY: prctl(PR_SET_PDEATHSIG) only sets a flag of this process; it is
     // async-signal-safe.
@@ -397,7 +414,14 @@ impl Testbed {
     pub fn spawn(&mut self, role: Role) -> Result<usize, LaunchError> {
         let index = self.procs.len();
         let binary = self.spec.bin_dir.join(role.binary());
-        let mut cmd = Command::new(&binary);
+        let mut cmd = match self.spec.enter.get(&role).and_then(|e| e.split_first()) {
+            Some((program, args)) => {
+                let mut c = Command::new(program);
+                c.args(args).arg(&binary);
+                c
+            }
+            None => Command::new(&binary),
+        };
         if let Role::Slave(i) = role {
             cmd.args(["--id".to_string(), i.to_string()]);
         }
@@ -430,15 +454,7 @@ impl Testbed {
                 Some(path)
             }
         };
-        let launcher = std::process::id();
-        // SAFETY: the closure only calls signal(2), prctl(2), getppid(2) and raise(3),
-        // async-signal-safe, between fork and exec, and allocates nothing.
-        unsafe {
-            cmd.pre_exec(move || {
-                signal::reset_in_child()?;
-                die_with_parent(launcher)
-            });
-        }
+        die_with_launcher(&mut cmd);
         let mut child = cmd.spawn().map_err(|source| LaunchError::Spawn {
             role,
             binary: binary.clone(),
@@ -605,6 +621,7 @@ mod tests {
             flags: vec![],
             output: Output::Capture,
             env: vec![],
+            enter: Default::default(),
         }
     }
 

@@ -1,6 +1,8 @@
 //! `scheduler`: the network process of the testbed (`teleop_runtime::scheduler`).
 //!
-//! `scheduler cleanup --prefix P` removes what dead processes left in shared memory.
+//! `scheduler cleanup --prefix P` removes what dead processes left in shared memory;
+//! `scheduler services --prefix P` lists the run's services on this host (one per
+//! line), what `run.sh --netns` waits for before it starts a host's tunnel.
 //!
 //! Exit codes (`teleop_runtime::error`): 0 success (also after SIGINT/SIGTERM, with
 //! everything flushed), 1 failure (I/O, iceoryx2, a robot that never joined or
@@ -37,11 +39,23 @@ enum Cmd {
         #[arg(long, default_value = "teleop", value_name = "PREFIX")]
         prefix: String,
     },
+    /// List the services of run PREFIX that exist on this host, one per line.
+    Services {
+        /// The run's prefix.
+        #[arg(long, value_name = "PREFIX")]
+        prefix: String,
+    },
 }
 
 fn run(args: Args) -> Result<(), ProcessError> {
     match args.command {
         Some(Cmd::Cleanup { prefix }) => scheduler::cleanup(&prefix),
+        Some(Cmd::Services { prefix }) => {
+            for name in teleop_runtime::transport::services_of_run(&prefix) {
+                teleop_cli::outln!("{name}");
+            }
+            Ok(())
+        }
         None => scheduler::run(&args.process),
     }
 }

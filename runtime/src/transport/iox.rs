@@ -54,8 +54,14 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Subscribe<T> for IoxSub
     }
 }
 
-/// Subscriber slots kept free on every service for outside readers (`iox2`, tools).
+/// Subscriber slots kept free on every service for outside readers (`iox2`, tools,
+/// and the Zenoh tunnel of `run.sh --netns`, which subscribes to every service).
 pub const SPARE_SUBSCRIBERS: usize = 4;
+/// Publisher slots kept free on every service for the Zenoh tunnel, which publishes
+/// on every service it bridges into its host (`run.sh --netns`): without it the
+/// scheduler's host, where the scheduler is a delivery service's one publisher,
+/// would refuse the tunnel's (`ExceedsMaxSupportedPublishers`).
+pub const TUNNEL_PUBLISHERS: usize = 1;
 
 /// The service names of a run.
 #[derive(Debug, Clone)]
@@ -206,7 +212,7 @@ pub(crate) fn open<T: std::fmt::Debug + ZeroCopySend + 'static>(
     })?;
     node.service_builder(&service_name)
         .publish_subscribe::<T>()
-        .max_publishers(q.publishers)
+        .max_publishers(q.publishers + TUNNEL_PUBLISHERS)
         .max_subscribers(q.subscribers + SPARE_SUBSCRIBERS)
         .subscriber_max_buffer_size(q.buffer)
         .history_size(q.history)

@@ -1,0 +1,499 @@
+//! `scripts/run.sh --netns`: one machine as several hosts. Each process of the run
+//! (the scheduler, the master, every slave) gets a host of its own: a network
+//! namespace joined to the others by a veth pair on one bridge, and a private mount
+//! namespace with tmpfs on `/dev/shm` and `/tmp/iceoryx2`, so that iceoryx2's shared
+//! memory does not reach across (network namespaces alone share it, and the tunnel
+//! would never be used). Per host, one Zenoh tunnel
+//! (`iox2-link-tunnel-zenoh`, iceoryx2's link over Zenoh) bridges exactly the run's
+//! services, `teleop/<prefix>/*`; the processes themselves keep iceoryx2 and link
+//! no Zenoh.
+//!
+//! Per host, a holder process (`sleep infinity` in both namespaces) keeps the mount
+//! namespace alive; the role's process and the tunnel enter it with `nsenter`. The
+//! role's process starts first and creates every service it uses with the run's QoS;
+//! the tunnel starts once they exist, since a tunnel that mirrors a remote service
+//! first creates it with iceoryx2's defaults, which the role would then refuse.
+//!
+//! The Zenoh topology is a star around the scheduler's host, which every message
+//! crosses once: each other host listens on its own address and connects to the
+//! scheduler's; scouting is off.
+//!
+//! Names carry the launcher's pid (`tb<pid>-<k>`, bridge `tb<pid>br`, veth
+//! `tb<pid>v<k>`/`tb<pid>p<k>`): [`remove_stale`] deletes those of a launcher that
+//! is no longer alive, and [`Hosts`]'s drop removes its own, after Ctrl-C too.
+
+use crate::testbed::Role;
+use std::ffi::OsString;
+use std::fmt;
+use std::io;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// The tunnel's executable (crate `iceoryx2-integrations-zenoh-link-tunnel-cli`,
+/// installed by `scripts/deps.sh --netns`).
+pub const TUNNEL: &str = "iox2-link-tunnel-zenoh";
+/// The Zenoh port every host listens on (each on its own address).
+const ZENOH_PORT: u16 = 7447;
+/// How long a host's role has to create its services before its tunnel starts
+/// anyway (the tunnel then mirrors with defaults, and the role's error says so).
+const SERVICES_WAIT: Duration = Duration::from_secs(10);
+
+/// Why the hosts could not be set up.
+#[derive(Debug)]
+pub enum NetnsError {
+    /// Not root: namespaces, a bridge and mounts need CAP_SYS_ADMIN and CAP_NET_ADMIN
+    /// (exit 2).
+    NotRoot,
+    /// A tool is missing (exit 2).
+    Missing { tool: String, hint: String },
+    /// A set-up command failed (exit 1).
+    Step {
+        what: String,
+        command: String,
+        stderr: String,
+    },
+    /// A process could not be started or looked at (exit 1).
+    Io { what: String, source: io::Error },
+}
+
+impl fmt::Display for NetnsError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            NetnsError::NotRoot => f.write_str(
+                "--netns needs root: it creates network namespaces, a bridge, veth links and tmpfs mounts",
+            ),
+            NetnsError::Missing { tool, hint } => write!(f, "--netns needs `{tool}`: {hint}"),
+            NetnsError::Step {
+                what,
+                command,
+                stderr,
+            } => write!(f, "{what}: `{command}` failed: {}", stderr.trim_end()),
+            NetnsError::Io { what, source } => write!(f, "{what}: {source}"),
+        }
+    }
+}
+
+impl std::error::Error for NetnsError {
+    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+        match self {
+            NetnsError::Io { source, .. } => Some(source),
+            _ => None,
+        }
+    }
+}
+
+impl NetnsError {
+    /// 2 for what the user must fix before anything can start, 1 otherwise.
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            NetnsError::NotRoot | NetnsError::Missing { .. } => 2,
+            _ => 1,
+        }
+    }
+}
+
+/// Runs `args` (the program first); its stderr in the error.
+fn sh(what: &str, args: &[&str]) -> Result<(), NetnsError> {
+    let out = Command::new(args[0])
+        .args(&args[1..])
+        .stdin(Stdio::null())
+        .output()
+        .map_err(|source| NetnsError::Io {
+            what: format!("{what}: cannot run {}", args[0]),
+            source,
+        })?;
+    if out.status.success() {
+        return Ok(());
+    }
+    Err(NetnsError::Step {
+        what: what.into(),
+        command: args.join(" "),
+        stderr: String::from_utf8_lossy(&out.stderr).into_owned(),
+    })
+}
+
+/// Where `tool` is: on PATH, or in `~/.cargo/bin` (where `cargo install` puts it).
+pub fn find_tool(tool: &str) -> Option<PathBuf> {
+    let home = std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cargo/bin"));
+    std::env::var_os("PATH")
+        .map(|p| std::env::split_paths(&p).collect::<Vec<_>>())
+        .unwrap_or_default()
+        .into_iter()
+        .chain(home)
+        .map(|d| d.join(tool))
+        .find(|p| p.is_file())
+}
+
+/// Checks what `--netns` needs before anything is created: root, `ip`, `unshare`,
+/// `nsenter` and the tunnel. Returns the tunnel's path.
+pub fn preflight() -> Result<PathBuf, NetnsError> {
+    // SAFETY: geteuid has no preconditions and cannot fail.
+    if unsafe { libc::geteuid() } != 0 {
+        return Err(NetnsError::NotRoot);
+    }
+    for (tool, package) in [
+        ("ip", "iproute2"),
+        ("unshare", "util-linux"),
+        ("nsenter", "util-linux"),
+    ] {
+        if find_tool(tool).is_none() {
+            return Err(NetnsError::Missing {
+                tool: tool.into(),
+                hint: format!("apt-get install {package}"),
+            });
+        }
+    }
+    find_tool(TUNNEL).ok_or_else(|| NetnsError::Missing {
+        tool: TUNNEL.into(),
+        hint: "scripts/deps.sh --netns installs it (cargo install --locked iceoryx2-integrations-zenoh-link-tunnel-cli --version 0.10.0, about 8 minutes on 2 cores)".into(),
+    })
+}
+
+/// Deletes the namespaces and bridges of launchers that are no longer alive (a run
+/// killed with SIGKILL leaves them); returns their names.
+pub fn remove_stale() -> Vec<String> {
+    let Ok(out) = Command::new("ip").args(["netns", "list"]).output() else {
+        return Vec::new();
+    };
+    let text = String::from_utf8_lossy(&out.stdout).into_owned();
+    let mut removed = Vec::new();
+    let mut dead_pids = std::collections::BTreeSet::new();
+    for name in text.lines().filter_map(|l| l.split_whitespace().next()) {
+        let Some(pid) = launcher_of(name) else {
+            continue;
+        };
+        if Path::new(&format!("/proc/{pid}")).exists() {
+            continue;
+        }
+        // Processes still inside it (a holder orphaned by SIGKILL) are killed first.
+        if let Ok(o) = Command::new("ip").args(["netns", "pids", name]).output() {
+            for p in String::from_utf8_lossy(&o.stdout).split_whitespace() {
+                if let Ok(p) = p.parse::<i32>() {
+                    // SAFETY: kill(2) on a pid the kernel just listed in this
+                    // namespace; at worst it has exited (ESRCH).
+                    unsafe { libc::kill(p, libc::SIGKILL) };
+                }
+            }
+        }
+        if sh("remove a stale namespace", &["ip", "netns", "del", name]).is_ok() {
+            removed.push(name.to_string());
+        }
+        dead_pids.insert(pid);
+    }
+    for pid in dead_pids {
+        let bridge = format!("tb{pid}br");
+        if sh("remove a stale bridge", &["ip", "link", "del", &bridge]).is_ok() {
+            removed.push(bridge);
+        }
+    }
+    removed
+}
+
+/// The launcher pid in a namespace name `tb<pid>-<k>`.
+fn launcher_of(name: &str) -> Option<u32> {
+    let rest = name.strip_prefix("tb")?;
+    let (pid, k) = rest.split_once('-')?;
+    k.parse::<usize>().ok()?;
+    pid.parse().ok()
+}
+
+/// One host: its namespace, address and holder.
+#[derive(Debug)]
+pub struct Host {
+    /// The role whose process runs here.
+    pub role: Role,
+    /// The network namespace's name.
+    pub netns: String,
+    /// Its address on the bridge.
+    pub addr: std::net::Ipv4Addr,
+    holder: Child,
+    tunnel: Option<Child>,
+}
+
+impl Host {
+    /// The pid whose namespaces the host's processes enter.
+    pub fn holder_pid(&self) -> u32 {
+        self.holder.id()
+    }
+}
+
+/// Every host of a run, removed on drop.
+#[derive(Debug)]
+pub struct Hosts {
+    pid: u32,
+    pub hosts: Vec<Host>,
+    bridge: String,
+    /// The processes' working directory inside the hosts (`nsenter -m` would
+    /// otherwise put them in `/`).
+    cwd: PathBuf,
+}
+
+impl Hosts {
+    /// Creates a bridge and one host per role (the scheduler's first, at .1).
+    pub fn create(roles: &[Role], cwd: &Path) -> Result<Hosts, NetnsError> {
+        let pid = std::process::id();
+        let bridge = format!("tb{pid}br");
+        let mut hosts = Hosts {
+            pid,
+            hosts: Vec::new(),
+            bridge: bridge.clone(),
+            cwd: cwd.to_path_buf(),
+        };
+        sh(
+            "create the bridge",
+            &["ip", "link", "add", &bridge, "type", "bridge"],
+        )?;
+        sh("bring the bridge up", &["ip", "link", "set", &bridge, "up"])?;
+        // A /24 of 10.0.0.0/8 per launcher pid: concurrent runs do not collide.
+        let (a, b) = (100 + (pid >> 8) % 100, pid & 0xff);
+        for (k, &role) in roles.iter().enumerate() {
+            let addr = std::net::Ipv4Addr::new(10, a as u8, b as u8, k as u8 + 1);
+            let host = hosts.add(k, role, addr)?;
+            hosts.hosts.push(host);
+        }
+        Ok(hosts)
+    }
+
+    fn add(&self, k: usize, role: Role, addr: std::net::Ipv4Addr) -> Result<Host, NetnsError> {
+        let (ns, pid) = (format!("tb{}-{k}", self.pid), self.pid);
+        let (outer, inner) = (format!("tb{pid}v{k}"), format!("tb{pid}p{k}"));
+        let cidr = format!("{addr}/24");
+        sh("create a namespace", &["ip", "netns", "add", &ns])?;
+        let steps: [(&str, Vec<&str>); 7] = [
+            (
+                "create a veth pair",
+                vec![
+                    "ip", "link", "add", &outer, "type", "veth", "peer", "name", &inner,
+                ],
+            ),
+            (
+                "move the veth into the namespace",
+                vec!["ip", "link", "set", &inner, "netns", &ns],
+            ),
+            (
+                "attach the veth to the bridge",
+                vec!["ip", "link", "set", &outer, "master", &self.bridge, "up"],
+            ),
+            (
+                "address the host",
+                vec!["ip", "-n", &ns, "addr", "add", &cidr, "dev", &inner],
+            ),
+            (
+                "bring the host's link up",
+                vec!["ip", "-n", &ns, "link", "set", &inner, "up"],
+            ),
+            (
+                "bring the host's loopback up",
+                vec!["ip", "-n", &ns, "link", "set", "lo", "up"],
+            ),
+            ("check the namespace", vec!["ip", "netns", "pids", &ns]),
+        ];
+        for (what, args) in &steps {
+            sh(what, args)?;
+        }
+        // The holder: enter the network namespace, make a private mount namespace
+        // with its own shared memory, and sleep there for the run.
+        let script = "mount -t tmpfs tmpfs /dev/shm && mkdir -p /tmp/iceoryx2 \
+             && mount -t tmpfs tmpfs /tmp/iceoryx2 && exec sleep infinity";
+        let mut cmd = Command::new("ip");
+        cmd.args(["netns", "exec", &ns, "unshare", "--mount", "--propagation"])
+            .args(["private", "sh", "-c", script])
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped());
+        crate::testbed::die_with_launcher(&mut cmd);
+        let mut holder = cmd.spawn().map_err(|source| NetnsError::Io {
+            what: format!("start the holder of {ns}"),
+            source,
+        })?;
+        // Ready once it is `sleep`: `ip`, `unshare` and `sh` each exec the next, so
+        // the pid stays the same and its mounts are made by then.
+        let deadline = Instant::now() + Duration::from_secs(10);
+        loop {
+            let comm = std::fs::read_to_string(format!("/proc/{}/comm", holder.id()));
+            if comm.is_ok_and(|c| c.trim() == "sleep") {
+                break;
+            }
+            if let Ok(Some(st)) = holder.try_wait() {
+                let mut stderr = String::new();
+                if let Some(mut e) = holder.stderr.take() {
+                    let _ = io::Read::read_to_string(&mut e, &mut stderr);
+                }
+                return Err(NetnsError::Step {
+                    what: format!("make {ns}'s private /dev/shm and /tmp/iceoryx2 ({st})"),
+                    command: format!("ip netns exec {ns} unshare --mount … {script}"),
+                    stderr,
+                });
+            }
+            if Instant::now() > deadline {
+                let _ = holder.kill();
+                return Err(NetnsError::Step {
+                    what: format!("start the holder of {ns}"),
+                    command: "ip netns exec … sleep infinity".into(),
+                    stderr: "not ready within 10 s".into(),
+                });
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        Ok(Host {
+            role,
+            netns: ns,
+            addr,
+            holder,
+            tunnel: None,
+        })
+    }
+
+    /// The command prefix that runs a program in `role`'s host.
+    pub fn enter(&self, role: Role) -> Option<Vec<OsString>> {
+        let h = self.hosts.iter().find(|h| h.role == role)?;
+        let mut wd = OsString::from("--wd=");
+        wd.push(&self.cwd);
+        Some(vec![
+            "nsenter".into(),
+            "-t".into(),
+            h.holder_pid().to_string().into(),
+            "-m".into(),
+            "-n".into(),
+            wd,
+            "--".into(),
+        ])
+    }
+
+    /// The Zenoh configuration of host `k`: listen on its own address; every host
+    /// but the scheduler's (the first) also connects to the scheduler's.
+    pub fn zenoh_config(&self, k: usize) -> String {
+        let own = self.hosts[k].addr;
+        let center = self.hosts[0].addr;
+        let connect = match k {
+            0 => String::new(),
+            _ => format!("\"tcp/{center}:{ZENOH_PORT}\""),
+        };
+        format!(
+            "{{\n  mode: \"peer\",\n  listen: {{ endpoints: [\"tcp/{own}:{ZENOH_PORT}\"] }},\n  connect: {{ endpoints: [{connect}] }},\n  scouting: {{ multicast: {{ enabled: false }}, gossip: {{ enabled: false }} }},\n}}\n"
+        )
+    }
+
+    /// Starts the tunnel of host `k`, bridging `teleop/<prefix>/*`, once `ready`
+    /// says its role's services exist (or after [`SERVICES_WAIT`]); its log and
+    /// Zenoh configuration go to `dir`.
+    pub fn start_tunnel(
+        &mut self,
+        k: usize,
+        tunnel: &Path,
+        prefix: &str,
+        dir: &Path,
+        ready: impl Fn() -> bool,
+    ) -> Result<(), NetnsError> {
+        let deadline = Instant::now() + SERVICES_WAIT;
+        while !ready() && Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let host = &self.hosts[k];
+        let name = format!("tunnel-{}", host.role);
+        let config = dir.join(format!("{name}.json5"));
+        let io = |what: String| move |source| NetnsError::Io { what, source };
+        std::fs::write(&config, self.zenoh_config(k))
+            .map_err(io(format!("write {}", config.display())))?;
+        let log_path = dir.join(format!("{name}.log"));
+        let log = std::fs::File::create(&log_path)
+            .map_err(io(format!("create {}", log_path.display())))?;
+        let err = log
+            .try_clone()
+            .map_err(io(format!("create {}", log_path.display())))?;
+        let enter = self.enter(host.role).unwrap_or_default();
+        let mut cmd = Command::new(&enter[0]);
+        cmd.args(&enter[1..])
+            .arg(tunnel)
+            .arg("--zenoh-config")
+            .arg(&config)
+            .args(["--allow", &format!("teleop/{prefix}/*")])
+            // Wake on remote data at once; poll the local side every 10 ms (the
+            // probe: reactive alone wedged under load).
+            .args(["--reactive", "--poll", "10"])
+            .env("IOX2_LOG_LEVEL", "Warn")
+            .stdin(Stdio::null())
+            .stdout(log)
+            .stderr(err);
+        crate::testbed::die_with_launcher(&mut cmd);
+        let child = cmd.spawn().map_err(io(format!("start {name}")))?;
+        self.hosts[k].tunnel = Some(child);
+        Ok(())
+    }
+
+    /// Stops the tunnel of `role`'s host (a link outage across hosts); true if one
+    /// was running.
+    pub fn kill_tunnel(&mut self, role: Role) -> bool {
+        let Some(h) = self.hosts.iter_mut().find(|h| h.role == role) else {
+            return false;
+        };
+        match h.tunnel.take() {
+            Some(mut t) => {
+                let _ = t.kill();
+                let _ = t.wait();
+                true
+            }
+            None => false,
+        }
+    }
+
+    /// The (network, mount) namespace inodes of a pid, to tell hosts apart.
+    pub fn namespaces_of(pid: u32) -> Option<(u64, u64)> {
+        use std::os::unix::fs::MetadataExt;
+        let ino = |ns: &str| {
+            std::fs::metadata(format!("/proc/{pid}/ns/{ns}"))
+                .ok()
+                .map(|m| m.ino())
+        };
+        Some((ino("net")?, ino("mnt")?))
+    }
+
+    /// What `summary.json` can say of the hosts: role → namespace and address.
+    pub fn describe(&self) -> Vec<(String, String, String)> {
+        self.hosts
+            .iter()
+            .map(|h| (h.role.to_string(), h.netns.clone(), h.addr.to_string()))
+            .collect()
+    }
+}
+
+impl Drop for Hosts {
+    /// Tunnels, holders, namespaces, bridge: everything the run created. The tmpfs
+    /// mounts (and every iceoryx2 file in them) go with the last process of each
+    /// mount namespace.
+    fn drop(&mut self) {
+        for h in &mut self.hosts {
+            if let Some(mut t) = h.tunnel.take() {
+                // SAFETY: kill(2) on our own unreaped child.
+                unsafe { libc::kill(t.id() as i32, libc::SIGINT) };
+                let deadline = Instant::now() + Duration::from_secs(2);
+                while t.try_wait().ok().flatten().is_none() && Instant::now() < deadline {
+                    std::thread::sleep(Duration::from_millis(10));
+                }
+                let _ = t.kill();
+                let _ = t.wait();
+            }
+            let _ = h.holder.kill();
+            let _ = h.holder.wait();
+        }
+        for h in &self.hosts {
+            let _ = sh("remove a namespace", &["ip", "netns", "del", &h.netns]);
+        }
+        let _ = sh("remove the bridge", &["ip", "link", "del", &self.bridge]);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_carry_the_launcher() {
+        assert_eq!(launcher_of("tb1234-0"), Some(1234));
+        assert_eq!(launcher_of("tb1234-12"), Some(1234));
+        assert_eq!(launcher_of("tb1234"), None);
+        assert_eq!(launcher_of("other-1"), None);
+        assert_eq!(launcher_of("tbx-1"), None);
+    }
+}

@@ -1,0 +1,210 @@
+//! `scripts/run.sh --netns`: every process on a host of its own (a network and a
+//! mount namespace each, private shared memory, veth links on a bridge, a Zenoh
+//! tunnel per host). These tests need root and the tunnel (`scripts/deps.sh
+//! --netns`, which CI's `scripts/test.sh` runs as root); without root they say so
+//! and pass, and only the refusal (exit 2) is checked.
+
+use crate::faults::{finish, run_sh, wait_for_pids};
+use std::path::Path;
+use std::time::Duration;
+use teleop_runtime::transport::services_of_run;
+use teleop_tests::{TempDir, assert_no_leftovers, read_csv, run_in};
+
+fn root() -> bool {
+    // SAFETY: geteuid has no preconditions and cannot fail.
+    unsafe { libc::geteuid() == 0 }
+}
+
+/// Namespaces, veths and the bridge of launcher `pid` still present.
+fn left_by(pid: u32) -> Vec<String> {
+    let list = |args: &[&str]| {
+        std::process::Command::new("ip")
+            .args(args)
+            .output()
+            .map(|o| String::from_utf8_lossy(&o.stdout).into_owned())
+            .unwrap_or_default()
+    };
+    let mark = format!("tb{pid}");
+    let names = list(&["netns", "list"]) + &list(&["-o", "link", "show"]);
+    names
+        .split_whitespace()
+        .filter(|w| w.trim_end_matches(':').starts_with(&mark))
+        .map(str::to_string)
+        .collect()
+}
+
+/// Without root, `--netns` is refused before anything is written or started
+/// (exit 2, the reason named). As root, the launcher is run as `nobody`
+/// (setpriv), so the refusal is tested either way.
+#[test]
+fn netns_without_root_is_refused_with_the_reason() {
+    let tmp = TempDir::new("netns-noroot");
+    let out = tmp.path().join("run");
+    let launcher = teleop_tests::bin("teleop-launch");
+    let mut cmd = match root() {
+        true => {
+            let mut c = std::process::Command::new("setpriv");
+            c.args(["--reuid", "65534", "--regid", "65534", "--clear-groups"])
+                .arg(&launcher);
+            c
+        }
+        false => std::process::Command::new(&launcher),
+    };
+    let output = cmd
+        .args(["run", "--netns", "--out"])
+        .arg(&out)
+        .output()
+        .expect("teleop-launch");
+    let r = teleop_tests::Run {
+        command: "teleop-launch run --netns (not root)".into(),
+        output,
+    };
+    assert_eq!(r.code(), 2, "{}", r.describe());
+    assert!(
+        r.stderr().contains("--netns needs root"),
+        "{}",
+        r.describe()
+    );
+    assert!(!out.exists(), "nothing written");
+}
+
+/// `--netns` with `--transport udp` is refused before anything starts: the hosts
+/// reach each other only through the tunnel, which carries iceoryx2.
+#[test]
+fn netns_with_udp_is_refused() {
+    let tmp = TempDir::new("netns-udp");
+    let out = tmp.path().join("run");
+    let r = run_in(
+        tmp.path(),
+        "teleop-launch",
+        &["run", "--netns", "--transport", "udp", "--out", "run"],
+    );
+    assert_eq!(r.code(), 2, "{}", r.describe());
+    assert!(
+        r.stderr().contains("--transport udp with --netns"),
+        "{}",
+        r.describe()
+    );
+    assert!(!out.exists(), "nothing written");
+}
+
+/// Lockstep across five hosts (the scheduler, the master, three slaves, each in its
+/// own namespaces, every sample through Zenoh) equals `teleop sim` bit for bit:
+/// the merged trace.csv and grants.csv are the simulator's bytes, and nothing of the
+/// hosts is left.
+#[test]
+fn lockstep_across_hosts_equals_sim() {
+    if !root() {
+        teleop_cli::say!("netns: skipped, needs root");
+        return;
+    }
+    let tmp = TempDir::new("netns-lockstep");
+    let dir = tmp.path();
+    let prefix = format!("t{}-netns-ls", std::process::id());
+    let (child, out) = run_sh(
+        dir,
+        &prefix,
+        &["--netns", "--clock", "lockstep", "--duration", "2"],
+    );
+    let launcher = child.id();
+    let r = finish(child, Duration::from_secs(180));
+    assert_eq!(r.code(), 0, "{}", r.describe());
+    run_in(
+        dir,
+        "teleop",
+        &["sim", "--duration", "2", "--out", "sim", "--quiet"],
+    )
+    .expect_code(0);
+    for file in ["trace.csv", "grants.csv"] {
+        let a = std::fs::read(out.join(file)).expect("run file");
+        let b = std::fs::read(dir.join("sim").join(file)).expect("sim file");
+        assert!(a == b, "{file} across hosts differs from teleop sim's");
+    }
+    assert!(left_by(launcher).is_empty(), "{:?}", left_by(launcher));
+    assert_no_leftovers(&prefix);
+}
+
+/// A real-time run across five hosts: while it runs, its five processes have
+/// pairwise distinct network and mount namespaces (none the test's own), and the
+/// root namespace's shared memory holds none of the run's services (they live in
+/// the hosts' tmpfs and cross only through Zenoh); it ends with exit 0, passes
+/// `teleop check`, converges and stays within 0.1 rad of `teleop sim` (the one-host
+/// real-time test's tolerance); nothing of the hosts is left.
+#[test]
+fn realtime_across_hosts_is_isolated_checked_and_tracks_the_simulator() {
+    if !root() {
+        teleop_cli::say!("netns: skipped, needs root");
+        return;
+    }
+    let tmp = TempDir::new("netns-rt");
+    let dir = tmp.path();
+    let prefix = format!("t{}-netns-rt", std::process::id());
+    let (child, out) = run_sh(dir, &prefix, &["--netns", "--duration", "8"]);
+    let launcher = child.id();
+    let procs = wait_for_pids(&prefix, 5);
+    // Every process has made its services by now if it is to make them at all.
+    std::thread::sleep(Duration::from_millis(1500));
+    let mine = teleop_launch::netns::Hosts::namespaces_of(std::process::id());
+    let spaces: Vec<_> = procs
+        .iter()
+        .map(|(cmd, pid)| {
+            let ns = teleop_launch::netns::Hosts::namespaces_of(*pid);
+            assert!(ns.is_some(), "{cmd} ({pid}) has no namespaces to read");
+            ns
+        })
+        .collect();
+    for (i, a) in spaces.iter().enumerate() {
+        let (net, mnt) = a.expect("namespaces");
+        let own = mine.expect("own namespaces");
+        assert!(
+            net != own.0 && mnt != own.1,
+            "{} is in the test's own",
+            procs[i].0
+        );
+        for (j, b) in spaces.iter().enumerate().skip(i + 1) {
+            let (net2, mnt2) = b.expect("namespaces");
+            assert!(
+                net != net2 && mnt != mnt2,
+                "{} and {} share a namespace",
+                procs[i].0,
+                procs[j].0
+            );
+        }
+    }
+    assert_eq!(
+        services_of_run(&prefix),
+        Vec::<String>::new(),
+        "the run's services are visible outside its hosts"
+    );
+    let r = finish(child, Duration::from_secs(180));
+    assert_eq!(r.code(), 0, "{}", r.describe());
+    run_in(dir, "teleop", &["check", "run"]).expect_code(0);
+    run_in(
+        dir,
+        "teleop",
+        &["sim", "--duration", "8", "--out", "sim", "--quiet"],
+    )
+    .expect_code(0);
+    let worst = departure(&out.join("trace.csv"), &dir.join("sim/trace.csv"));
+    assert!(worst < 0.1, "across hosts, {worst} rad from the simulator");
+    assert!(left_by(launcher).is_empty(), "{:?}", left_by(launcher));
+    assert_no_leftovers(&prefix);
+}
+
+/// The largest |q| difference between two merged traces, over every joint column.
+fn departure(run: &Path, sim: &Path) -> f64 {
+    let (h, rows) = read_csv(run);
+    let (hs, sim_rows) = read_csv(sim);
+    assert_eq!(rows.len(), sim_rows.len(), "one row per step");
+    let cols: Vec<(usize, usize)> = h
+        .iter()
+        .enumerate()
+        .filter(|(_, n)| n.starts_with('q') && !n.starts_with("dq"))
+        .map(|(i, n)| (i, hs.iter().position(|x| x == n).expect("sim column")))
+        .collect();
+    assert!(!cols.is_empty());
+    rows.iter()
+        .zip(&sim_rows)
+        .flat_map(|(a, b)| cols.iter().map(move |&(i, j)| (a[i] - b[j]).abs()))
+        .fold(0.0, f64::max)
+}
