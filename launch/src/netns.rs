@@ -39,6 +39,19 @@ const ZENOH_PORT: u16 = 7447;
 /// anyway (the tunnel then mirrors with defaults, and the role's error says so).
 const SERVICES_WAIT: Duration = Duration::from_secs(10);
 
+/// The tunnel's wake-up flags: `$TELEOP_TUNNEL_FLAGS` (split on spaces) when set,
+/// else [`DEFAULT_TUNNEL_FLAGS`].
+fn tunnel_flags() -> Vec<String> {
+    match std::env::var("TELEOP_TUNNEL_FLAGS") {
+        Ok(f) if !f.trim().is_empty() => f.split_whitespace().map(str::to_string).collect(),
+        _ => DEFAULT_TUNNEL_FLAGS.iter().map(|s| s.to_string()).collect(),
+    }
+}
+
+/// Wake on remote data at once, and poll the local side every 10 ms (the probe:
+/// reactive alone wedged under load).
+pub const DEFAULT_TUNNEL_FLAGS: [&str; 3] = ["--reactive", "--poll", "10"];
+
 /// Why the hosts could not be set up.
 #[derive(Debug)]
 pub enum NetnsError {
@@ -409,9 +422,9 @@ impl Hosts {
             .arg("--zenoh-config")
             .arg(&config)
             .args(["--allow", &format!("teleop/{prefix}/*")])
-            // Wake on remote data at once; poll the local side every 10 ms (the
-            // probe: reactive alone wedged under load).
-            .args(["--reactive", "--poll", "10"])
+            .args(tunnel_flags())
+            // Our processes notify it after every send (transport iceoryx2+zenoh).
+            .args(["--listener", &teleop_runtime::transport::wake_service(prefix)])
             .env("IOX2_LOG_LEVEL", "Warn")
             .stdin(Stdio::null())
             .stdout(log)

@@ -259,7 +259,12 @@ impl RunArgs {
     /// The process flags passed through unchanged (see `scheduler --help`).
     fn passthrough(&self) -> Vec<String> {
         let mut f = Vec::new();
-        push(&mut f, "--transport", &self.transport);
+        // Across hosts, iceoryx2 wakes its host's tunnel after every send.
+        let transport = match self.netns {
+            true => Some("iceoryx2+zenoh".to_string()),
+            false => self.transport.clone(),
+        };
+        push(&mut f, "--transport", &transport);
         push(&mut f, "--fifo", &self.fifo);
         push(&mut f, "--cpu", &self.cpu);
         push(&mut f, "--join-timeout", &self.join_timeout);
@@ -463,10 +468,10 @@ fn run(args: RunArgs) -> Result<u8, RunError> {
     // --netns: root and every tool checked before anything is written or started.
     let tunnel = match args.netns {
         true => {
-            if args.transport.as_deref() == Some("udp") {
-                return Err(RunError::BadOption(
-                    "--transport udp with --netns: the hosts reach each other through the Zenoh tunnel, which carries iceoryx2 (allowed: --transport iceoryx2)".into(),
-                ));
+            if let Some(t) = args.transport.as_deref().filter(|t| *t != "iceoryx2") {
+                return Err(RunError::BadOption(format!(
+                    "--transport {t} with --netns: the hosts reach each other through the Zenoh tunnel, which carries iceoryx2 (allowed: --transport iceoryx2)"
+                )));
             }
             Some(crate::netns::preflight().map_err(RunError::Netns)?)
         }

@@ -6,6 +6,7 @@ use super::{
     TransportError,
 };
 use iceoryx2::node::NodeView;
+use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
@@ -15,6 +16,8 @@ pub struct IoxPub<T: std::fmt::Debug + ZeroCopySend + 'static> {
     port: Publisher<ipc::Service, T, ()>,
     /// Service name, for errors.
     name: String,
+    /// Under `iceoryx2+zenoh`, the tunnel's wake-up, notified after each send.
+    wake: Option<Notifier<ipc::Service>>,
 }
 
 impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Publish<T> for IoxPub<T> {
@@ -27,10 +30,15 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Publish<T> for IoxPub<T
             .port
             .loan_uninit()
             .map_err(|e| failed(SendFailure::Loan(e)))?;
-        sample
+        let sent = sample
             .write_payload(msg)
             .send()
-            .map_err(|e| failed(SendFailure::Send(e)))
+            .map_err(|e| failed(SendFailure::Send(e)))?;
+        if let Some(w) = &self.wake {
+            // A wake-up that fails only leaves the tunnel to its next poll.
+            let _ = w.notify();
+        }
+        Ok(sent)
     }
 }
 
@@ -228,11 +236,37 @@ pub(crate) fn open<T: std::fmt::Debug + ZeroCopySend + 'static>(
         })
 }
 
+/// A notifier of the wake-up event service `name` (`iceoryx2+zenoh`).
+pub(crate) fn wake_notifier(
+    node: &Node<ipc::Service>,
+    name: &str,
+) -> Result<Notifier<ipc::Service>, TransportError> {
+    let service_name = ServiceName::new(name).map_err(|e| TransportError::Service {
+        name: name.into(),
+        source: ServiceError::Name(e),
+    })?;
+    node.service_builder(&service_name)
+        .event()
+        .open_or_create()
+        .map_err(|e| TransportError::Service {
+            name: name.into(),
+            source: ServiceError::Event(e),
+        })?
+        .notifier_builder()
+        .create()
+        .map_err(|e| TransportError::Port {
+            name: name.into(),
+            source: PortError::Notifier(e),
+        })
+}
+
 pub(crate) fn publisher<T: std::fmt::Debug + ZeroCopySend + Copy + 'static>(
     node: &Node<ipc::Service>,
     name: String,
     q: Qos,
+    wake: Option<&str>,
 ) -> Result<Pub<T>, TransportError> {
+    let wake = wake.map(|w| wake_notifier(node, w)).transpose()?;
     let port = open::<T>(node, &name, q)?
         .publisher_builder()
         .backpressure_strategy(BackpressureStrategy::DiscardData)
@@ -241,7 +275,7 @@ pub(crate) fn publisher<T: std::fmt::Debug + ZeroCopySend + Copy + 'static>(
             name: name.clone(),
             source: PortError::Publisher(e),
         })?;
-    Ok(Pub::Iox(IoxPub { port, name }))
+    Ok(Pub::Iox(IoxPub { port, name, wake }))
 }
 
 pub(crate) fn subscriber<T: std::fmt::Debug + ZeroCopySend + Copy + 'static>(

@@ -24,6 +24,8 @@ use iceoryx2::port::publisher::PublisherCreateError;
 use iceoryx2::port::subscriber::SubscriberCreateError;
 use iceoryx2::port::{LoanError, ReceiveError, SendError};
 use iceoryx2::prelude::SemanticStringError;
+use iceoryx2::port::notifier::NotifierCreateError;
+use iceoryx2::service::builder::event::EventOpenOrCreateError;
 use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateError;
 use iceoryx2::service::service_name::ServiceNameError;
 use std::fmt;
@@ -93,6 +95,8 @@ pub enum ServiceError {
     Name(ServiceNameError),
     /// iceoryx2 refused.
     OpenOrCreate(PublishSubscribeOpenOrCreateError),
+    /// iceoryx2 refused the wake-up event service (`iceoryx2+zenoh`).
+    Event(EventOpenOrCreateError),
 }
 
 /// Why a port could not be created.
@@ -102,6 +106,8 @@ pub enum PortError {
     Publisher(PublisherCreateError),
     /// A subscriber.
     Subscriber(SubscriberCreateError),
+    /// A notifier of the wake-up event (`iceoryx2+zenoh`).
+    Notifier(NotifierCreateError),
     /// A UDP socket.
     Udp(std::io::Error),
 }
@@ -145,6 +151,7 @@ impl fmt::Display for TransportError {
                 let reason = match source {
                     ServiceError::Name(e) => format!("{e:?}"),
                     ServiceError::OpenOrCreate(e) => format!("{e:?}"),
+                    ServiceError::Event(e) => format!("{e:?}"),
                 };
                 write!(
                     f,
@@ -154,6 +161,7 @@ impl fmt::Display for TransportError {
             TransportError::Port { name, source } => match source {
                 PortError::Publisher(e) => write!(f, "cannot create a port on {name}: {e:?}"),
                 PortError::Subscriber(e) => write!(f, "cannot create a port on {name}: {e:?}"),
+                PortError::Notifier(e) => write!(f, "cannot create a port on {name}: {e:?}"),
                 PortError::Udp(e) => write!(f, "cannot create a port on {name}: {e}"),
             },
             TransportError::Send { name, source } => match source {
@@ -200,6 +208,29 @@ pub enum Transport {
     Iceoryx2,
     /// UDP on 127.0.0.1.
     Udp,
+    /// iceoryx2 to a Zenoh tunnel on this host (`run.sh --netns`): every publisher
+    /// also notifies the event service `teleop-wake/<prefix>` after each send, which
+    /// the tunnel listens to (`--listener`), so that it forwards at once instead of
+    /// at its next poll. The event service's name is outside `teleop/<prefix>/*`:
+    /// the tunnel does not carry it to other hosts.
+    #[value(name = "iceoryx2+zenoh")]
+    Iceoryx2Zenoh,
+}
+
+impl Transport {
+    /// The name `--transport` takes.
+    pub fn name(self) -> &'static str {
+        match self {
+            Transport::Iceoryx2 => "iceoryx2",
+            Transport::Udp => "udp",
+            Transport::Iceoryx2Zenoh => "iceoryx2+zenoh",
+        }
+    }
+}
+
+/// The wake-up event service of run `prefix` under `iceoryx2+zenoh`.
+pub fn wake_service(prefix: &str) -> String {
+    format!("teleop-wake/{prefix}")
 }
 
 /// Publishes `T` to the subscribers of one service: iceoryx2's

@@ -3,7 +3,7 @@
 use super::iox::{
     ServiceNames, cleanup_dead_nodes, live_node, node, node_name, publisher, run_qos, subscriber,
 };
-use super::{PortError, Pub, Sub, Transport, TransportError, udp};
+use super::{PortError, Pub, Sub, Transport, TransportError, udp, wake_service};
 use crate::wire::{ControlMsg, DeliveryMsg, SampleMsg, StatusMsg};
 use iceoryx2::prelude::*;
 use teleop_common::RobotId;
@@ -66,12 +66,24 @@ impl SchedulerPorts {
             });
         }
         let q = run_qos(slaves);
+        let wake_name = wake_service(prefix);
+        let wake = (transport == Transport::Iceoryx2Zenoh).then_some(wake_name.as_str());
         Ok(SchedulerPorts {
             samples: subscriber(&iox_node, names.name("samples"), q.samples)?,
             status: subscriber(&iox_node, names.name("status"), q.status)?,
-            deliver_master: publisher(&iox_node, names.name("deliver-master"), q.deliver_master)?,
-            deliver_slaves: publisher(&iox_node, names.name("deliver-slaves"), q.deliver_slaves)?,
-            control: publisher(&iox_node, names.name("control"), q.control)?,
+            deliver_master: publisher(
+                &iox_node,
+                names.name("deliver-master"),
+                q.deliver_master,
+                wake,
+            )?,
+            deliver_slaves: publisher(
+                &iox_node,
+                names.name("deliver-slaves"),
+                q.deliver_slaves,
+                wake,
+            )?,
+            control: publisher(&iox_node, names.name("control"), q.control, wake)?,
             iox_node,
         })
     }
@@ -151,9 +163,11 @@ impl RobotPorts {
             RobotId::Master => ("deliver-master", q.deliver_master),
             RobotId::Slave(_) => ("deliver-slaves", q.deliver_slaves),
         };
+        let wake_name = wake_service(prefix);
+        let wake = (transport == Transport::Iceoryx2Zenoh).then_some(wake_name.as_str());
         Ok(RobotPorts {
-            samples: publisher(&iox_node, names.name("samples"), q.samples)?,
-            status: publisher(&iox_node, names.name("status"), q.status)?,
+            samples: publisher(&iox_node, names.name("samples"), q.samples, wake)?,
+            status: publisher(&iox_node, names.name("status"), q.status, wake)?,
             deliveries: subscriber(&iox_node, names.name(deliveries), dq)?,
             control: subscriber(&iox_node, names.name("control"), q.control)?,
             iox_node,
