@@ -208,3 +208,57 @@ fn departure(run: &Path, sim: &Path) -> f64 {
         .flat_map(|(a, b)| cols.iter().map(move |&(i, j)| (a[i] - b[j]).abs()))
         .fold(0.0, f64::max)
 }
+
+/// A link cut across hosts is an outage like any other: slave 2's veth down for 2 s
+/// at about 4 s sends it to safe hold and the scheduler counts it lost; when the
+/// link returns it is heard again and leaves its safe hold, no delivery is stale,
+/// the run ends with exit 0 and passes `teleop check`.
+#[test]
+fn a_link_cut_across_hosts_is_an_outage_and_heals() {
+    if !root() {
+        teleop_cli::say!("netns: skipped, needs root");
+        return;
+    }
+    let tmp = TempDir::new("netns-cut");
+    let dir = tmp.path();
+    let prefix = format!("t{}-netns-cut", std::process::id());
+    let (child, out) = run_sh(dir, &prefix, &["--netns", "--duration", "14"]);
+    let launcher = child.id();
+    wait_for_pids(&prefix, 5);
+    std::thread::sleep(Duration::from_secs(3));
+    // Hosts: 0 the scheduler, 1 the master, 2 slave1, 3 slave2.
+    let veth = format!("tb{launcher}v3");
+    let link = |state: &str| {
+        let st = std::process::Command::new("ip")
+            .args(["link", "set", &veth, state])
+            .status()
+            .expect("ip link");
+        assert!(st.success(), "ip link set {veth} {state}");
+    };
+    link("down");
+    std::thread::sleep(Duration::from_secs(2));
+    link("up");
+    let r = finish(child, Duration::from_secs(180));
+    assert_eq!(r.code(), 0, "{}", r.describe());
+    run_in(dir, "teleop", &["check", "run"]).expect_code(0);
+    let stats = teleop_tests::read_json(&out.join("slave2.stats.json"));
+    let holds = stats["safe_holds"].as_array().expect("safe_holds");
+    assert!(
+        holds.iter().any(|h| {
+            let (from, to) = (h["from"].as_f64(), h["to"].as_f64());
+            from.is_some_and(|f| f > 2.0) && to.is_some_and(|t| t < 13.0)
+        }),
+        "slave2 held safely during the cut and came back: {holds:?}"
+    );
+    assert_eq!(stats["stale_deliveries"], 0);
+    let summary = teleop_tests::read_json(&out.join("summary.json"));
+    let outages = summary["faults"]["outages"].as_array().expect("outages");
+    assert!(
+        outages.iter().any(|o| o["robot"] == "slave2"
+            && o["from"].as_f64().is_some_and(|f| f > 2.0)
+            && o["to"].as_f64().is_some()),
+        "the scheduler counted slave2 lost, then back: {outages:?}"
+    );
+    assert!(left_by(launcher).is_empty(), "{:?}", left_by(launcher));
+    assert_no_leftovers(&prefix);
+}

@@ -424,7 +424,10 @@ impl Hosts {
             .args(["--allow", &format!("teleop/{prefix}/*")])
             .args(tunnel_flags())
             // Our processes notify it after every send (transport iceoryx2+zenoh).
-            .args(["--listener", &teleop_runtime::transport::wake_service(prefix)])
+            .args([
+                "--listener",
+                &teleop_runtime::transport::wake_service(prefix),
+            ])
             .env("IOX2_LOG_LEVEL", "Warn")
             .stdin(Stdio::null())
             .stdout(log)

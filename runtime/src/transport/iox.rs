@@ -16,8 +16,10 @@ pub struct IoxPub<T: std::fmt::Debug + ZeroCopySend + 'static> {
     port: Publisher<ipc::Service, T, ()>,
     /// Service name, for errors.
     name: String,
-    /// Under `iceoryx2+zenoh`, the tunnel's wake-up, notified after each send.
-    wake: Option<Notifier<ipc::Service>>,
+    /// Under `iceoryx2+zenoh`, the tunnel's wake-up, notified after each send. Boxed:
+    /// a notifier is 1.4 kB, which would sit inline in every port of the 1 kHz loop
+    /// on one host, where it is `None`.
+    wake: Option<Box<Notifier<ipc::Service>>>,
 }
 
 impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Publish<T> for IoxPub<T> {
@@ -266,7 +268,9 @@ pub(crate) fn publisher<T: std::fmt::Debug + ZeroCopySend + Copy + 'static>(
     q: Qos,
     wake: Option<&str>,
 ) -> Result<Pub<T>, TransportError> {
-    let wake = wake.map(|w| wake_notifier(node, w)).transpose()?;
+    let wake = wake
+        .map(|w| wake_notifier(node, w).map(Box::new))
+        .transpose()?;
     let port = open::<T>(node, &name, q)?
         .publisher_builder()
         .backpressure_strategy(BackpressureStrategy::DiscardData)

@@ -20,11 +20,11 @@ pub use iox::{
 pub use ports::{RobotPorts, SchedulerPorts};
 
 use iceoryx2::node::NodeCreationFailure;
+use iceoryx2::port::notifier::NotifierCreateError;
 use iceoryx2::port::publisher::PublisherCreateError;
 use iceoryx2::port::subscriber::SubscriberCreateError;
 use iceoryx2::port::{LoanError, ReceiveError, SendError};
 use iceoryx2::prelude::SemanticStringError;
-use iceoryx2::port::notifier::NotifierCreateError;
 use iceoryx2::service::builder::event::EventOpenOrCreateError;
 use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateError;
 use iceoryx2::service::service_name::ServiceNameError;
