@@ -10,6 +10,15 @@ use std::time::Duration;
 use teleop_runtime::transport::services_of_run;
 use teleop_tests::{TempDir, assert_no_leftovers, read_csv, run_in};
 
+/// One `--netns` run at a time: each starts five hosts with a tunnel each, and two
+/// at once on two cores starve the tunnels (scripts/test.sh also runs this module
+/// apart from the rest of the suite).
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 fn root() -> bool {
     // SAFETY: geteuid has no preconditions and cannot fail.
     unsafe { libc::geteuid() == 0 }
@@ -98,6 +107,7 @@ fn lockstep_across_hosts_equals_sim() {
         teleop_cli::say!("netns: skipped, needs root");
         return;
     }
+    let _one = serial();
     let tmp = TempDir::new("netns-lockstep");
     let dir = tmp.path();
     let prefix = format!("t{}-netns-ls", std::process::id());
@@ -124,22 +134,30 @@ fn lockstep_across_hosts_equals_sim() {
     assert_no_leftovers(&prefix);
 }
 
-/// A real-time run across five hosts: while it runs, its five processes have
+/// A real-time run across five hosts, slave i's CLOCK_MONOTONIC i·1000 s ahead
+/// (`--netns-skew 1000`, time namespaces): while it runs, its five processes have
 /// pairwise distinct network and mount namespaces (none the test's own), and the
 /// root namespace's shared memory holds none of the run's services (they live in
-/// the hosts' tmpfs and cross only through Zenoh); it ends with exit 0, passes
-/// `teleop check`, converges and stays within 0.1 rad of `teleop sim` (the one-host
-/// real-time test's tolerance); nothing of the hosts is left.
+/// the hosts' tmpfs and cross only through Zenoh); every robot's estimate of the
+/// scheduler's clock is within its uncertainty of the true offset (−i·1000 s for
+/// slave i, 0 for the master); the run ends with exit 0, passes `teleop check`,
+/// converges and stays within 0.1 rad of `teleop sim` (the one-host real-time
+/// test's tolerance); nothing of the hosts is left.
 #[test]
 fn realtime_across_hosts_is_isolated_checked_and_tracks_the_simulator() {
     if !root() {
         teleop_cli::say!("netns: skipped, needs root");
         return;
     }
+    let _one = serial();
     let tmp = TempDir::new("netns-rt");
     let dir = tmp.path();
     let prefix = format!("t{}-netns-rt", std::process::id());
-    let (child, out) = run_sh(dir, &prefix, &["--netns", "--duration", "8"]);
+    let (child, out) = run_sh(
+        dir,
+        &prefix,
+        &["--netns", "--netns-skew", "1000", "--duration", "8"],
+    );
     let launcher = child.id();
     let procs = wait_for_pids(&prefix, 5);
     // Every process has made its services by now if it is to make them at all.
@@ -179,6 +197,16 @@ fn realtime_across_hosts_is_isolated_checked_and_tracks_the_simulator() {
     let r = finish(child, Duration::from_secs(180));
     assert_eq!(r.code(), 0, "{}", r.describe());
     run_in(dir, "teleop", &["check", "run"]).expect_code(0);
+    for (role, skew) in [("master", 0), ("slave1", 1), ("slave2", 2), ("slave3", 3)] {
+        let stats = teleop_tests::read_json(&out.join(format!("{role}.stats.json")));
+        let offset = stats["clock_offset_ns"].as_i64().expect("clock_offset_ns");
+        let bound = stats["clock_uncertainty_ns"].as_i64().expect("uncertainty");
+        let error = offset + skew * 1_000_000_000_000;
+        assert!(
+            error.abs() <= bound + 1,
+            "{role}: offset {offset} ns, {error} ns from the true one, uncertainty {bound} ns"
+        );
+    }
     run_in(
         dir,
         "teleop",
@@ -219,6 +247,7 @@ fn a_link_cut_across_hosts_is_an_outage_and_heals() {
         teleop_cli::say!("netns: skipped, needs root");
         return;
     }
+    let _one = serial();
     let tmp = TempDir::new("netns-cut");
     let dir = tmp.path();
     let prefix = format!("t{}-netns-cut", std::process::id());

@@ -173,6 +173,18 @@ fn realtime_run_converges_and_tracks_the_simulator() {
         &["sim", "--duration", "6", "--out", "sim", "--quiet"],
     )
     .expect_code(0);
+    // One host, one clock: every robot's estimate of the scheduler's clock is within
+    // its uncertainty of 0, and so is not applied.
+    for role in ["master", "slave1", "slave2", "slave3"] {
+        let stats = teleop_tests::read_json(&dir.join(format!("run/{role}.stats.json")));
+        let offset = stats["clock_offset_ns"].as_i64().expect("clock_offset_ns");
+        let bound = stats["clock_uncertainty_ns"].as_i64().expect("uncertainty");
+        assert!(stats["clock_rounds"].as_u64() >= Some(8), "{stats}");
+        assert!(
+            offset.abs() <= bound + 1,
+            "{role}: {offset} ns ± {bound} ns on one clock"
+        );
+    }
     let (sim_header, sim_rows) = read_csv(&dir.join("sim/trace.csv"));
     let (mh, master) = read_csv(&dir.join("run/master.trace.csv"));
     assert_eq!(

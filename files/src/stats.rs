@@ -39,6 +39,17 @@ pub struct RobotStats {
     pub samples: u64,
     /// Whether the run was stopped early (signal or Stop).
     pub stopped_early: bool,
+    /// Real time: the scheduler's clock minus ours (ns), estimated before the first
+    /// hello (`runtime/src/clock/offset.rs`); applied to the session epoch only when
+    /// larger than its uncertainty; 0 in lockstep.
+    #[serde(default)]
+    pub clock_offset_ns: i64,
+    /// Half the best round trip of the estimate (ns): the offset's error bound.
+    #[serde(default)]
+    pub clock_uncertainty_ns: Option<i64>,
+    /// Clock rounds taken.
+    #[serde(default)]
+    pub clock_rounds: u32,
     /// Real-time set-up in effect.
     pub rt: RtReport,
     /// Latency percentiles (ns), real time only: `wake` (wake-up minus deadline),

@@ -220,14 +220,20 @@ pub struct Host {
     pub netns: String,
     /// Its address on the bridge.
     pub addr: std::net::Ipv4Addr,
+    /// CLOCK_MONOTONIC of this host minus the machine's (s): its time namespace's
+    /// offset (`--netns-skew`).
+    pub skew_s: u64,
     holder: Child,
+    /// The pid in the host's namespaces: the holder itself, or with a time
+    /// namespace (which only children enter) its child.
+    inside: u32,
     tunnel: Option<Child>,
 }
 
 impl Host {
     /// The pid whose namespaces the host's processes enter.
     pub fn holder_pid(&self) -> u32 {
-        self.holder.id()
+        self.inside
     }
 }
 
@@ -243,8 +249,10 @@ pub struct Hosts {
 }
 
 impl Hosts {
-    /// Creates a bridge and one host per role (the scheduler's first, at .1).
-    pub fn create(roles: &[Role], cwd: &Path) -> Result<Hosts, NetnsError> {
+    /// Creates a bridge and one host per role (the scheduler's first, at .1); slave
+    /// i's host gets a time namespace whose CLOCK_MONOTONIC runs i·`skew_s` seconds
+    /// ahead of the machine's when `skew_s` > 0.
+    pub fn create(roles: &[Role], cwd: &Path, skew_s: u64) -> Result<Hosts, NetnsError> {
         let pid = std::process::id();
         let bridge = format!("tb{pid}br");
         let mut hosts = Hosts {
@@ -262,13 +270,23 @@ impl Hosts {
         let (a, b) = (100 + (pid >> 8) % 100, pid & 0xff);
         for (k, &role) in roles.iter().enumerate() {
             let addr = std::net::Ipv4Addr::new(10, a as u8, b as u8, k as u8 + 1);
-            let host = hosts.add(k, role, addr)?;
+            let skew = match role {
+                Role::Slave(i) => skew_s * i as u64,
+                _ => 0,
+            };
+            let host = hosts.add(k, role, addr, skew)?;
             hosts.hosts.push(host);
         }
         Ok(hosts)
     }
 
-    fn add(&self, k: usize, role: Role, addr: std::net::Ipv4Addr) -> Result<Host, NetnsError> {
+    fn add(
+        &self,
+        k: usize,
+        role: Role,
+        addr: std::net::Ipv4Addr,
+        skew_s: u64,
+    ) -> Result<Host, NetnsError> {
         let (ns, pid) = (format!("tb{}-{k}", self.pid), self.pid);
         let (outer, inner) = (format!("tb{pid}v{k}"), format!("tb{pid}p{k}"));
         let cidr = format!("{addr}/24");
@@ -311,7 +329,13 @@ impl Hosts {
              && mount -t tmpfs tmpfs /tmp/iceoryx2 && exec sleep infinity";
         let mut cmd = Command::new("ip");
         cmd.args(["netns", "exec", &ns, "unshare", "--mount", "--propagation"])
-            .args(["private", "sh", "-c", script])
+            .arg("private");
+        if skew_s > 0 {
+            // A time namespace takes its children only: unshare forks, and the
+            // host's processes enter the child's namespaces.
+            cmd.args(["--time", "--monotonic", &skew_s.to_string(), "--fork"]);
+        }
+        cmd.args(["sh", "-c", script])
             .stdin(Stdio::null())
             .stdout(Stdio::null())
             .stderr(Stdio::piped());
@@ -323,10 +347,19 @@ impl Hosts {
         // Ready once it is `sleep`: `ip`, `unshare` and `sh` each exec the next, so
         // the pid stays the same and its mounts are made by then.
         let deadline = Instant::now() + Duration::from_secs(10);
-        loop {
-            let comm = std::fs::read_to_string(format!("/proc/{}/comm", holder.id()));
-            if comm.is_ok_and(|c| c.trim() == "sleep") {
-                break;
+        let pid = holder.id();
+        let inside = loop {
+            let candidate = match skew_s {
+                0 => Some(pid),
+                _ => std::fs::read_to_string(format!("/proc/{pid}/task/{pid}/children"))
+                    .ok()
+                    .and_then(|c| c.split_whitespace().next()?.parse().ok()),
+            };
+            if let Some(c) = candidate {
+                let comm = std::fs::read_to_string(format!("/proc/{c}/comm"));
+                if comm.is_ok_and(|x| x.trim() == "sleep") {
+                    break c;
+                }
             }
             if let Ok(Some(st)) = holder.try_wait() {
                 let mut stderr = String::new();
@@ -348,12 +381,14 @@ impl Hosts {
                 });
             }
             std::thread::sleep(Duration::from_millis(5));
-        }
+        };
         Ok(Host {
             role,
             netns: ns,
             addr,
+            skew_s,
             holder,
+            inside,
             tunnel: None,
         })
     }
@@ -363,15 +398,19 @@ impl Hosts {
         let h = self.hosts.iter().find(|h| h.role == role)?;
         let mut wd = OsString::from("--wd=");
         wd.push(&self.cwd);
-        Some(vec![
+        let mut e: Vec<OsString> = vec![
             "nsenter".into(),
             "-t".into(),
             h.holder_pid().to_string().into(),
             "-m".into(),
             "-n".into(),
-            wd,
-            "--".into(),
-        ])
+        ];
+        if h.skew_s > 0 {
+            // Entering a time namespace needs no fork (nsenter execs as before).
+            e.push("-T".into());
+        }
+        e.extend([wd, "--".into()]);
+        Some(e)
     }
 
     /// The Zenoh configuration of host `k`: listen on its own address; every host
@@ -489,6 +528,10 @@ impl Drop for Hosts {
                 }
                 let _ = t.kill();
                 let _ = t.wait();
+            }
+            if h.inside != h.holder.id() {
+                // SAFETY: kill(2) on the holder's child, which ends with it anyway.
+                unsafe { libc::kill(h.inside as i32, libc::SIGKILL) };
             }
             let _ = h.holder.kill();
             let _ = h.holder.wait();

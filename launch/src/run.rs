@@ -121,6 +121,11 @@ pub struct RunArgs {
     /// memory each, joined by veth links and a Zenoh tunnel per host (root only).
     #[arg(long)]
     pub netns: bool,
+    /// With --netns: slave i's host gets a time namespace whose CLOCK_MONOTONIC runs
+    /// i·S seconds ahead (a whole number ≥ 0), so that a missing or wrong time base
+    /// shows on one machine.
+    #[arg(long, value_name = "S", allow_hyphen_values = true)]
+    pub netns_skew: Option<String>,
 }
 
 /// Why `run` stopped before or around its processes.
@@ -466,6 +471,23 @@ fn run(args: RunArgs) -> Result<u8, RunError> {
     let limit = watchdog_limit(loaded.duration);
 
     // --netns: root and every tool checked before anything is written or started.
+    let skew = match (&args.netns_skew, args.netns) {
+        (None, _) => 0,
+        (Some(v), false) => {
+            return Err(RunError::BadOption(format!(
+                "--netns-skew '{v}' without --netns: the skew is of the hosts' clocks (allowed: with --netns)"
+            )));
+        }
+        (Some(v), true) => v
+            .parse::<u64>()
+            .ok()
+            .filter(|s| *s <= 1_000_000)
+            .ok_or_else(|| {
+                RunError::BadOption(format!(
+                    "--netns-skew '{v}': a whole number of seconds in [0, 1000000] is allowed"
+                ))
+            })?,
+    };
     let tunnel = match args.netns {
         true => {
             if let Some(t) = args.transport.as_deref().filter(|t| *t != "iceoryx2") {
@@ -520,7 +542,7 @@ fn run(args: RunArgs) -> Result<u8, RunError> {
             .chain(std::iter::once(crate::testbed::Role::Master))
             .chain((1..=n).map(crate::testbed::Role::Slave))
             .collect();
-        let h = crate::netns::Hosts::create(&roles, &lay.root).map_err(RunError::Netns)?;
+        let h = crate::netns::Hosts::create(&roles, &lay.root, skew).map_err(RunError::Netns)?;
         for &role in &roles {
             if let Some(e) = h.enter(role) {
                 spec.enter.insert(role, e);

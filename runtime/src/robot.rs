@@ -9,6 +9,7 @@
 //! applies the deliveries the clock says, runs its control tick and integrates.
 
 use crate::args::ProcessArgs;
+use crate::clock::offset::{CLOCK_REQUEST_EVERY_NS, CLOCK_ROUNDS, OffsetEstimate, Round};
 use crate::clock::{Drain, Lockstep, Realtime, RobotClock, RobotMetric, StepHost, Tick};
 use crate::error::ProcessError;
 use crate::jitter::JitterRecorder;
@@ -111,6 +112,10 @@ pub struct RobotProcess<N: RobotNode> {
     join_timeout: f64,
     /// The last k applied (lockstep waits for the deliveries an Advance names).
     applied_through: Option<u64>,
+    /// Real time: the scheduler's clock relative to ours (see [`crate::clock::offset`]).
+    offset: OffsetEstimate,
+    /// Whether to estimate it before the first hello (`--clock realtime`).
+    sync_clock: bool,
 }
 
 impl<N: RobotNode> RobotProcess<N> {
@@ -158,6 +163,8 @@ impl<N: RobotNode> RobotProcess<N> {
             out: args.out.clone(),
             stop: stop_flag(),
             last_control_seq: 0,
+            offset: OffsetEstimate::default(),
+            sync_clock: args.clock == ClockMode::Realtime,
             fingerprint: scenario.fingerprint(),
             jitter: None,
             rt_request: args.rt_request(),
@@ -185,7 +192,9 @@ impl<N: RobotNode> RobotProcess<N> {
         loop {
             while let Some(d) = self.ports.deliveries.try_recv()? {
                 if let Some(j) = self.jitter.as_mut() {
-                    j.record(RobotMetric::Transport as usize, now_ns() - d.header.send_ns);
+                    // On the scheduler's clock, where send_ns was taken.
+                    let now = now_ns() + self.offset.applied_ns();
+                    j.record(RobotMetric::Transport as usize, now - d.header.send_ns);
                 }
                 match self.node.apply(&d.view(&mut self.members), step) {
                     Applied::Fresh => self.stats.deliveries += 1,
@@ -257,11 +266,14 @@ impl<N: RobotNode> RobotProcess<N> {
         Ok(())
     }
 
-    /// Joins the session: says hello until the scheduler's Start arrives.
+    /// Joins the session: in real time, first [`CLOCK_ROUNDS`] rounds of the clock
+    /// exchange (a request every 10 ms), then says hello until the scheduler's Start
+    /// arrives (clock answers still count meanwhile).
     fn join(&mut self) -> Result<ControlMsg, ProcessError> {
         let timeout_s = self.join_timeout;
         let deadline = now_ns() + (timeout_s * 1e9) as i64;
         let mut next_hello = 0;
+        let mut next_clock = 0;
         loop {
             if self.stop.load(Ordering::SeqCst) {
                 return Err(ProcessError::Timeout(
@@ -275,6 +287,12 @@ impl<N: RobotNode> RobotProcess<N> {
                 self.check_peer(&c)?;
                 match c.command() {
                     Some(Command::Start) if c.is_for(self.id) => return Ok(c),
+                    Some(Command::Clock) if c.is_for(self.id) => self.offset.add(Round {
+                        t1: c.clock_t1_ns,
+                        t2: c.clock_t2_ns,
+                        t3: c.clock_t3_ns,
+                        t4: now_ns(),
+                    }),
                     Some(Command::Stop) => {
                         return Err(ProcessError::Timeout(format!(
                             "{}: the scheduler stopped before the session started (it refused another process: see its log)",
@@ -291,7 +309,12 @@ impl<N: RobotNode> RobotProcess<N> {
                     self.id
                 )));
             }
-            if now >= next_hello {
+            if self.sync_clock && self.offset.rounds() < CLOCK_ROUNDS {
+                if now >= next_clock {
+                    self.status(Status::Clock, 0)?;
+                    next_clock = now + CLOCK_REQUEST_EVERY_NS;
+                }
+            } else if now >= next_hello {
                 self.status(Status::Hello, 0)?;
                 next_hello = now + 50_000_000;
             }
@@ -334,7 +357,12 @@ impl<N: RobotNode> RobotProcess<N> {
                 self.session(clock, &start)
             }
             _ => {
-                let clock = Realtime::new(start.epoch_ns, self.dt_ns, self.total_steps);
+                // The epoch is on the scheduler's clock: ours is θ behind it.
+                let epoch = start.epoch_ns - self.offset.applied_ns();
+                self.stats.clock_offset_ns = self.offset.offset_ns();
+                self.stats.clock_uncertainty_ns = self.offset.uncertainty_ns();
+                self.stats.clock_rounds = self.offset.rounds();
+                let clock = Realtime::new(epoch, self.dt_ns, self.total_steps);
                 self.session(clock, &start)
             }
         };
@@ -362,7 +390,8 @@ impl<N: RobotNode> RobotProcess<N> {
                 dir: self.out.clone(),
                 role: self.stem.clone(),
             };
-            let recorder = JitterRecorder::new(&RobotMetric::names(), start.epoch_ns, files)
+            let epoch = start.epoch_ns - self.offset.applied_ns();
+            let recorder = JitterRecorder::new(&RobotMetric::names(), epoch, files)
                 .map_err(|e| ProcessError::io(format!("{}: latency log", self.stem), e))?;
             self.jitter = Some(recorder);
         }

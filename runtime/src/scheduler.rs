@@ -94,6 +94,15 @@ impl Scheduler {
         }
     }
 
+    /// Answers a robot's clock request, received at `received` on our clock (see
+    /// `clock::offset`): t₁ echoed, t₂ = `received`, t₃ = now.
+    fn answer_clock(&mut self, m: &StatusMsg, received: i64) -> Result<(), ProcessError> {
+        let s = self.session(self.mode, self.epoch);
+        let msg = ControlMsg::clock_reply(self.next_seq(), &s, m.sender, m.send_ns, received);
+        self.ports.control.send(msg)?;
+        Ok(())
+    }
+
     /// The next sequence number.
     fn next_seq(&mut self) -> u64 {
         self.seq += 1;
@@ -178,6 +187,7 @@ impl Scheduler {
     /// Drains status messages: hellos are checked, acks and done recorded.
     fn take_status(&mut self) -> Result<(), ProcessError> {
         while let Some(m) = self.ports.status.try_recv()? {
+            let received = now_ns();
             match self.check_robot(&m) {
                 Ok(()) => {}
                 // Once the session runs, a stray or misconfigured process (a restart
@@ -200,6 +210,8 @@ impl Scheduler {
                 Some(Status::Ack) => self.acks[i] = self.acks[i].max(m.step),
                 Some(Status::Done) => self.done[i] = true,
                 Some(Status::Hello) if self.running => self.rejoin(&m)?,
+                // A robot restarted during the run estimates its offset too.
+                Some(Status::Clock) => self.answer_clock(&m, received)?,
                 _ => {}
             }
         }
@@ -278,9 +290,14 @@ impl Scheduler {
                 ));
             }
             while let Some(m) = self.ports.status.try_recv()? {
+                let received = now_ns();
                 if let Err(e) = self.check_robot(&m) {
                     self.refuse_before_start();
                     return Err(e);
+                }
+                if m.kind() == Some(Status::Clock) {
+                    self.answer_clock(&m, received)?;
+                    continue;
                 }
                 seen[m.sender as usize] = true;
                 self.pids[m.sender as usize] = m.pid;

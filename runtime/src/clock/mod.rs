@@ -24,6 +24,7 @@ use crate::wire::{ClockMode, Command, ControlMsg, Status};
 use teleop_common::time::step_at_or_after;
 
 pub mod network;
+pub mod offset;
 
 /// The metrics a robot records, in the recorder's order.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

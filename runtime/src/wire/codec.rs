@@ -172,6 +172,21 @@ impl ControlMsg {
             deliveries_through: -1,
             target: TARGET_ALL,
             incarnation: 0,
+            clock_t1_ns: 0,
+            clock_t2_ns: 0,
+            clock_t3_ns: 0,
+        }
+    }
+
+    /// The answer to `robot`'s clock request sent at t₁ (its clock) and received at
+    /// t₂ (ours); t₃ is taken now, as the answer is made to be sent.
+    pub fn clock_reply(seq: u64, s: &Session, robot: u32, t1_ns: i64, t2_ns: i64) -> Self {
+        ControlMsg {
+            target: robot,
+            clock_t1_ns: t1_ns,
+            clock_t2_ns: t2_ns,
+            clock_t3_ns: crate::timing::now_ns(),
+            ..Self::of(seq, Command::Clock, s)
         }
     }
 

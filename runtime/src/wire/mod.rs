@@ -44,6 +44,9 @@ pub enum Command {
     Advance = 2,
     /// Stop now, flush, exit.
     Stop = 3,
+    /// The answer to a robot's [`Status::Clock`]: the request's send time t₁ echoed,
+    /// the scheduler's receive time t₂ and send time t₃, on its clock.
+    Clock = 4,
 }
 
 /// Kinds of [`StatusMsg`].
@@ -56,6 +59,9 @@ pub enum Status {
     Ack = 2,
     /// Finished the run.
     Done = 3,
+    /// A clock-offset request: `send_ns` is t₁ on the robot's clock (real time, before
+    /// the robot's first hello).
+    Clock = 4,
 }
 
 /// How simulated time advances (`--clock`).
@@ -92,9 +98,15 @@ macro_rules! wire_enum {
 wire_enum!(Command {
     Start,
     Advance,
+    Clock,
     Stop
 });
-wire_enum!(Status { Hello, Ack, Done });
+wire_enum!(Status {
+    Hello,
+    Ack,
+    Done,
+    Clock
+});
 wire_enum!(ClockMode { Realtime, Lockstep });
 
 /// A fingerprint of the payload layouts of this build: processes built with another

@@ -98,6 +98,12 @@ pub struct ControlMsg {
     /// Start: how many times this robot joined before (0 at the session start); its
     /// files are named `<role>.r<incarnation>.*` after a restart.
     pub incarnation: u32,
+    /// Clock: t₁, the request's send time on the robot's clock, echoed (ns).
+    pub clock_t1_ns: i64,
+    /// Clock: t₂, the request's receive time on the scheduler's clock (ns).
+    pub clock_t2_ns: i64,
+    /// Clock: t₃, this answer's send time on the scheduler's clock (ns).
+    pub clock_t3_ns: i64,
 }
 
 /// Status, robot → scheduler (`status`).
