@@ -100,7 +100,8 @@ fn netns_with_udp_is_refused() {
 /// Lockstep across five hosts (the scheduler, the master, three slaves, each in its
 /// own namespaces, every sample through Zenoh) equals `teleop sim` bit for bit:
 /// the merged trace.csv and grants.csv are the simulator's bytes, and nothing of the
-/// hosts is left.
+/// hosts is left; a namespace and a bridge left by a launcher that died (one made
+/// here under a dead pid) are removed at the start.
 #[test]
 fn lockstep_across_hosts_equals_sim() {
     if !root() {
@@ -111,6 +112,15 @@ fn lockstep_across_hosts_equals_sim() {
     let tmp = TempDir::new("netns-lockstep");
     let dir = tmp.path();
     let prefix = format!("t{}-netns-ls", std::process::id());
+    let mut gone = std::process::Command::new("true").spawn().expect("true");
+    let dead = gone.id();
+    gone.wait().expect("reap");
+    let ip = |args: &[&str]| {
+        let st = std::process::Command::new("ip").args(args).status();
+        assert!(st.is_ok_and(|s| s.success()), "ip {args:?}");
+    };
+    ip(&["netns", "add", &format!("tb{dead}-0")]);
+    ip(&["link", "add", &format!("tb{dead}br"), "type", "bridge"]);
     let (child, out) = run_sh(
         dir,
         &prefix,
@@ -131,6 +141,12 @@ fn lockstep_across_hosts_equals_sim() {
         assert!(a == b, "{file} across hosts differs from teleop sim's");
     }
     assert!(left_by(launcher).is_empty(), "{:?}", left_by(launcher));
+    assert!(left_by(dead).is_empty(), "stale: {:?}", left_by(dead));
+    assert!(
+        r.stderr().contains(&format!("removed tb{dead}-0")),
+        "{}",
+        r.describe()
+    );
     assert_no_leftovers(&prefix);
 }
 
