@@ -736,7 +736,9 @@ fn check_catches_unaccounted_reordered_and_lost_grants() {
 }
 
 /// A slave restarted with another scenario (a forgotten override) says hello while
-/// the session runs: it is named and ignored, not allowed to end the session; and
+/// the session runs: it is named and ignored, not allowed to end the session, and
+/// told so by pid: it exits 2 naming both fingerprints, long before its join
+/// timeout (it used to wait it out and exit 1); and
 /// `grace = 0` (robots give up as soon as their link is lost) ends no healthy robot.
 #[test]
 fn a_stray_process_is_refused_without_ending_the_session() {
@@ -751,18 +753,25 @@ fn a_stray_process_is_refused_without_ending_the_session() {
     std::thread::sleep(Duration::from_millis(1500));
     tb.signal(Role::Slave(2), Signal::Kill);
     std::thread::sleep(Duration::from_millis(300));
+    let began = Instant::now();
     let stray = std::process::Command::new(teleop_tests::bin("slave"))
         .args(["--id", "2", "--prefix", &prefix, "--out", "stray"])
-        .args(["--loss", "0.5", "--join-timeout", "1.5", "--quiet"])
+        .args(["--loss", "0.5", "--join-timeout", "20", "--quiet"])
         .current_dir(dir)
         .env("IOX2_LOG_LEVEL", "Warn")
         .output()
         .expect("stray slave");
+    let said = String::from_utf8_lossy(&stray.stderr);
     assert_eq!(
         stray.status.code(),
-        Some(1),
-        "the stray one times out: {}",
-        String::from_utf8_lossy(&stray.stderr)
+        Some(2),
+        "the stray one is refused: {said}"
+    );
+    assert!(said.contains("scenario fingerprint"), "{said}");
+    assert!(
+        began.elapsed() < Duration::from_secs(10),
+        "{:?}",
+        began.elapsed()
     );
     let results = tb.wait(Duration::from_secs(40));
     for r in &results {

@@ -482,6 +482,10 @@ impl<N: RobotNode> StepHost for RobotProcess<N> {
 
     fn next_control(&mut self) -> Result<Option<ControlMsg>, ProcessError> {
         while let Some(c) = self.ports.control.try_recv()? {
+            // A refusal of another process of our role is not ours to read.
+            if !c.is_for_process(std::process::id()) {
+                continue;
+            }
             if c.seq > self.last_control_seq {
                 self.last_control_seq = c.seq;
                 return Ok(Some(c));

@@ -200,6 +200,10 @@ impl Scheduler {
                             pid: m.pid,
                             reason: e.to_string(),
                         });
+                        // Told once, by pid: it names both fingerprints and exits 2.
+                        let s = self.session(self.mode, self.epoch);
+                        let msg = ControlMsg::refusal(self.next_seq(), &s, m.sender, m.pid);
+                        self.ports.control.send(msg)?;
                     }
                     continue;
                 }

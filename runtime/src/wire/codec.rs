@@ -172,10 +172,29 @@ impl ControlMsg {
             deliveries_through: -1,
             target: TARGET_ALL,
             incarnation: 0,
+            target_pid: 0,
+            reserved: 0,
             clock_t1_ns: 0,
             clock_t2_ns: 0,
             clock_t3_ns: 0,
         }
+    }
+
+    /// A Stop for process `pid` alone, refused while the session runs: it carries
+    /// our fingerprint and layout, so that the process names both and exits 2
+    /// instead of waiting out its join timeout.
+    pub fn refusal(seq: u64, s: &Session, robot: u32, pid: u32) -> Self {
+        ControlMsg {
+            target: robot,
+            target_pid: pid,
+            ..Self::of(seq, Command::Stop, s)
+        }
+    }
+
+    /// Whether process `pid` should read this message at all (a refusal names one
+    /// process).
+    pub fn is_for_process(&self, pid: u32) -> bool {
+        self.target_pid == 0 || self.target_pid == pid
     }
 
     /// The answer to `robot`'s clock request sent at t₁ (its clock) and received at

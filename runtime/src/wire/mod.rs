@@ -148,17 +148,22 @@ mod tests {
         assert_eq!(size_of::<SampleMsg>(), 32 + 8 + 8 + 8 * MAX_DOF);
         assert_eq!(size_of::<DeliveryMsg>(), 32 + 8 + 16 + 16 + 8 * MAX_DOF);
         assert_eq!(size_of::<DeliveryMsg>(), 136);
-        assert_eq!(size_of::<ControlMsg>(), 64);
+        assert_eq!(size_of::<ControlMsg>(), 96);
         assert_eq!(size_of::<StatusMsg>(), 48);
     }
 
     /// Every wire enum reads back its own values and refuses any other, naming it.
     #[test]
     fn wire_enums_round_trip_and_refuse_unknown_values() {
-        for c in [Command::Start, Command::Advance, Command::Stop] {
+        for c in [
+            Command::Start,
+            Command::Advance,
+            Command::Stop,
+            Command::Clock,
+        ] {
             assert_eq!(Command::try_from(c as u32), Ok(c));
         }
-        for s in [Status::Hello, Status::Ack, Status::Done] {
+        for s in [Status::Hello, Status::Ack, Status::Done, Status::Clock] {
             assert_eq!(Status::try_from(s as u32), Ok(s));
         }
         for m in [ClockMode::Realtime, ClockMode::Lockstep] {
@@ -171,7 +176,8 @@ mod tests {
                 value: 0
             })
         );
-        assert!(Status::try_from(4).is_err());
+        assert!(Status::try_from(5).is_err());
+        assert!(Command::try_from(5).is_err());
         assert!(ClockMode::try_from(2).is_err());
     }
 }

@@ -98,6 +98,12 @@ pub struct ControlMsg {
     /// Start: how many times this robot joined before (0 at the session start); its
     /// files are named `<role>.r<incarnation>.*` after a restart.
     pub incarnation: u32,
+    /// The process this message is for (0: any process of `target`): the scheduler's
+    /// refusal of a stray process during the run names its pid, so that the robot of
+    /// the same role it competes with ignores it.
+    pub target_pid: u32,
+    /// Zero.
+    pub reserved: u32,
     /// Clock: t₁, the request's send time on the robot's clock, echoed (ns).
     pub clock_t1_ns: i64,
     /// Clock: t₂, the request's receive time on the scheduler's clock (ns).
