@@ -96,17 +96,21 @@ fn killed_slave_is_lost_then_rejoins_within_one_cycle() {
             .all(|x| !(granted(x) == 2 && (first..=last).contains(&x.grant.k))),
         "granted while lost"
     );
-    // RR gives the slot to the next live slave: 1 and 3 alternate meanwhile.
+    // RR gives the slot to the next live slave: 1 and 3 alternate meanwhile, but for
+    // an instant at which a sample was late (the scheduler counts those, and on a
+    // loaded machine one of 3's may be: then 1 goes twice, as `teleop check` allows).
+    let stats = read_json(&dir.join("run/scheduler.stats.json"));
     let during: Vec<usize> = g
         .iter()
         .filter(|x| (first..=last).contains(&x.grant.k))
         .map(granted)
         .collect();
+    let repeats = during.windows(2).filter(|w| w[0] == w[1]).count() as u64;
+    let missing = stats["missing_samples"].as_u64().expect("missing_samples");
     assert!(
-        during.windows(2).all(|w| w[0] != w[1] && w[0] != 0),
-        "{during:?}"
+        during.iter().all(|s| *s != 0) && repeats <= missing,
+        "{during:?} ({missing} instants with a sample missing)"
     );
-    let stats = read_json(&dir.join("run/scheduler.stats.json"));
     let rejoin = &stats["rejoins"][0];
     assert_eq!(rejoin["robot"], "slave2");
     assert_eq!(rejoin["incarnation"], 1);

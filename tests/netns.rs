@@ -158,7 +158,8 @@ fn lockstep_across_hosts_equals_sim() {
 /// scheduler's clock is within its uncertainty of the true offset (−i·1000 s for
 /// slave i, 0 for the master); the run ends with exit 0, passes `teleop check`,
 /// converges and stays within 0.1 rad of `teleop sim` (the one-host real-time
-/// test's tolerance); nothing of the hosts is left.
+/// test's tolerance); summary.json names each process's host and each robot's
+/// clock offset; nothing of the hosts is left.
 #[test]
 fn realtime_across_hosts_is_isolated_checked_and_tracks_the_simulator() {
     if !root() {
@@ -223,6 +224,16 @@ fn realtime_across_hosts_is_isolated_checked_and_tracks_the_simulator() {
             "{role}: offset {offset} ns, {error} ns from the true one, uncertainty {bound} ns"
         );
     }
+    // summary.json says where each process ran and what each robot estimated.
+    let summary = teleop_tests::read_json(&out.join("summary.json"));
+    assert_eq!(summary["hosts"]["transport"], "iceoryx2+zenoh", "{summary}");
+    let hosts = summary["hosts"]["hosts"].as_array().expect("hosts");
+    let names: std::collections::BTreeSet<&str> =
+        hosts.iter().filter_map(|h| h["host"].as_str()).collect();
+    assert_eq!((hosts.len(), names.len()), (5, 5), "{hosts:?}");
+    assert_eq!(hosts[4]["monotonic_skew_s"], 3000, "{hosts:?}");
+    let offsets = summary["clock_offsets"].as_object().expect("clock_offsets");
+    assert_eq!(offsets.len(), 4, "{offsets:?}");
     run_in(
         dir,
         "teleop",

@@ -217,6 +217,12 @@ pub struct SummaryFile {
     /// Each process's `<stem>.stats.json`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub processes: Option<Processes>,
+    /// Across hosts: the transport and each process's host (`hosts.json`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub hosts: Option<serde_json::Value>,
+    /// Across hosts: each robot's estimate of the scheduler's clock.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub clock_offsets: Option<serde_json::Value>,
 }
 
 /// Reading [`Summary`] back with `null` for NaN: serde_json writes a non-finite

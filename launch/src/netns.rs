@@ -504,12 +504,22 @@ impl Hosts {
         Some((ino("net")?, ino("mnt")?))
     }
 
-    /// What `summary.json` can say of the hosts: role → namespace and address.
-    pub fn describe(&self) -> Vec<(String, String, String)> {
-        self.hosts
+    /// `hosts.json`, which `teleop merge` copies into `summary.json`: the transport
+    /// and, per process, its host (namespace), address and clock skew.
+    pub fn describe(&self) -> serde_json::Value {
+        let hosts: Vec<serde_json::Value> = self
+            .hosts
             .iter()
-            .map(|h| (h.role.to_string(), h.netns.clone(), h.addr.to_string()))
-            .collect()
+            .map(|h| {
+                serde_json::json!({
+                    "role": h.role.to_string(),
+                    "host": h.netns,
+                    "address": h.addr.to_string(),
+                    "monotonic_skew_s": h.skew_s,
+                })
+            })
+            .collect();
+        serde_json::json!({ "transport": "iceoryx2+zenoh", "hosts": hosts })
     }
 }
 

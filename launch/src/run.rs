@@ -543,6 +543,13 @@ fn run(args: RunArgs) -> Result<u8, RunError> {
             .chain((1..=n).map(crate::testbed::Role::Slave))
             .collect();
         let h = crate::netns::Hosts::create(&roles, &lay.root, skew).map_err(RunError::Netns)?;
+        let hosts_json = out.join("hosts.json");
+        teleop_files::write_json(&hosts_json, &h.describe()).map_err(|source| {
+            RunError::OutDir {
+                path: hosts_json.clone(),
+                source,
+            }
+        })?;
         for &role in &roles {
             if let Some(e) = h.enter(role) {
                 spec.enter.insert(role, e);

@@ -314,6 +314,23 @@ impl Serialize for Processes {
 }
 
 impl Processes {
+    /// Every robot process's clock-offset estimate from its stats.
+    fn clock_offsets(&self) -> std::collections::BTreeMap<String, ClockOffset> {
+        self.0
+            .iter()
+            .filter_map(|p| {
+                let r = p.typed.as_ref()?;
+                Some((
+                    p.process.stem(),
+                    ClockOffset {
+                        offset_ns: r.clock_offset_ns,
+                        uncertainty_ns: r.clock_uncertainty_ns,
+                    },
+                ))
+            })
+            .collect()
+    }
+
     /// Every robot process's safe-hold spans from its stats.
     fn safe_holds(&self) -> Vec<RobotSafeHolds> {
         self.0
@@ -395,6 +412,20 @@ struct MergedSummary<'a> {
     incomplete: Vec<&'a str>,
     /// Each process's `<role>.stats.json`, whole.
     processes: &'a Processes,
+    /// Across hosts (`run.sh --netns`): `hosts.json` as the launcher wrote it (the
+    /// transport, each process's host, address and clock skew).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    hosts: Option<serde_json::Value>,
+    /// Across hosts: each robot's estimate of the scheduler's clock (ns).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    clock_offsets: Option<std::collections::BTreeMap<String, ClockOffset>>,
+}
+
+/// A robot's estimate of the scheduler's clock, from its stats.
+#[derive(Serialize)]
+struct ClockOffset {
+    offset_ns: i64,
+    uncertainty_ns: Option<i64>,
 }
 
 fn io_failed(path: &Path, e: impl std::fmt::Display) -> CliError {
@@ -618,11 +649,17 @@ pub fn run(a: MergeArgs) -> Result<(), CliError> {
     // dead robot is exactly the one whose outages matter.
     let faults = FaultReport::new(&s, &grants.log, holds);
     let run = RunSummary::new(&s, summary.finish(), GrantStats::of(&log, n), faults);
+    let hosts = fs::read_to_string(dir.join("hosts.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok());
+    let clock_offsets = hosts.as_ref().map(|_| processes.clock_offsets());
     let merged = MergedSummary {
         run: &run,
         complete: incomplete.is_empty(),
         incomplete: incomplete.iter().map(|(f, _)| f.as_str()).collect(),
         processes: &processes,
+        hosts,
+        clock_offsets,
     };
     let summary_path = dir.join("summary.json");
     let text = serde_json::to_string_pretty(&merged).map_err(|e| io_failed(&summary_path, e))?;

@@ -164,6 +164,8 @@ pub(super) fn summary_template() -> Value {
             ("master".into(), Some(ProcessStats::Robot(robot))),
             ("scheduler".into(), Some(ProcessStats::Scheduler(scheduler))),
         ])),
+        hosts: Some(Value::Null),
+        clock_offsets: Some(Value::Null),
     };
     // A struct of plain fields and string-keyed maps always converts.
     serde_json::to_value(file).unwrap_or(Value::Null)
