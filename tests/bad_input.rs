@@ -549,6 +549,13 @@ fn cases() -> Vec<Case> {
             &["run", "--prefix", PREFIX_65],
             "run.sh: --prefix 'aaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaa': allowed are 1–64 characters of a-z, A-Z, 0-9, '-', '_', '.', not starting with '-' or '.'",
         ),
+        // `--netns` with `--transport udp`: the hosts reach each other only through
+        // the tunnel, which carries iceoryx2 (refused before root is even asked for).
+        launcher(
+            "run-netns-udp",
+            &["run", "--netns", "--transport", "udp"],
+            "run.sh: --transport udp with --netns: the hosts reach each other through the Zenoh tunnel, which carries iceoryx2 (allowed: --transport iceoryx2)",
+        ),
         launcher(
             "run-slaves-65",
             &["run", "--slaves", "65"],

@@ -77,26 +77,6 @@ fn netns_without_root_is_refused_with_the_reason() {
     assert!(!out.exists(), "nothing written");
 }
 
-/// `--netns` with `--transport udp` is refused before anything starts: the hosts
-/// reach each other only through the tunnel, which carries iceoryx2.
-#[test]
-fn netns_with_udp_is_refused() {
-    let tmp = TempDir::new("netns-udp");
-    let out = tmp.path().join("run");
-    let r = run_in(
-        tmp.path(),
-        "teleop-launch",
-        &["run", "--netns", "--transport", "udp", "--out", "run"],
-    );
-    assert_eq!(r.code(), 2, "{}", r.describe());
-    assert!(
-        r.stderr().contains("--transport udp with --netns"),
-        "{}",
-        r.describe()
-    );
-    assert!(!out.exists(), "nothing written");
-}
-
 /// Lockstep across five hosts (the scheduler, the master, three slaves, each in its
 /// own namespaces, every sample through Zenoh) equals `teleop sim` bit for bit:
 /// the merged trace.csv and grants.csv are the simulator's bytes, and nothing of the

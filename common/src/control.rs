@@ -170,7 +170,7 @@ impl MasterController {
     /// [`MasterController::torque`] (`safe` false) or [`MasterController::safe_hold`]
     /// (`safe` true) as a [`LinearLaw`], for the same holds and members.
     pub fn linear_law<'a>(
-        &self,
+        &mut self,
         holds: impl Iterator<Item = &'a DVector<f64>>,
         members: &[bool],
         safe: bool,
@@ -188,14 +188,16 @@ impl MasterController {
                 .zip(members)
                 .filter(|(_, m)| **m)
             {
-                // K^p (q − (q̂ − γ)) = K^p q − K^p (q̂ − γ)
-                let mut target = q_hat.clone();
+                // K^p (q − (q̂ − γ)) = K^p q − K^p (q̂ − γ); into scratch, since in
+                // "stage" mode this runs at every step.
+                self.err.copy_from(q_hat);
                 if self.law == MasterLaw::FormationCorrected {
-                    target -= &pair.gamma;
+                    self.err -= &pair.gamma;
                 }
                 out.kp += &pair.kp;
                 out.kd += &pair.kd;
-                out.b += &pair.kp * target;
+                pair.kp.mul_to(&self.err, &mut self.tmp);
+                out.b += &self.tmp;
                 count += 1;
             }
         }
@@ -261,7 +263,7 @@ impl SlaveController {
 
     /// [`SlaveController::torque`] (`safe` false) or [`SlaveController::safe_hold`]
     /// (`safe` true) as a [`LinearLaw`].
-    pub fn linear_law(&self, q_master_hat: &DVector<f64>, safe: bool, out: &mut LinearLaw) {
+    pub fn linear_law(&mut self, q_master_hat: &DVector<f64>, safe: bool, out: &mut LinearLaw) {
         out.kd.copy_from(&self.pair.kd);
         if safe {
             out.kp.fill(0.0);
@@ -269,8 +271,9 @@ impl SlaveController {
         } else {
             // K^p (q − γ − q̂_m) = K^p q − K^p (q̂_m + γ)
             out.kp.copy_from(&self.pair.kp);
-            out.b
-                .copy_from(&(&self.pair.kp * (q_master_hat + &self.pair.gamma)));
+            self.err.copy_from(q_master_hat);
+            self.err += &self.pair.gamma;
+            self.pair.kp.mul_to(&self.err, &mut out.b);
         }
     }
 

@@ -477,22 +477,6 @@ impl Hosts {
         Ok(())
     }
 
-    /// Stops the tunnel of `role`'s host (a link outage across hosts); true if one
-    /// was running.
-    pub fn kill_tunnel(&mut self, role: Role) -> bool {
-        let Some(h) = self.hosts.iter_mut().find(|h| h.role == role) else {
-            return false;
-        };
-        match h.tunnel.take() {
-            Some(mut t) => {
-                let _ = t.kill();
-                let _ = t.wait();
-                true
-            }
-            None => false,
-        }
-    }
-
     /// The (network, mount) namespace inodes of a pid, to tell hosts apart.
     pub fn namespaces_of(pid: u32) -> Option<(u64, u64)> {
         use std::os::unix::fs::MetadataExt;

@@ -11,7 +11,7 @@
 
 use crate::layout::{self, Layout};
 use crate::signal::{self, Signal};
-use crate::testbed::{self, LaunchError, LogNaming, Output, Spec, Testbed};
+use crate::testbed::{self, LaunchError, LogNaming, Output, Role, Spec, Testbed};
 use clap::Parser;
 use std::ffi::OsString;
 use std::fmt;
@@ -392,11 +392,7 @@ fn start_tunnels(
     let scheduler = lay.bin("scheduler");
     for k in 0..hosts.hosts.len() {
         let role = hosts.hosts[k].role;
-        let want = if role == crate::testbed::Role::Scheduler {
-            5
-        } else {
-            4
-        };
+        let want = if role == Role::Scheduler { 5 } else { 4 };
         let enter = hosts.enter(role).unwrap_or_default();
         let ready = || {
             let Some((program, args)) = enter.split_first() else {
@@ -521,7 +517,7 @@ fn run(args: RunArgs) -> Result<u8, RunError> {
     })?;
 
     signal::catch_stop_signals().map_err(RunError::Setup)?;
-    let spec = Spec {
+    let mut spec = Spec {
         bin_dir: lay.bin_dir.clone(),
         cwd: Some(lay.root.clone()),
         flags: flags.into_iter().map(OsString::from).collect(),
@@ -532,15 +528,14 @@ fn run(args: RunArgs) -> Result<u8, RunError> {
         env: Vec::new(),
         enter: Default::default(),
     };
-    let mut spec = spec;
     let mut hosts = None;
     if tunnel.is_some() {
         for name in crate::netns::remove_stale() {
             teleop_cli::say!("{NAME}: removed {name}, left by a run that was killed");
         }
-        let roles: Vec<crate::testbed::Role> = std::iter::once(crate::testbed::Role::Scheduler)
-            .chain(std::iter::once(crate::testbed::Role::Master))
-            .chain((1..=n).map(crate::testbed::Role::Slave))
+        let roles: Vec<Role> = std::iter::once(Role::Scheduler)
+            .chain(std::iter::once(Role::Master))
+            .chain((1..=n).map(Role::Slave))
             .collect();
         let h = crate::netns::Hosts::create(&roles, &lay.root, skew).map_err(RunError::Netns)?;
         let hosts_json = out.join("hosts.json");

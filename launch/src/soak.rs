@@ -509,11 +509,7 @@ impl Session<'_> {
         let p = &self.tb.procs[idx];
         match action {
             Action::Kill { restart_after_ms } => {
-                p.signal(Signal::Kill)?;
-                self.reap(idx)?;
-                self.killed[idx] = true;
-                self.counts.kills += 1;
-                self.counts.done(fault.role, "kill");
+                self.sigkill(idx, fault.role)?;
                 std::thread::sleep(Duration::from_millis(restart_after_ms));
                 self.spawn(who)?;
                 self.counts.restarts += 1;
@@ -622,11 +618,7 @@ impl Session<'_> {
             // Already gone: reported as ended early by the exit-code check.
             return Ok(());
         }
-        self.tb.procs[idx].signal(Signal::Kill)?;
-        self.reap(idx)?;
-        self.killed[idx] = true;
-        self.counts.kills += 1;
-        self.counts.done(Target::Scheduler, "kill");
+        self.sigkill(idx, Target::Scheduler)?;
         teleop_cli::say!(
             "{NAME}: t = {now} s: SIGKILL scheduler (pid {pid}), the final fault: {} robot processes must hold safely and exit 3",
             robots.len()
@@ -638,6 +630,58 @@ impl Session<'_> {
             robots,
         });
         Ok(())
+    }
+
+    /// SIGKILLs process `idx`, reaps it and counts the kill against `role`.
+    fn sigkill(&mut self, idx: usize, role: Target) -> Result<(), SoakError> {
+        self.tb.procs[idx].signal(Signal::Kill)?;
+        self.reap(idx)?;
+        self.killed[idx] = true;
+        self.counts.kills += 1;
+        self.counts.done(role, "kill");
+        Ok(())
+    }
+
+    /// The final kill's report, and a failure for each robot that did not hold
+    /// safely and exit 3 within `bound` of it.
+    fn final_kill_report(&mut self, bound: Duration) -> Option<(FinalKillReport, Vec<String>)> {
+        let fk = self.final_kill.as_ref()?;
+        let mut held = Vec::new();
+        let robots = fk
+            .robots
+            .iter()
+            .zip(&fk.exited)
+            .map(|(&i, after)| {
+                let p = &mut self.tb.procs[i];
+                let st = p.status();
+                let exit = st.map_or("running".to_string(), status_text);
+                let log = p.log().map(|l| l.display().to_string()).unwrap_or_default();
+                match (st.and_then(|x| x.code()), after) {
+                    (Some(3), Some(a)) if *a <= bound => {}
+                    (Some(3), Some(a)) => held.push(format!(
+                        "{}#{i} exited 3 {:.1} s after the scheduler's SIGKILL (bound {:.1} s)",
+                        p.role,
+                        a.as_secs_f64(),
+                        bound.as_secs_f64()
+                    )),
+                    _ => held.push(format!(
+                        "{}#{i} exit {exit} after the scheduler's SIGKILL, not 3 (see {log})",
+                        p.role
+                    )),
+                }
+                FinalKillRobot {
+                    robot: p.role.to_string(),
+                    exit,
+                    after_s: after.map(|a| (a.as_secs_f64() * 10.0).round() / 10.0),
+                }
+            })
+            .collect();
+        let report = FinalKillReport {
+            at_s: fk.at_s,
+            bound_s: bound.as_secs_f64(),
+            robots,
+        };
+        Some((report, held))
     }
 
     /// Notes when each robot running at the final kill has exited.
@@ -811,40 +855,8 @@ fn soak(args: SoakArgs) -> Result<bool, SoakError> {
             sc.link.grace + f64::from(sc.link.timeout) * sc.sampling
         });
     let bound = Duration::from_secs_f64(grace) + Duration::from_millis(FINAL_KILL_SLACK_MS);
-    let mut held = Vec::new();
-    let final_kill = s.final_kill.as_ref().map(|fk| FinalKillReport {
-        at_s: fk.at_s,
-        bound_s: bound.as_secs_f64(),
-        robots: fk
-            .robots
-            .iter()
-            .zip(&fk.exited)
-            .map(|(&i, after)| {
-                let p = &mut s.tb.procs[i];
-                let st = p.status();
-                let exit = st.map_or("running".to_string(), status_text);
-                let log = p.log().map(|l| l.display().to_string()).unwrap_or_default();
-                match (st.and_then(|x| x.code()), after) {
-                    (Some(3), Some(a)) if *a <= bound => {}
-                    (Some(3), Some(a)) => held.push(format!(
-                        "{}#{i} exited 3 {:.1} s after the scheduler's SIGKILL (bound {:.1} s)",
-                        p.role,
-                        a.as_secs_f64(),
-                        bound.as_secs_f64()
-                    )),
-                    _ => held.push(format!(
-                        "{}#{i} exit {exit} after the scheduler's SIGKILL, not 3 (see {log})",
-                        p.role
-                    )),
-                }
-                FinalKillRobot {
-                    robot: p.role.to_string(),
-                    exit,
-                    after_s: after.map(|a| (a.as_secs_f64() * 10.0).round() / 10.0),
-                }
-            })
-            .collect(),
-    });
+    let (final_kill, held) = s.final_kill_report(bound).unzip();
+    let held = held.unwrap_or_default();
     if !held.is_empty() {
         failed.push(format!("safe hold: {}", held.join(" ")));
     }

@@ -116,6 +116,8 @@ pub struct RobotProcess<N: RobotNode> {
     offset: OffsetEstimate,
     /// Whether to estimate it before the first hello (`--clock realtime`).
     sync_clock: bool,
+    /// Our pid, read once: a refusal names the one process it is for.
+    pid: u32,
 }
 
 impl<N: RobotNode> RobotProcess<N> {
@@ -165,6 +167,7 @@ impl<N: RobotNode> RobotProcess<N> {
             last_control_seq: 0,
             offset: OffsetEstimate::default(),
             sync_clock: args.clock == ClockMode::Realtime,
+            pid: std::process::id(),
             fingerprint: scenario.fingerprint(),
             jitter: None,
             rt_request: args.rt_request(),
@@ -483,7 +486,7 @@ impl<N: RobotNode> StepHost for RobotProcess<N> {
     fn next_control(&mut self) -> Result<Option<ControlMsg>, ProcessError> {
         while let Some(c) = self.ports.control.try_recv()? {
             // A refusal of another process of our role is not ours to read.
-            if !c.is_for_process(std::process::id()) {
+            if !c.is_for_process(self.pid) {
                 continue;
             }
             if c.seq > self.last_control_seq {
