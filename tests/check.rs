@@ -42,7 +42,7 @@ fn expect_fail(dir: &Path, what: &str, expect: &str) -> String {
     r.stdout()
 }
 
-/// A delivery applied before its t_k fails "applied at or after t_k", and the
+/// A delivery sent before its t_k fails "sent at or after t_k" (lockstep), and the
 /// closing line still counts every line of the file (it said "0 delivered" once a
 /// check failed).
 #[test]
@@ -55,15 +55,15 @@ fn check_catches_a_delivery_applied_before_its_arrival() {
     let out = expect_fail(
         dir,
         "applied early",
-        "FAIL  applied at or after t_k: k = 5: applied at 0.5 s, before its t_k",
+        "FAIL  sent at or after t_k: k = 5: sent at 0.5 s, before its t_k",
     );
     assert!(out.contains("21 instants: 20 delivered"), "{out}");
     // A line the accounting refuses is counted as what it is.
     edit_grants(dir, |l| l[6][5].clear());
-    let out = expect_fail(dir, "never applied", "FAIL  accounted: k = 5");
+    let out = expect_fail(dir, "never sent", "FAIL  accounted: k = 5");
     assert!(
         out.contains(
-            "21 instants: 19 delivered, 0 ungranted, 0 lost, 1 due after the end, 1 never applied"
+            "21 instants: 19 delivered, 0 ungranted, 0 lost, 1 due after the end, 1 never sent"
         ),
         "{out}"
     );

@@ -466,7 +466,7 @@ fn sim_loss_and_spikes_are_counted_and_keep_order() {
         match r.grant.fault {
             Fault::Loss => {
                 lost += 1;
-                assert!(r.applied_ns.is_none(), "lost yet applied: {r:?}");
+                assert!(r.sent_ns.is_none(), "lost yet applied: {r:?}");
                 continue;
             }
             Fault::Spike => {
@@ -720,7 +720,7 @@ fn check_catches_unaccounted_reordered_and_lost_grants() {
             let f: Vec<String> = l[6].split(',').map(str::to_string).collect();
             l[6] = format!("{},{},{},{},{},0.01,,", f[0], f[1], f[2], f[3], f[4]);
         },
-        "FAIL  in order: k = 5: applied before k = 4",
+        "FAIL  in order: k = 5: sent before k = 4",
     );
     tamper(
         "a missing instant",
@@ -1050,10 +1050,12 @@ fn a_second_run_on_a_live_prefix_is_refused() {
 }
 
 /// A delivery due at the robots' last step (constant T_k = h, so t_k of k = 19 is the
-/// end of a 2 s run) that the scheduler can only send once that step has come is due
-/// after the end: its `applied` is empty, no `applied` in grants.csv is after the end,
-/// the master applied exactly the deliveries grants.csv calls applied, and
-/// `teleop check` counts it due after the end.
+/// end of a 2 s run) is sent ahead, at its grant, and takes effect at that last step
+/// in every receiver, as in the simulator (sent only once that step had come, as it
+/// was before deliveries went ahead, it reached some robots and not others); the
+/// instant after it (t_k past the end) is due after the end and never sent; the
+/// master applied exactly the deliveries grants.csv calls sent, and `teleop check`
+/// counts one due after the end.
 #[test]
 fn a_delivery_due_at_the_end_is_not_marked_applied_after_it() {
     let tmp = TempDir::new("fault-due-at-end");
@@ -1085,8 +1087,24 @@ fn a_delivery_due_at_the_end_is_not_marked_applied_after_it() {
         .iter()
         .find(|r| r.grant.arrival_ns == end)
         .expect("a grant due at the end");
-    assert_eq!(at_end.applied_ns, None, "k = {}", at_end.grant.k);
-    let applied: Vec<i64> = log.records().iter().filter_map(|r| r.applied_ns).collect();
+    assert!(at_end.sent_ns.is_some_and(|s| s < end), "{at_end:?}");
+    for role in ["master", "slave1", "slave2"] {
+        let (_, rows) = teleop_tests::read_csv(&dir.join(format!("run/{role}.deliveries.csv")));
+        let last = rows.iter().find(|r| r[0] as u64 == at_end.grant.k);
+        assert_eq!(
+            last.map(|r| r[4] as i64),
+            Some(end),
+            "{role}: k = {}",
+            at_end.grant.k
+        );
+    }
+    let after = log.records().iter().filter(|r| r.grant.arrival_ns > end);
+    assert!(
+        after.clone().all(|r| r.sent_ns.is_none()),
+        "due after the end"
+    );
+    assert_eq!(after.count(), 1);
+    let applied: Vec<i64> = log.records().iter().filter_map(|r| r.sent_ns).collect();
     assert!(applied.iter().all(|a| *a < end), "{applied:?}");
     let master = read_json(&dir.join("run/master.stats.json"));
     assert_eq!(
@@ -1097,7 +1115,7 @@ fn a_delivery_due_at_the_end_is_not_marked_applied_after_it() {
     let check = run_in(dir, "teleop", &["check", "run"]);
     assert_eq!(check.code(), 0, "{}", check.describe());
     assert!(
-        check.stdout().contains("2 due after the end"),
+        check.stdout().contains("1 due after the end"),
         "{}",
         check.describe()
     );

@@ -48,9 +48,7 @@ fn sim_writes_three_files_for_every_scenario_and_protocol() {
             let (gh, grants) = read_csv(&out.join("grants.csv"));
             assert_eq!(
                 gh,
-                [
-                    "k", "s_k", "slave", "T_k", "t_k", "applied", "fault", "lost"
-                ]
+                ["k", "s_k", "slave", "T_k", "t_k", "sent", "fault", "lost"]
             );
             assert_eq!(grants.len(), 21, "s_k = 0, 0.1, …, 2.0");
             for g in &grants {

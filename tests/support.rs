@@ -291,7 +291,7 @@ mod tests {
     use super::*;
 
     /// A grants.csv of 2 slaves: the header and k = 0, 1 whole.
-    const WHOLE: &str = "k,s_k,slave,T_k,t_k,applied,fault,lost\n\
+    const WHOLE: &str = "k,s_k,slave,T_k,t_k,sent,fault,lost\n\
                          0,0,1,0.01,0.01,0.01,,\n\
                          1,0.1,2,0.01,0.11,0.11,,\n";
 

@@ -154,11 +154,11 @@ fn lockstep_equals_sim_for_two_and_five_slaves() {
 
 /// A shortened real-time free-motion run converges and stays near `teleop sim`.
 ///
-/// Tolerance: 0.1 rad on every joint. In real time a delivery lands at the first
-/// robot cycle after it is published (sometimes one 1 ms step later than in the
-/// simulator), and a cycle delayed by the VM integrates with its held torque; both
-/// perturb the transient by far less than the 0.1 rad bound, and the formation still
-/// converges, which the final check asserts.
+/// Tolerance: 0.1 rad on every joint. In real time a delivery takes effect at its
+/// step, as in the simulator, unless it is late; a cycle delayed by the VM
+/// integrates with its held torque (and applies what was due meanwhile a few steps
+/// late); both perturb the transient by far less than the 0.1 rad bound, and the
+/// formation still converges, which the final check asserts.
 #[test]
 fn realtime_run_converges_and_tracks_the_simulator() {
     let tmp = TempDir::new("realtime");
@@ -226,16 +226,17 @@ fn realtime_run_converges_and_tracks_the_simulator() {
             );
         }
     }
-    // Deliveries: at or after their intended t_k, in order, one slave per instant.
+    // Deliveries: sent at their grant, ahead of t_k, in order, one slave per instant
+    // (when each took effect, the receivers say: `teleop check` and the test below).
     let grants = read_grants(&dir.join("run"), 3);
-    let mut last_applied = i64::MIN;
+    let mut last_sent = i64::MIN;
     for g in grants.records() {
-        let Some(applied) = g.applied_ns else {
-            continue; // in flight when the run ended
+        let Some(sent) = g.sent_ns else {
+            continue; // due after the end
         };
-        assert!(applied >= g.grant.arrival_ns, "delivered before t_k: {g:?}");
-        assert!(applied >= last_applied, "out of order: {g:?}");
-        last_applied = applied;
+        assert!(sent >= g.grant.s_k_ns, "sent before its s_k: {g:?}");
+        assert!(sent >= last_sent, "out of order: {g:?}");
+        last_sent = sent;
         assert!(
             g.slave_number().is_some_and(|i| (1..=3).contains(&i)),
             "one granted slave per instant: {g:?}"
@@ -248,12 +249,120 @@ fn realtime_run_converges_and_tracks_the_simulator() {
     let delivered = grants
         .records()
         .iter()
-        .filter(|g| g.applied_ns.is_some())
+        .filter(|g| g.sent_ns.is_some())
         .count() as u64;
     let got =
         stats["deliveries"].as_u64().unwrap_or(0) + stats["stale_deliveries"].as_u64().unwrap_or(0);
     assert_eq!(
         got, delivered,
         "the master received exactly one slave sample per delivered instant"
+    );
+}
+
+/// In real time the scheduler sends ahead of t_k and every receiver applies a
+/// delivery at its first step at or after t_k: each on-time line of
+/// `<role>.deliveries.csv` took effect exactly at that step (as in the simulator),
+/// each late one after it, and the stats count the late ones.
+#[test]
+fn deliveries_sent_ahead_take_effect_at_their_step() {
+    let tmp = TempDir::new("ahead");
+    let dir = tmp.path();
+    let prefix = format!("t{}-ahead", std::process::id());
+    let flags = ["--clock", "realtime", "--duration", "3", "--slaves", "2"];
+    expect_all_ok(&run_testbed(dir, &prefix, 2, &flags));
+    assert_no_leftovers(&prefix);
+    let dt = 1_000_000_i64;
+    for role in ["master", "slave1", "slave2"] {
+        let (h, rows) = read_csv(&dir.join(format!("run/{role}.deliveries.csv")));
+        assert_eq!(
+            h,
+            ["k", "s_k_ns", "t_k_ns", "received_ns", "applied_ns", "late"]
+        );
+        assert!(
+            rows.len() >= 25,
+            "{role}: {} deliveries in 3 s at h = 0.1 s",
+            rows.len()
+        );
+        let mut late = 0;
+        for r in &rows {
+            let (t_k, applied) = (r[2] as i64, r[4] as i64);
+            let step = (t_k + dt - 1).div_euclid(dt) * dt;
+            match r[5] == 1.0 {
+                false => assert_eq!(applied, step, "{role}: on time, at t_k's step: {r:?}"),
+                true => {
+                    late += 1;
+                    assert!(applied > step, "{role}: late, after t_k's step: {r:?}");
+                }
+            }
+        }
+        let stats = teleop_tests::read_json(&dir.join(format!("run/{role}.stats.json")));
+        assert_eq!(stats["late_deliveries"].as_u64(), Some(late), "{role}");
+    }
+}
+
+/// With `[delay] model = "network"` the scheduler adds no delay (T_k = 0): every
+/// delivery is late by definition and takes effect when it arrives, its effective
+/// delay the transport's, far below MAD on one host; `teleop certify check --run`
+/// finds the run inside its certificate, and one delivery tampered past MAD takes
+/// it outside (exit 1, naming the count).
+#[test]
+fn network_delays_are_measured_by_the_receivers_and_checked_against_mad() {
+    let tmp = TempDir::new("network");
+    let dir = tmp.path();
+    let shown = run_in(dir, "teleop", &["scenarios", "show", "free-motion"]).expect_code(0);
+    let toml = shown.stdout().replace(
+        "model = \"paper\"\noffset = 0.04\namplitude = 0.06\n",
+        "model = \"network\"\n",
+    );
+    assert!(toml.contains("model = \"network\""), "{toml}");
+    std::fs::write(dir.join("net.toml"), toml).expect("write");
+    let prefix = format!("t{}-net", std::process::id());
+    let flags = ["--scenario", "net.toml", "--duration", "3"];
+    expect_all_ok(&run_testbed(dir, &prefix, 3, &flags));
+    assert_no_leftovers(&prefix);
+    let grants = read_grants(&dir.join("run"), 3);
+    assert!(grants.records().iter().all(|g| g.grant.delay_ns == 0));
+    let (_, rows) = read_csv(&dir.join("run/slave2.deliveries.csv"));
+    assert!(
+        rows.iter().all(|r| r[5] == 1.0 && r[4] > r[1]),
+        "late, after s_k"
+    );
+    assert!(
+        rows.iter().all(|r| r[4] - r[1] < 50e6),
+        "far below MAD = 0.1 s"
+    );
+    let ok = run_in(
+        dir,
+        "teleop",
+        &["certify", "check", "--run", "run", "--json"],
+    );
+    assert_eq!(ok.code(), 0, "{}", ok.describe());
+    let report: serde_json::Value = serde_json::from_str(&ok.stdout()).expect("json");
+    assert_eq!(report["run"]["inside"], true, "{report}");
+    assert_eq!(report["run"]["source"], "receivers");
+    // One delivery applied 0.2 s after its s_k: past MAD.
+    let path = dir.join("run/slave2.deliveries.csv");
+    let text = std::fs::read_to_string(&path).expect("read");
+    let mut lines: Vec<String> = text.lines().map(str::to_string).collect();
+    let f: Vec<i64> = lines[3]
+        .split(',')
+        .map(|x| x.parse().expect("int"))
+        .collect();
+    lines[3] = format!(
+        "{},{},{},{},{},1",
+        f[0],
+        f[1],
+        f[2],
+        f[3],
+        f[1] + 200_000_000
+    );
+    std::fs::write(&path, lines.join("\n") + "\n").expect("write");
+    let out = run_in(dir, "teleop", &["certify", "check", "--run", "run"]);
+    assert_eq!(out.code(), 1, "{}", out.describe());
+    assert!(
+        out.stdout()
+            .contains("OUTSIDE the certificate: 1 deliveries past MAD = 0.1 s"),
+        "{}",
+        out.describe()
     );
 }

@@ -41,6 +41,12 @@ pub enum DelayModel {
         /// Path of the file.
         path: PathBuf,
     },
+    /// T_k is what the network gives (`[delay] model = "network"`): the scheduler
+    /// adds nothing (T_k = 0, t_k = s_k), so a delivery takes effect when it arrives,
+    /// and the receivers measure the delay, which is checked against MAD after the
+    /// run (`teleop certify check --run DIR`). Where no network is crossed (`teleop
+    /// sim`, lockstep) the delay is 0.
+    Network,
 }
 
 /// Why a delay model cannot be used.
@@ -102,9 +108,17 @@ enum Source {
         rng: Box<ChaCha8Rng>,
     },
     List(Vec<f64>),
+    /// T_k = 0: the network's own latency is the delay.
+    Network,
 }
 
 impl DelayModel {
+    /// Whether T_k is the network's own latency (the `network` model), measured by
+    /// the receivers rather than drawn by the scheduler.
+    pub fn is_network(&self) -> bool {
+        matches!(self, DelayModel::Network)
+    }
+
     /// The model's delays' range [min, max] (s); for `Csv`, of the file's values.
     fn range(&self, base: &Path) -> Result<(f64, f64, Option<Vec<f64>>), DelayError> {
         let finite = |name: &str, v: f64| {
@@ -142,6 +156,7 @@ impl DelayModel {
                 let max = values.iter().copied().fold(f64::NEG_INFINITY, f64::max);
                 (min, max, Some(values))
             }
+            DelayModel::Network => (0.0, 0.0, None),
         })
     }
 
@@ -164,6 +179,7 @@ impl DelayModel {
                 rng: Box::new(ChaCha8Rng::seed_from_u64(*seed)),
             },
             (DelayModel::Csv { .. }, Some(v)) => Source::List(v),
+            (DelayModel::Network, _) => Source::Network,
             (DelayModel::Csv { path }, None) => {
                 return Err(DelayError::Csv {
                     path: path.clone(),
@@ -260,6 +276,7 @@ impl DelaySource {
                 }
             }
             Source::List(v) => v[(k % v.len() as u64) as usize],
+            Source::Network => 0.0,
         }
     }
 }

@@ -14,9 +14,12 @@ use teleop_common::time::secs_to_ns;
 pub struct GrantRecord {
     /// The network's decision.
     pub grant: Grant,
-    /// When the packet took effect (ns): the step at or after t_k in the simulator,
-    /// the actual delivery time in the process testbed; `None` if the run ended first.
-    pub applied_ns: Option<i64>,
+    /// When the network handed the packet to its receivers (ns): in the simulator and
+    /// in lockstep the step at or after t_k, where it also takes effect; in real time
+    /// the scheduler's send, right after the grant and ahead of t_k (each receiver
+    /// applies it at its first step at or after t_k and records when, in
+    /// `<role>.deliveries.csv`). `None` if the run ended first or the packet was lost.
+    pub sent_ns: Option<i64>,
 }
 
 /// All grants of a run, in order of k, and which robots the network counted as lost.
@@ -56,7 +59,7 @@ impl GrantLog {
         }
         self.records.push(GrantRecord {
             grant,
-            applied_ns: None,
+            sent_ns: None,
         });
     }
 
@@ -106,12 +109,12 @@ impl GrantLog {
         spans
     }
 
-    /// Marks grant k as applied at `at_ns`.
-    pub fn applied(&mut self, k: u64, at_ns: i64) {
+    /// Marks grant k as sent at `at_ns`.
+    pub fn sent(&mut self, k: u64, at_ns: i64) {
         if let Some(r) = self.records.get_mut(k as usize)
             && r.grant.k == k
         {
-            r.applied_ns = Some(at_ns);
+            r.sent_ns = Some(at_ns);
         }
     }
 
@@ -131,9 +134,9 @@ impl GrantLog {
         c
     }
 
-    /// Writes `grants.csv` whole. Columns: `k,s_k,slave,T_k,t_k,applied,fault,lost`
+    /// Writes `grants.csv` whole. Columns: `k,s_k,slave,T_k,t_k,sent,fault,lost`
     /// (s; slave 1-based, empty when none was live; t_k the effective in-order
-    /// arrival; `applied` empty when the run ended first or the packet was lost;
+    /// arrival; `sent` empty when the run ended first or the packet was lost;
     /// `fault` `loss`, `spike` or empty; `lost` the robots lost at s_k, `m` for the
     /// master and i for slave i, separated by `;`). Formatting goes straight into the
     /// buffer: nothing allocates per line.
@@ -167,7 +170,7 @@ fn write_record(
         write!(w, "{}", i + 1)?;
     }
     write!(w, ",{},{},", s(g.delay_ns), s(g.arrival_ns))?;
-    if let Some(a) = r.applied_ns {
+    if let Some(a) = r.sent_ns {
         write!(w, "{}", s(a))?;
     }
     write!(w, ",{},", g.fault.as_str())?;
@@ -215,7 +218,7 @@ impl LostSet {
 /// value through a bounded, preallocated channel ([`GrantWriter::hand_final`]), and
 /// the thread writes it and flushes once a second, so that a scheduler killed by
 /// SIGKILL leaves every line up to about a second before. A record is final once its
-/// packet was applied or lost; arrivals keep their order, so lines are final in
+/// packet was sent or lost; arrivals keep their order, so lines are final in
 /// order of k. The columns are [`GrantLog::write_csv`]'s.
 pub struct GrantWriter {
     tx: Option<std::sync::mpsc::SyncSender<(GrantRecord, LostSet)>>,
@@ -266,7 +269,7 @@ impl GrantWriter {
     pub fn hand_final(&mut self, log: &GrantLog) {
         let Some(tx) = &self.tx else { return };
         while let Some(r) = log.records.get(self.written)
-            && (r.applied_ns.is_some() || r.grant.fault == Fault::Loss)
+            && (r.sent_ns.is_some() || r.grant.fault == Fault::Loss)
         {
             if tx
                 .try_send((*r, LostSet::of(log.lost_at(r.grant.k))))
@@ -278,7 +281,7 @@ impl GrantWriter {
         }
     }
 
-    /// Writes every remaining line (packets never applied), flushes, stops the
+    /// Writes every remaining line (packets never sent), flushes, stops the
     /// thread and reports its I/O result.
     pub fn finish(mut self, log: &GrantLog) -> std::io::Result<()> {
         if let Some(tx) = self.tx.take() {
@@ -300,7 +303,7 @@ impl GrantWriter {
 }
 
 /// The header of `grants.csv`.
-pub const GRANTS_HEADER: &str = "k,s_k,slave,T_k,t_k,applied,fault,lost";
+pub const GRANTS_HEADER: &str = "k,s_k,slave,T_k,t_k,sent,fault,lost";
 
 /// The largest slave number [`parse_grant_line`] accepts when it is not told N.
 pub const MAX_SLAVE_NUMBER: usize = 1 << 16;
@@ -336,9 +339,9 @@ impl GrantRecord {
     pub fn t_k(&self) -> f64 {
         self.grant.arrival_ns as f64 * 1e-9
     }
-    /// When the packet took effect (s), if it did.
-    pub fn applied(&self) -> Option<f64> {
-        self.applied_ns.map(|a| a as f64 * 1e-9)
+    /// When the packet was sent (s), if it was.
+    pub fn sent(&self) -> Option<f64> {
+        self.sent_ns.map(|a| a as f64 * 1e-9)
     }
     /// The granted slave, `None` when no slave was live at s_k.
     pub fn slave_id(&self) -> Option<RobotId> {
@@ -355,7 +358,7 @@ impl GrantLog {
     pub fn push(&mut self, record: GrantRecord, lost: &[bool]) {
         self.granted(record.grant, lost);
         if let Some(r) = self.records.last_mut() {
-            r.applied_ns = record.applied_ns;
+            r.sent_ns = record.sent_ns;
         }
     }
 
@@ -424,9 +427,9 @@ pub fn parse_grant_line(
             _ => return Err(err("slave", format!("slave = `{s}` is not {}", range()))),
         },
     };
-    let applied_ns = match f[5] {
+    let sent_ns = match f[5] {
         "" => None,
-        _ => Some(secs(5, "applied")?),
+        _ => Some(secs(5, "sent")?),
     };
     let fault = Fault::parse(f[6]).ok_or_else(|| {
         err(
@@ -467,7 +470,7 @@ pub fn parse_grant_line(
             arrival_ns: secs(4, "t_k")?,
             fault,
         },
-        applied_ns,
+        sent_ns,
     };
     Ok((record, lost))
 }
@@ -508,11 +511,11 @@ mod tests {
             (g.grant.arrival_ns, g.grant.fault),
             (350_000_000, Fault::None)
         );
-        assert_eq!(g.applied_ns, Some(351_000_000));
+        assert_eq!(g.sent_ns, Some(351_000_000));
         assert_eq!(lost, vec![false; 4]);
         let (g, lost) =
             parse_grant_line("0,0,,0.04,0.04,,loss,m;3", Some(3), Some(0)).expect("parses");
-        assert_eq!((g.grant.slave, g.applied_ns), (None, None));
+        assert_eq!((g.grant.slave, g.sent_ns), (None, None));
         assert_eq!(
             (g.grant.fault, lost),
             (Fault::Loss, vec![true, false, false, true])
@@ -531,7 +534,7 @@ mod tests {
         assert_eq!(bad("0,0,4,0,0,,,"), "slave = `4` is not in 1..=3");
         assert_eq!(
             bad("0,0,1,0,0,,"),
-            "7 fields, expected 8 (k,s_k,slave,T_k,t_k,applied,fault,lost)"
+            "7 fields, expected 8 (k,s_k,slave,T_k,t_k,sent,fault,lost)"
         );
         assert_eq!(
             bad("0,0,1,0,0,,drop,"),

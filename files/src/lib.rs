@@ -6,6 +6,7 @@
 //! |---|---|
 //! | `trace.csv`, `<role>.trace.csv` | [`trace`] (columns: [`teleop_common::trace::TraceLayout`]) |
 //! | `grants.csv` | [`grants`] |
+//! | `<role>.deliveries.csv`, `deliveries.csv` | [`deliveries`] |
 //! | `summary.json` | [`summary`] |
 //! | `<role>.stats.json`, `scheduler.stats.json` | [`stats`] |
 //! | `<role>.<metric>.hgrm`, `<role>.hlog`, `<role>.cyclictest` | [`hdr`] |
@@ -13,6 +14,7 @@
 //!
 //! [`run_dir::RunDir`] reads them all back, typed.
 
+pub mod deliveries;
 pub mod grants;
 pub mod handoff;
 pub mod hdr;

@@ -27,6 +27,8 @@ use std::path::{Path, PathBuf};
 use teleop_common::RobotId;
 use teleop_common::config::{ConfigError, Scenario};
 
+use crate::deliveries::{DELIVERIES_HEADER, DELIVERIES_HEADER_LINE, DeliveryRecord};
+
 /// Why a file of a run directory cannot be read. Each variant names the file, and
 /// the line and field where there is one; [`RunDirError::why`] says it without the
 /// file, for messages that name the file already.
@@ -475,6 +477,51 @@ impl RunDir {
         names
     }
 
+    /// The robots' `<stem>.deliveries.csv` files (real time), sorted by name.
+    pub fn delivery_files(&self) -> Vec<String> {
+        let mut names: Vec<String> = self
+            .names()
+            .into_iter()
+            .filter(|f| f.ends_with(".deliveries.csv"))
+            .collect();
+        names.sort();
+        names
+    }
+
+    /// The lines of a robot's deliveries file (`slave2.deliveries.csv`). A last line
+    /// cut off (its process was killed mid-write) is left out: what it had written
+    /// before is whole.
+    pub fn deliveries(&self, name: &str) -> Result<Vec<DeliveryRecord>, RunDirError> {
+        let file = self.file(name);
+        let text = read_text(&file)?;
+        let mut lines = text.split_inclusive('\n');
+        let expected = DELIVERIES_HEADER.join(",");
+        match lines.next().map(|l| l.trim_end_matches('\n')) {
+            Some(h) if h == expected => {}
+            Some(h) if text.contains('\n') => {
+                return Err(RunDirError::Header {
+                    file,
+                    found: h.to_string(),
+                    expected: DELIVERIES_HEADER_LINE,
+                });
+            }
+            _ => return Err(RunDirError::NoHeader { file }),
+        }
+        let mut out = Vec::new();
+        for (i, line) in lines.enumerate() {
+            let Some(line) = line.strip_suffix('\n') else {
+                break;
+            };
+            let d = DeliveryRecord::parse(line).map_err(|source| RunDirError::Field {
+                file: file.clone(),
+                line: i + 2,
+                source,
+            })?;
+            out.push(d);
+        }
+        Ok(out)
+    }
+
     /// The stats file name of a process.
     pub fn stats_name(process: Process) -> String {
         format!("{}.stats.json", process.stem())
@@ -653,7 +700,7 @@ mod tests {
             self.0.granted(*g, lost);
         }
         fn delivered(&mut self, g: &Grant, step: i64) {
-            self.0.applied(g.k, step * self.1);
+            self.0.sent(g.k, step * self.1);
         }
     }
 
@@ -813,7 +860,7 @@ mod tests {
         assert_eq!(
             e.to_string(),
             format!(
-                "{}: header `k,s_k` is not `k,s_k,slave,T_k,t_k,applied,fault,lost`",
+                "{}: header `k,s_k` is not `k,s_k,slave,T_k,t_k,sent,fault,lost`",
                 path.display()
             )
         );

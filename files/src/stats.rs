@@ -47,14 +47,43 @@ pub struct RobotStats {
     /// Half the best round trip of the estimate (ns): the offset's error bound.
     #[serde(default)]
     pub clock_uncertainty_ns: Option<i64>,
-    /// Clock rounds taken.
+    /// Clock rounds taken, before the first hello and during the run.
     #[serde(default)]
     pub clock_rounds: u32,
+    /// The clock the session's times are read on: `monotonic` (each robot estimates
+    /// its offset to the scheduler's), `realtime` or `tai` (the hosts are taken to be
+    /// synchronised, by PTP or chrony: no offset is estimated).
+    #[serde(default)]
+    pub time_base: String,
+    /// Real time: the offset's drift over the run (ns per s: parts per billion),
+    /// from the first to the last window estimate of the in-run rounds (one round a
+    /// second, ten to a window); `None` when the run was too short for two windows.
+    #[serde(default)]
+    pub clock_drift_ppb: Option<f64>,
+    /// The drift's error bound (ppb): the two estimates' uncertainties over the time
+    /// between them.
+    #[serde(default)]
+    pub clock_drift_uncertainty_ppb: Option<f64>,
+    /// Real time: times the run's rounds moved the applied offset (a new estimate
+    /// outside the applied one's uncertainty).
+    #[serde(default)]
+    pub clock_resyncs: u32,
+    /// Real time: deliveries applied at a step after the first at or after their
+    /// t_k (received after t_k, or the loop was behind).
+    #[serde(default)]
+    pub late_deliveries: u64,
+    /// Real time: the largest effective delay, applied − s_k, of a delivery (ns).
+    #[serde(default)]
+    pub max_effective_delay_ns: Option<i64>,
+    /// Real time: deliveries whose effective delay exceeded MAD.
+    #[serde(default)]
+    pub over_mad_deliveries: u64,
     /// Real-time set-up in effect.
     pub rt: RtReport,
     /// Latency percentiles (ns), real time only: `wake` (wake-up minus deadline),
     /// `exec` (cycle work), `period` (wake to wake), `transport` (scheduler's send
-    /// to our receive of a delivery).
+    /// to our receive of a delivery), `delay` (a delivery's effective delay, applied
+    /// − s_k).
     pub latency: BTreeMap<String, LatencySummary>,
 }
 
@@ -64,7 +93,9 @@ pub struct SchedulerStats {
     pub role: String,
     pub clock: String,
     pub grants: usize,
-    /// Largest actual − intended delivery time (ns), real time only.
+    /// Largest lateness of a send (ns), real time only: the deliveries of s_k leave
+    /// right after its grant, so this is the send minus s_k (waiting for the samples
+    /// included).
     pub max_delivery_lateness_ns: i64,
     /// Sampling instants at which some robot's sample was missing (real time).
     pub missing_samples: u64,
@@ -80,8 +111,8 @@ pub struct SchedulerStats {
     pub stopped_early: bool,
     /// Real-time set-up in effect.
     pub rt: RtReport,
-    /// Latency percentiles (ns), real time only: `lateness` (actual − intended
-    /// delivery time t_k) and `transport` (a robot's send to our receive of a sample).
+    /// Latency percentiles (ns), real time only: `lateness` (the send of s_k's
+    /// deliveries minus s_k) and `transport` (a robot's send to our receive of a sample).
     pub latency: BTreeMap<String, LatencySummary>,
 }
 

@@ -115,11 +115,22 @@ pub fn mark_partial(path: &std::path::Path, e: std::io::Error) -> std::io::Error
 impl RowSink {
     /// Starts a writer thread writing `header` and then the rows to `path`.
     pub fn create(path: &std::path::Path, header: &[String]) -> std::io::Result<Self> {
+        Self::create_with_blocks(path, header, ROWS_PER_BLOCK)
+    }
+
+    /// As [`RowSink::create`], written and flushed every `rows_per_block` rows: a
+    /// file of rare rows (one delivery per sampling interval) must not wait a block
+    /// of a trace's size, which a killed process would lose.
+    pub fn create_with_blocks(
+        path: &std::path::Path,
+        header: &[String],
+        rows_per_block: usize,
+    ) -> std::io::Result<Self> {
         let file = std::fs::File::create(path)?;
         let mut sink = Self::spawn(
             std::io::BufWriter::with_capacity(1 << 20, file),
             header,
-            ROWS_PER_BLOCK,
+            rows_per_block.max(1),
         )
         .map_err(|e| mark_partial(path, e))?;
         sink.path = Some(path.to_path_buf());

@@ -3,7 +3,7 @@
 
 use crate::rt::RtRequest;
 use crate::transport::Transport;
-use crate::wire::ClockMode;
+use crate::wire::{ClockMode, TimeBase};
 use std::path::PathBuf;
 use teleop_cli::ScenarioArgs;
 
@@ -41,6 +41,12 @@ pub struct ProcessArgs {
     /// realtime (1/dt deadlines) or lockstep (event-driven, bit-identical to teleop sim).
     #[arg(long, value_enum, default_value = "realtime")]
     pub clock: ClockMode,
+    /// The clock s_k, t_k and every latency are read on: monotonic (each host its
+    /// own; the robots estimate their offset to the scheduler's), realtime or tai
+    /// (hosts synchronised by PTP or chrony; no offset estimated). Every process of
+    /// a run must use the same.
+    #[arg(long, value_enum, default_value = "monotonic")]
+    pub time_base: TimeBase,
     /// Seconds to wait for the other processes before giving up (at most an hour).
     #[arg(long, default_value_t = 30.0, value_name = "S", allow_negative_numbers = true,
           value_parser = join_timeout)]

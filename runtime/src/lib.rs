@@ -17,6 +17,7 @@ pub mod args;
 pub mod clock;
 pub mod error;
 pub mod jitter;
+pub mod pending;
 pub mod robot;
 pub mod rt;
 pub mod scheduler;

@@ -9,15 +9,19 @@
 //! applies the deliveries the clock says, runs its control tick and integrates.
 
 use crate::args::ProcessArgs;
-use crate::clock::offset::{CLOCK_REQUEST_EVERY_NS, CLOCK_ROUNDS, OffsetEstimate, Round};
+use crate::clock::offset::{
+    CLOCK_REQUEST_EVERY_NS, CLOCK_ROUNDS, OffsetEstimate, OffsetTrack, Round, TRACK_EVERY_STEPS,
+    TrackEstimate,
+};
 use crate::clock::{Drain, Lockstep, Realtime, RobotClock, RobotMetric, StepHost, Tick};
 use crate::error::ProcessError;
 use crate::jitter::JitterRecorder;
+use crate::pending::Pending;
 use crate::rt::RtRequest;
 use crate::timing::{now_ns, sleep_for};
 use crate::transport::{RobotPorts, ServiceNames, cleanup_dead_nodes};
 use crate::wire::{ClockMode, Command, ControlMsg, MAX_DOF, MAX_SLAVES, PAYLOAD_LAYOUT};
-use crate::wire::{SampleMsg, Status, StatusMsg};
+use crate::wire::{DeliveryMsg, SampleMsg, Status, StatusMsg};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -26,6 +30,7 @@ use teleop_common::config::Scenario;
 use teleop_common::node::{Applied, MasterNode, Node, SlaveNode};
 use teleop_common::time::step_time;
 use teleop_common::trace::TraceLayout;
+use teleop_files::deliveries::DeliveryRecord;
 use teleop_files::hdr::LatencyFiles;
 use teleop_files::stats::RobotStats;
 use teleop_files::trace::RowSink;
@@ -94,6 +99,15 @@ pub struct RobotProcess<N: RobotNode> {
     /// message).
     members: Vec<bool>,
     trace: Option<RowSink>,
+    /// Real time: `<stem>.deliveries.csv`, one line per delivery applied.
+    delivery_log: Option<RowSink>,
+    /// Deliveries received ahead of their step.
+    pending: Pending,
+    /// The session epoch on the scheduler's clock (real time): the origin of the
+    /// delivery times we record.
+    session_epoch_ns: i64,
+    /// MAD (ns): an effective delay past it leaves the certificate.
+    mad_ns: i64,
     /// File stem: the role, with `.r<n>` after a restart.
     stem: String,
     stats: RobotStats,
@@ -110,10 +124,22 @@ pub struct RobotProcess<N: RobotNode> {
     steps_per_sample: i64,
     total_steps: i64,
     join_timeout: f64,
-    /// The last k applied (lockstep waits for the deliveries an Advance names).
-    applied_through: Option<u64>,
+    /// The last k received (lockstep waits for the deliveries an Advance names).
+    received_through: Option<u64>,
     /// Real time: the scheduler's clock relative to ours (see [`crate::clock::offset`]).
     offset: OffsetEstimate,
+    /// The offset in use (ns) and the uncertainty of the estimate that set it: the
+    /// join's, or a later window's that disagreed with it.
+    applied: TrackEstimate,
+    /// The first in-run window's estimate, from which the drift is measured: the
+    /// join's is finer, so the two would differ by their bias, not by drift.
+    first_window: Option<TrackEstimate>,
+    /// The in-run rounds.
+    track: OffsetTrack,
+    /// Whether the loop runs (clock answers then go to `track`).
+    in_session: bool,
+    /// A move of the applied offset the clock has yet to take (ns).
+    retime_ns: i64,
     /// Whether to estimate it before the first hello (`--clock realtime`).
     sync_clock: bool,
     /// Our pid, read once: a refusal names the one process it is for.
@@ -123,6 +149,7 @@ pub struct RobotProcess<N: RobotNode> {
 impl<N: RobotNode> RobotProcess<N> {
     /// Sets up robot `id` from the flags.
     pub fn new(args: &ProcessArgs, id: RobotId) -> Result<Self, ProcessError> {
+        crate::timing::use_time_base(args.time_base);
         let scenario = args
             .scenario
             .load()
@@ -154,6 +181,7 @@ impl<N: RobotNode> RobotProcess<N> {
             stats: RobotStats {
                 role: id.name(),
                 clock: args.clock.name().into(),
+                time_base: args.time_base.name().into(),
                 ..RobotStats::default()
             },
             row: vec![0.0; layout.robot_row_width()],
@@ -161,12 +189,28 @@ impl<N: RobotNode> RobotProcess<N> {
             layout,
             ports,
             trace: None,
+            delivery_log: None,
+            pending: Pending::new(
+                teleop_common::time::secs_to_ns(scenario.mad),
+                scenario.sampling_ns(),
+            ),
+            session_epoch_ns: 0,
+            mad_ns: teleop_common::time::secs_to_ns(scenario.mad),
             stem: String::new(),
             out: args.out.clone(),
             stop: stop_flag(),
             last_control_seq: 0,
             offset: OffsetEstimate::default(),
-            sync_clock: args.clock == ClockMode::Realtime,
+            applied: TrackEstimate {
+                at_ns: 0,
+                offset_ns: 0,
+                uncertainty_ns: 0,
+            },
+            first_window: None,
+            track: OffsetTrack::default(),
+            in_session: false,
+            retime_ns: 0,
+            sync_clock: args.clock == ClockMode::Realtime && args.time_base.needs_offset(),
             pid: std::process::id(),
             fingerprint: scenario.fingerprint(),
             jitter: None,
@@ -176,13 +220,14 @@ impl<N: RobotNode> RobotProcess<N> {
             steps_per_sample: scenario.steps_per_sample(),
             total_steps: scenario.total_steps(),
             join_timeout: args.join_timeout,
-            applied_through: None,
+            received_through: None,
             scenario,
         })
     }
 
-    /// Applies every delivery received so far at step `step`; with `through`, first
-    /// waits (bounded) until the delivery of that k has arrived.
+    /// Takes every delivery received so far (with `through`, first waiting, bounded,
+    /// until the delivery of that k has arrived), then applies those due at step
+    /// `step`: each at the first step at or after its t_k.
     fn drain_deliveries(&mut self, step: i64, drain: Drain) -> Result<(), ProcessError> {
         let through = match drain {
             Drain::Nothing => return Ok(()),
@@ -190,27 +235,29 @@ impl<N: RobotNode> RobotProcess<N> {
             Drain::Through(k) => k,
         };
         // Read the clock only to bound a lockstep wait: a real-time step's drain
-        // must not pay for it.
+        // reads it once per delivery, for its receive time.
         let waited_from = through.map(|_| now_ns());
         loop {
             while let Some(d) = self.ports.deliveries.try_recv()? {
-                if let Some(j) = self.jitter.as_mut() {
-                    // On the scheduler's clock, where send_ns was taken.
-                    let now = now_ns() + self.offset.applied_ns();
-                    j.record(RobotMetric::Transport as usize, now - d.header.send_ns);
+                let received = match self.jitter.as_mut() {
+                    Some(j) => {
+                        // On the scheduler's clock, where send_ns was taken.
+                        let now = now_ns() + self.applied.offset_ns;
+                        j.record(RobotMetric::Transport as usize, now - d.header.send_ns);
+                        now - self.session_epoch_ns
+                    }
+                    None => d.intended_ns,
+                };
+                if let Some((oldest, at)) = self.pending.push(d, received) {
+                    self.apply_delivery(&oldest, at, step);
                 }
-                match self.node.apply(&d.view(&mut self.members), step) {
-                    Applied::Fresh => self.stats.deliveries += 1,
-                    Applied::Stale => self.stats.stale_deliveries += 1,
-                    Applied::Ignored => {}
-                }
-                self.applied_through = Some(d.header.k);
+                self.received_through = Some(d.header.k);
             }
             let (Some(k), Some(from)) = (through, waited_from) else {
-                return Ok(());
+                break;
             };
-            if self.applied_through.is_some_and(|a| a >= k) {
-                return Ok(());
+            if self.received_through.is_some_and(|a| a >= k) {
+                break;
             }
             if now_ns() - from > (self.join_timeout * 1e9) as i64 {
                 return Err(ProcessError::Timeout(format!(
@@ -219,6 +266,68 @@ impl<N: RobotNode> RobotProcess<N> {
                 )));
             }
             sleep_for(10_000);
+        }
+        while let Some((d, received)) = self.pending.pop_due(step) {
+            self.apply_delivery(&d, received, step);
+        }
+        Ok(())
+    }
+
+    /// Applies delivery `d`, received at `received_ns`, at step `step`; in real time
+    /// records its effective delay and writes its line of `<stem>.deliveries.csv`.
+    fn apply_delivery(&mut self, d: &DeliveryMsg, received_ns: i64, step: i64) {
+        match self.node.apply(&d.view(&mut self.members), step) {
+            Applied::Fresh => self.stats.deliveries += 1,
+            Applied::Stale => self.stats.stale_deliveries += 1,
+            Applied::Ignored => {}
+        }
+        let Some(j) = self.jitter.as_mut() else {
+            return;
+        };
+        let record = DeliveryRecord {
+            k: d.header.k,
+            s_k_ns: d.header.s_k_ns,
+            t_k_ns: d.intended_ns,
+            received_ns,
+            applied_ns: step * self.dt_ns,
+            late: step > d.apply_step,
+        };
+        let delay = record.effective_delay_ns();
+        j.record(RobotMetric::Delay as usize, delay);
+        let st = &mut self.stats;
+        st.late_deliveries += u64::from(record.late);
+        st.over_mad_deliveries += u64::from(delay > self.mad_ns);
+        st.max_effective_delay_ns = Some(st.max_effective_delay_ns.map_or(delay, |m| m.max(delay)));
+        if let Some(log) = self.delivery_log.as_mut() {
+            log.push(&record.row());
+        }
+    }
+
+    /// A clock round's answer: before the session, to the join's estimate; during
+    /// it, to the track, whose window estimates give the drift and move the applied
+    /// offset when they disagree with it.
+    fn take_round(&mut self, r: Round) {
+        if !self.in_session {
+            self.offset.add(r);
+            return;
+        }
+        self.stats.clock_rounds += 1;
+        let Some(e) = self.track.add(r) else {
+            return;
+        };
+        match &self.first_window {
+            None => self.first_window = Some(e),
+            Some(first) => {
+                self.stats.clock_drift_ppb = e.drift_ppb(first);
+                let span = (e.at_ns - first.at_ns).max(1) as f64;
+                self.stats.clock_drift_uncertainty_ppb =
+                    Some((e.uncertainty_ns + first.uncertainty_ns) as f64 / span * 1e9);
+            }
+        }
+        if e.disagrees_with(&self.applied) {
+            self.retime_ns += e.offset_ns - self.applied.offset_ns;
+            self.applied = e;
+            self.stats.clock_resyncs += 1;
         }
     }
 
@@ -259,6 +368,15 @@ impl<N: RobotNode> RobotProcess<N> {
                 c.layout
             )));
         }
+        let base = crate::timing::time_base();
+        if c.time_base() != Some(base) {
+            return Err(ProcessError::Mismatch(format!(
+                "the scheduler reads its times on time base {}, we were started with --time-base {} (every process of a run must use the same)",
+                c.time_base()
+                    .map_or(format!("#{}", c.time_base), |t| t.name().to_string()),
+                base.name()
+            )));
+        }
         let ours = self.fingerprint;
         if c.fingerprint != ours {
             return Err(ProcessError::Mismatch(format!(
@@ -290,12 +408,6 @@ impl<N: RobotNode> RobotProcess<N> {
                 self.check_peer(&c)?;
                 match c.command() {
                     Some(Command::Start) if c.is_for(self.id) => return Ok(c),
-                    Some(Command::Clock) if c.is_for(self.id) => self.offset.add(Round {
-                        t1: c.clock_t1_ns,
-                        t2: c.clock_t2_ns,
-                        t3: c.clock_t3_ns,
-                        t4: now_ns(),
-                    }),
                     Some(Command::Stop) => {
                         return Err(ProcessError::Timeout(format!(
                             "{}: the scheduler stopped before the session started (it refused another process: see its log)",
@@ -361,7 +473,12 @@ impl<N: RobotNode> RobotProcess<N> {
             }
             _ => {
                 // The epoch is on the scheduler's clock: ours is θ behind it.
-                let epoch = start.epoch_ns - self.offset.applied_ns();
+                self.applied = TrackEstimate {
+                    at_ns: now_ns(),
+                    offset_ns: self.offset.applied_ns(),
+                    uncertainty_ns: self.offset.uncertainty_ns().unwrap_or(0),
+                };
+                let epoch = start.epoch_ns - self.applied.offset_ns;
                 self.stats.clock_offset_ns = self.offset.offset_ns();
                 self.stats.clock_uncertainty_ns = self.offset.uncertainty_ns();
                 self.stats.clock_rounds = self.offset.rounds();
@@ -393,10 +510,17 @@ impl<N: RobotNode> RobotProcess<N> {
                 dir: self.out.clone(),
                 role: self.stem.clone(),
             };
-            let epoch = start.epoch_ns - self.offset.applied_ns();
+            let epoch = start.epoch_ns - self.applied.offset_ns;
             let recorder = JitterRecorder::new(&RobotMetric::names(), epoch, files)
                 .map_err(|e| ProcessError::io(format!("{}: latency log", self.stem), e))?;
             self.jitter = Some(recorder);
+            self.session_epoch_ns = start.epoch_ns;
+            let path = self.out.join(format!("{}.deliveries.csv", self.stem));
+            // Written every 8 deliveries (0.8 s at h = 0.1 s): a killed robot loses
+            // at most those.
+            let log = RowSink::create_with_blocks(&path, &teleop_files::deliveries::header(), 8)
+                .map_err(|e| ProcessError::io(format!("cannot write {}", path.display()), e))?;
+            self.delivery_log = Some(log);
         }
         let rejoins = start.incarnation > 0;
         let first = clock.first_step(rejoins);
@@ -410,9 +534,13 @@ impl<N: RobotNode> RobotProcess<N> {
     /// period.
     fn run_loop<C: RobotClock>(&mut self, clock: &mut C, first: i64) -> Result<(), ProcessError> {
         self.stats.first_step = first;
+        self.in_session = true;
         let grace_steps = (self.scenario.link.grace * 1e9) as i64 / self.dt_ns;
         let mut j = first;
         while j <= self.total_steps {
+            if self.retime_ns != 0 {
+                clock.retime(std::mem::take(&mut self.retime_ns));
+            }
             let held = match clock.wait(j, self)? {
                 Tick::Stop { early } => {
                     self.stats.stopped_early = early;
@@ -452,6 +580,7 @@ impl<N: RobotNode> RobotProcess<N> {
     /// others from being tried; the first failure is reported.
     fn finish(&mut self) -> Result<(), ProcessError> {
         let trace = self.trace.take().map(RowSink::finish).transpose();
+        let deliveries = self.delivery_log.take().map(RowSink::finish).transpose();
         let latency = match self.jitter.take().map(|rec| rec.finish(now_ns())) {
             Some(Ok(summaries)) => {
                 for (name, s) in summaries {
@@ -465,6 +594,7 @@ impl<N: RobotNode> RobotProcess<N> {
         let path = self.out.join(format!("{}.stats.json", self.stem));
         let stats = write_json(&path, &self.stats);
         trace.map_err(|e| ProcessError::io(format!("{}: trace", self.stem), e))?;
+        deliveries.map_err(|e| ProcessError::io(format!("{}: deliveries", self.stem), e))?;
         latency?;
         stats
     }
@@ -472,6 +602,15 @@ impl<N: RobotNode> RobotProcess<N> {
 
 impl<N: RobotNode> StepHost for RobotProcess<N> {
     fn at_step(&mut self, j: i64) -> Result<(), ProcessError> {
+        // An in-run clock round, asked for the step before a sampling instant: the
+        // scheduler is then about to wake and poll.
+        if self.in_session
+            && self.sync_clock
+            && (j + 1) % self.steps_per_sample == 0
+            && (j + 1) % TRACK_EVERY_STEPS.max(self.steps_per_sample) == 0
+        {
+            self.status(Status::Clock, j)?;
+        }
         if j % self.steps_per_sample != 0 {
             return Ok(());
         }
@@ -487,6 +626,19 @@ impl<N: RobotNode> StepHost for RobotProcess<N> {
         while let Some(c) = self.ports.control.try_recv()? {
             // A refusal of another process of our role is not ours to read.
             if !c.is_for_process(self.pid) {
+                continue;
+            }
+            // A clock answer is taken as it is read: its t₄ is now.
+            if c.command() == Some(Command::Clock) {
+                if c.is_for(self.id) && c.seq > self.last_control_seq {
+                    self.last_control_seq = c.seq;
+                    self.take_round(Round {
+                        t1: c.clock_t1_ns,
+                        t2: c.clock_t2_ns,
+                        t3: c.clock_t3_ns,
+                        t4: now_ns(),
+                    });
+                }
                 continue;
             }
             if c.seq > self.last_control_seq {

@@ -91,6 +91,7 @@ impl Scheduler {
             fingerprint: self.fingerprint,
             mode,
             epoch_ns,
+            time_base: crate::timing::time_base(),
         }
     }
 
@@ -372,6 +373,7 @@ impl Scheduler {
         let mut all_lost = 0_i64;
         let mut k: u64 = 0;
         let mut through: Option<u64> = None;
+        let ahead = clock.sends_ahead();
         // The live line, like cyclictest's: delivery lateness in µs this second.
         let mut line = StatusLine::default();
         let mut next_line = self.epoch + 1_000_000_000;
@@ -383,7 +385,11 @@ impl Scheduler {
             let s_k = k as i64 * h;
             let next_sample = (s_k <= end).then_some((k, s_k));
             // A packet landing after the robots' last step has no one to apply it.
-            let next_arrival = self.network.next_arrival_ns().filter(|a| *a <= end);
+            // Sent ahead, a packet is not an event of its own.
+            let next_arrival = match ahead {
+                true => None,
+                false => self.network.next_arrival_ns().filter(|a| *a <= end),
+            };
             let Some(ev) = clock.next_event(next_sample, next_arrival) else {
                 break;
             };
@@ -406,7 +412,12 @@ impl Scheduler {
                     )));
                 }
             }
-            let due = clock.now(&ev);
+            // Sent ahead, everything due within the run leaves now; otherwise what is
+            // due by now.
+            let due = match ahead {
+                true => end,
+                false => clock.now(&ev),
+            };
             while let Some(p) = self.network.pop_arrived(due) {
                 // Sent once the robots' last step has come (a late wake at t_k = the
                 // end, a stall), a delivery may reach some robots and not others: it
@@ -419,10 +430,16 @@ impl Scheduler {
                     continue;
                 }
                 self.deliver(&p, step_at_or_after(p.grant.arrival_ns, dt_ns))?;
-                let applied = clock.now(&ev);
-                self.log.applied(p.grant.k, applied);
+                let sent = clock.now(&ev);
+                self.log.sent(p.grant.k, sent);
                 if clock.measures_latency() {
-                    let late = applied - p.grant.arrival_ns;
+                    // Late against when it was meant to leave: at its grant when sent
+                    // ahead, at t_k otherwise.
+                    let meant = match ahead {
+                        true => p.grant.s_k_ns,
+                        false => p.grant.arrival_ns,
+                    };
+                    let late = sent - meant;
                     self.stats.max_delivery_lateness_ns =
                         self.stats.max_delivery_lateness_ns.max(late);
                     line.add(late);
@@ -598,6 +615,7 @@ pub fn cleanup(prefix: &str) -> Result<(), ProcessError> {
 
 /// Runs the scheduler of one run with the process flags `a`, and writes its files.
 pub fn run(a: &ProcessArgs) -> Result<(), ProcessError> {
+    crate::timing::use_time_base(a.time_base);
     let s = a
         .scenario
         .load()

@@ -1,20 +1,39 @@
-//! The real-time clock: CLOCK_MONOTONIC, absolute-deadline sleeps and timer slack.
+//! The real-time clock: the process's time base (CLOCK_MONOTONIC unless
+//! `--time-base` says otherwise), absolute-deadline sleeps and timer slack.
 //!
 //! WaitSet intervals round to whole milliseconds and drop ticks, so every fixed-rate
 //! loop sleeps with `clock_nanosleep(TIMER_ABSTIME)` on its own deadlines instead.
 
-/// CLOCK_MONOTONIC now, in nanoseconds.
+use crate::wire::TimeBase;
+use std::sync::atomic::{AtomicU32, Ordering};
+
+/// The process's [`TimeBase`] as u32: set once at start, before any time is read.
+static TIME_BASE: AtomicU32 = AtomicU32::new(TimeBase::Monotonic as u32);
+
+/// Reads every later time on `base`'s clock. Call it once, before the first
+/// [`now_ns`]: times read on two clocks do not compare.
+pub fn use_time_base(base: TimeBase) {
+    TIME_BASE.store(base as u32, Ordering::Relaxed);
+}
+
+/// The process's time base.
+pub fn time_base() -> TimeBase {
+    TimeBase::try_from(TIME_BASE.load(Ordering::Relaxed)).unwrap_or_default()
+}
+
+/// The time base's clock now, in nanoseconds.
 pub fn now_ns() -> i64 {
     let mut ts = libc::timespec {
         tv_sec: 0,
         tv_nsec: 0,
     };
-    // SAFETY: `ts` is a valid, writable timespec; CLOCK_MONOTONIC always exists.
-    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    // SAFETY: `ts` is a valid, writable timespec; the three clocks a time base names
+    // exist on every Linux this runs on.
+    unsafe { libc::clock_gettime(time_base().clock_id(), &mut ts) };
     ts.tv_sec * 1_000_000_000 + ts.tv_nsec
 }
 
-/// Sleeps until CLOCK_MONOTONIC reaches `deadline_ns` (returns at once if past),
+/// Sleeps until the time base's clock reaches `deadline_ns` (returns at once if past),
 /// resuming after signals so a handler cannot shorten a cycle.
 pub fn sleep_until(deadline_ns: i64) {
     let ts = libc::timespec {
@@ -26,7 +45,7 @@ pub fn sleep_until(deadline_ns: i64) {
         // TIMER_ABSTIME.
         let rc = unsafe {
             libc::clock_nanosleep(
-                libc::CLOCK_MONOTONIC,
+                time_base().clock_id(),
                 libc::TIMER_ABSTIME,
                 &ts,
                 std::ptr::null_mut(),

@@ -7,8 +7,13 @@
 //!   contiguous from 0, and each line is granted to a slave, ungranted (no slave was
 //!   live), lost by fault injection, or delivered;
 //! - **in order**: effective arrivals t_k ≥ s_k + T_k never decrease with k, and no
-//!   delivery was applied before an older one;
-//! - **applied at or after t_k**: no delivery was applied before its effective arrival;
+//!   delivery was sent before an older one;
+//! - **sent at or after t_k** (the simulator and lockstep, where a delivery is sent
+//!   when it lands): none was sent before its effective arrival;
+//! - **applied at or after t_k** (real time, where the scheduler sends ahead of t_k):
+//!   in every receiver's `<role>.deliveries.csv`, k increases, no delivery took
+//!   effect before its t_k, and none before an older one; the note line counts the
+//!   late ones (received after t_k, or the loop behind);
 //! - **never a lost slave**: no instant is granted to a slave the network counted as
 //!   lost at it;
 //! - **round-robin order** (RR only): consecutive grants follow the cyclic order,
@@ -102,12 +107,12 @@ pub fn run(a: CheckArgs) -> Result<(), CliError> {
         for r in records {
             let g = r.grant;
             match class_of(r, last_ns, stopped_early) {
-                Class::LostApplied => {
-                    return Some(format!("k = {}: lost, yet applied", g.k));
+                Class::LostSent => {
+                    return Some(format!("k = {}: lost, yet sent", g.k));
                 }
-                Class::NeverApplied => {
+                Class::NeverSent => {
                     return Some(format!(
-                        "k = {}: granted, due at t_k = {} s within the run, never applied",
+                        "k = {}: granted, due at t_k = {} s within the run, never sent",
                         g.k,
                         g.arrival_ns as f64 * 1e-9
                     ));
@@ -127,22 +132,35 @@ pub fn run(a: CheckArgs) -> Result<(), CliError> {
             order = Some(format!("k = {}: t_k < s_k + T_k", g.k));
             break;
         }
-        if let Some((t, applied, k)) = last {
+        if let Some((t, sent, k)) = last {
             if g.arrival_ns < t {
                 order = Some(format!("k = {}: t_k earlier than k = {k}'s", g.k));
                 break;
             }
-            if let (Some(a), Some(b)) = (applied, r.applied_ns)
+            if let (Some(a), Some(b)) = (sent, r.sent_ns)
                 && b < a
             {
-                order = Some(format!("k = {}: applied before k = {k}", g.k));
+                order = Some(format!("k = {}: sent before k = {k}", g.k));
                 break;
             }
         }
-        last = Some((g.arrival_ns, r.applied_ns.or(last.and_then(|l| l.1)), g.k));
+        last = Some((g.arrival_ns, r.sent_ns.or(last.and_then(|l| l.1)), g.k));
     }
     report("in order", order);
-    report("applied at or after t_k", applied_before_arrival(records));
+    // In real time the scheduler sends ahead of t_k, and the receivers say when each
+    // delivery took effect.
+    let realtime = scheduler
+        .as_ref()
+        .map_or(!dir.delivery_files().is_empty(), |x| x.clock == "realtime");
+    if realtime {
+        let (problem, late) = applied_before_arrival(&dir);
+        report("applied at or after t_k", problem);
+        if let Some(late) = late {
+            teleop_cli::outln!("note  {late}");
+        }
+    } else {
+        report("sent at or after t_k", sent_before_arrival(records));
+    }
 
     let granted_lost = records.iter().find_map(|r| {
         let i = r.grant.slave?;
@@ -224,13 +242,13 @@ pub fn run(a: CheckArgs) -> Result<(), CliError> {
     }
 
     // Lines a check refused are counted too, so that a failed run still says
-    // what its file holds; "never applied" and "lost, yet applied" only when any.
+    // what its file holds; "never sent" and "lost, yet sent" only when any.
     let mut odd = String::new();
-    if counts.never_applied > 0 {
-        odd += &format!(", {} never applied", counts.never_applied);
+    if counts.never_sent > 0 {
+        odd += &format!(", {} never sent", counts.never_sent);
     }
-    if counts.lost_applied > 0 {
-        odd += &format!(", {} lost, yet applied", counts.lost_applied);
+    if counts.lost_sent > 0 {
+        odd += &format!(", {} lost, yet sent", counts.lost_sent);
     }
     teleop_cli::outln!(
         "{} instants: {} delivered, {} ungranted, {} lost, {} due after the end{odd}; {} robot processes, {} rejoins",
@@ -252,34 +270,34 @@ pub fn run(a: CheckArgs) -> Result<(), CliError> {
 /// What one line of `grants.csv` is, for the `accounted` check and the counts.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Class {
-    /// Granted and applied.
+    /// Granted and sent.
     Delivered,
     /// No slave was live.
     Ungranted,
-    /// Lost by fault injection, not applied.
+    /// Lost by fault injection, not sent.
     Lost,
-    /// Lost by fault injection, yet applied (a failure).
-    LostApplied,
-    /// Granted, due after the run's end (or the run stopped early), not applied.
+    /// Lost by fault injection, yet sent (a failure).
+    LostSent,
+    /// Granted, due after the run's end (or the run stopped early), not sent.
     AfterEnd,
-    /// Granted, due within the run, never applied (a failure).
-    NeverApplied,
+    /// Granted, due within the run, never sent (a failure).
+    NeverSent,
 }
 
 /// The class of record `r` in a run ending at `end_ns`.
 /// `last_ns`: the last instant a delivery can still take effect, the start of the
-/// last step that integrates; a packet due later, never applied, is due after the end
+/// last step that integrates; a packet due later, never sent, is due after the end
 /// (the scheduler does not send what it could only send once the robots' last step
 /// had come).
 fn class_of(r: &GrantRecord, last_ns: i64, stopped_early: bool) -> Class {
     let g = r.grant;
-    match (g.slave, g.fault, r.applied_ns) {
+    match (g.slave, g.fault, r.sent_ns) {
         (None, _, _) => Class::Ungranted,
         (_, Fault::Loss, None) => Class::Lost,
-        (_, Fault::Loss, Some(_)) => Class::LostApplied,
+        (_, Fault::Loss, Some(_)) => Class::LostSent,
         (_, _, Some(_)) => Class::Delivered,
         (_, _, None) if g.arrival_ns > last_ns || stopped_early => Class::AfterEnd,
-        (_, _, None) => Class::NeverApplied,
+        (_, _, None) => Class::NeverSent,
     }
 }
 
@@ -289,9 +307,9 @@ struct Counts {
     delivered: usize,
     ungranted: usize,
     lost: usize,
-    lost_applied: usize,
+    lost_sent: usize,
     after_end: usize,
-    never_applied: usize,
+    never_sent: usize,
 }
 
 /// Counts every line read, whether or not a check fails on it.
@@ -302,28 +320,90 @@ fn tally(records: &[GrantRecord], last_ns: i64, stopped_early: bool) -> Counts {
             Class::Delivered => &mut c.delivered,
             Class::Ungranted => &mut c.ungranted,
             Class::Lost => &mut c.lost,
-            Class::LostApplied => &mut c.lost_applied,
+            Class::LostSent => &mut c.lost_sent,
             Class::AfterEnd => &mut c.after_end,
-            Class::NeverApplied => &mut c.never_applied,
+            Class::NeverSent => &mut c.never_sent,
         } += 1;
     }
     c
 }
 
-/// The first delivery applied before its effective arrival t_k: a receiver may apply
-/// a packet only once it has arrived.
-fn applied_before_arrival(records: &[GrantRecord]) -> Option<String> {
+/// The first delivery sent before its effective arrival t_k (the simulator and
+/// lockstep send a delivery when it lands).
+fn sent_before_arrival(records: &[GrantRecord]) -> Option<String> {
     records.iter().find_map(|r| {
-        let a = r.applied_ns?;
+        let a = r.sent_ns?;
         (a < r.grant.arrival_ns).then(|| {
             format!(
-                "k = {}: applied at {} s, before its t_k = {} s",
+                "k = {}: sent at {} s, before its t_k = {} s",
                 r.grant.k,
                 a as f64 * 1e-9,
                 r.grant.arrival_ns as f64 * 1e-9
             )
         })
     })
+}
+
+/// In real time, from every receiver's `<role>.deliveries.csv`: the first delivery
+/// that took effect before its t_k, before an older one, or out of the order of k
+/// (or a file that cannot be read); and a note counting the late ones.
+fn applied_before_arrival(dir: &RunDir) -> (Option<String>, Option<String>) {
+    let files = dir.delivery_files();
+    if files.is_empty() {
+        return (
+            Some("no <role>.deliveries.csv: the receivers did not record their deliveries".into()),
+            None,
+        );
+    }
+    let (mut total, mut late) = (0, 0);
+    let mut problem = None;
+    let mut empty = Vec::new();
+    for name in &files {
+        let records = match dir.deliveries(name) {
+            Ok(r) => r,
+            // Killed before its first block was written: nothing to check.
+            Err(RunDirError::NoHeader { .. }) => {
+                empty.push(name.as_str());
+                continue;
+            }
+            Err(e) => {
+                problem.get_or_insert(format!("{name}: {}", e.why()));
+                continue;
+            }
+        };
+        total += records.len();
+        late += records.iter().filter(|d| d.late).count();
+        let mut last: Option<(u64, i64)> = None;
+        for d in &records {
+            let ms = |ns: i64| ns as f64 * 1e-6;
+            let wrong = if d.applied_ns < d.t_k_ns {
+                Some(format!(
+                    "applied at {} ms, before its t_k = {} ms",
+                    ms(d.applied_ns),
+                    ms(d.t_k_ns)
+                ))
+            } else {
+                match last {
+                    Some((k, _)) if d.k <= k => Some(format!("after k = {k}")),
+                    Some((k, a)) if d.applied_ns < a => Some(format!("applied before k = {k}")),
+                    _ => None,
+                }
+            };
+            if let Some(w) = wrong {
+                problem.get_or_insert(format!("{name}: k = {}: {w}", d.k));
+                break;
+            }
+            last = Some((d.k, d.applied_ns));
+        }
+    }
+    let mut note = format!(
+        "{total} deliveries applied by {} receiver processes, {late} late (received after t_k, or the loop behind)",
+        files.len() - empty.len()
+    );
+    if !empty.is_empty() {
+        note += &format!("; empty (killed before writing): {}", empty.join(", "));
+    }
+    (problem, Some(note))
 }
 
 /// Round-Robin's order (`eq:ikstar_RR`): after a grant to the slave at position p of

@@ -30,6 +30,7 @@ use teleop_common::link::RobotSafeHolds;
 use teleop_common::sim::write_error;
 use teleop_common::time::step_time;
 use teleop_common::trace::{SummaryBuilder, TraceLayout};
+use teleop_files::deliveries::{DeliveriesReport, DeliveryRecord, MERGED_DELIVERIES_HEADER};
 use teleop_files::grants::GrantLog;
 use teleop_files::run_dir::{Grants, Process, RunDir, RunDirError, TracePart};
 use teleop_files::stats::RobotStats;
@@ -419,6 +420,64 @@ struct MergedSummary<'a> {
     /// Across hosts: each robot's estimate of the scheduler's clock (ns).
     #[serde(skip_serializing_if = "Option::is_none")]
     clock_offsets: Option<std::collections::BTreeMap<String, ClockOffset>>,
+    /// Real time: what the receivers' `<role>.deliveries.csv` say (late deliveries,
+    /// effective delays, whether one exceeded MAD).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    deliveries: Option<DeliveriesReport>,
+}
+
+/// Joins the receivers' `<role>.deliveries.csv` (real time) into `deliveries.csv`,
+/// one line per delivery and receiver in order of k, and reports them; `None` when
+/// the run has none (the simulator, lockstep). A file that cannot be read is listed
+/// in `incomplete` and left out.
+fn merge_deliveries(
+    dir: &RunDir,
+    s: &Scenario,
+    incomplete: &mut Vec<(String, String)>,
+) -> Result<Option<DeliveriesReport>, CliError> {
+    use std::io::Write;
+    let files = dir.delivery_files();
+    if files.is_empty() {
+        return Ok(None);
+    }
+    let mad_ns = teleop_common::time::secs_to_ns(s.mad);
+    let mut report = DeliveriesReport::default();
+    let mut lines: Vec<(u64, usize, DeliveryRecord)> = Vec::new();
+    let mut stems = Vec::new();
+    for name in &files {
+        let stem = name.trim_end_matches(".deliveries.csv");
+        match dir.deliveries(name) {
+            Ok(records) => {
+                report.add(stem, &records, mad_ns);
+                lines.extend(records.into_iter().map(|d| (d.k, stems.len(), d)));
+                stems.push(stem.to_string());
+            }
+            Err(e) => incomplete.push((name.clone(), e.why())),
+        }
+    }
+    lines.sort_by_key(|(k, r, _)| (*k, *r));
+    let path = dir.file("deliveries.csv");
+    let write = || -> std::io::Result<()> {
+        let mut w = std::io::BufWriter::new(fs::File::create(&path)?);
+        writeln!(w, "{MERGED_DELIVERIES_HEADER}")?;
+        for (_, r, d) in &lines {
+            writeln!(
+                w,
+                "{},{},{},{},{},{},{},{}",
+                d.k,
+                stems[*r],
+                d.s_k_ns,
+                d.t_k_ns,
+                d.received_ns,
+                d.applied_ns,
+                d.effective_delay_ns(),
+                u8::from(d.late)
+            )?;
+        }
+        w.flush()
+    };
+    write().map_err(|e| io_failed(&path, e))?;
+    Ok(Some(report))
 }
 
 /// A robot's estimate of the scheduler's clock, from its stats.
@@ -647,7 +706,13 @@ pub fn run(a: MergeArgs) -> Result<(), CliError> {
     let holds = processes.safe_holds();
     // Faults are the whole run's, not only the merged span's: a run cut short by a
     // dead robot is exactly the one whose outages matter.
-    let faults = FaultReport::new(&s, &grants.log, holds);
+    let mut faults = FaultReport::new(&s, &grants.log, holds);
+    let deliveries = merge_deliveries(&run_dir, &s, &mut incomplete)?;
+    if let Some(d) = &deliveries {
+        // The receivers measured what the loop saw: with the `network` model, the
+        // network's delay itself.
+        faults.outside_certified |= d.outside_certified;
+    }
     let run = RunSummary::new(&s, summary.finish(), GrantStats::of(&log, n), faults);
     let hosts = fs::read_to_string(dir.join("hosts.json"))
         .ok()
@@ -660,6 +725,7 @@ pub fn run(a: MergeArgs) -> Result<(), CliError> {
         processes: &processes,
         hosts,
         clock_offsets,
+        deliveries,
     };
     let summary_path = dir.join("summary.json");
     let text = serde_json::to_string_pretty(&merged).map_err(|e| io_failed(&summary_path, e))?;

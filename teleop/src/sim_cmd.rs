@@ -58,7 +58,7 @@ impl<W: std::io::Write> Observer for Recorder<W> {
         self.grants.granted(*g, lost);
     }
     fn delivered(&mut self, g: &Grant, step: i64) {
-        self.grants.applied(g.k, step * self.dt_ns);
+        self.grants.sent(g.k, step * self.dt_ns);
     }
     fn row(&mut self, step: i64, row: &[f64]) {
         if step % self.every == 0

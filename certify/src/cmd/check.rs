@@ -6,8 +6,14 @@
 //! what certifies the run as configured, and with Q_i free, which is the theorem's best
 //! and supplies weights for `--write-weights`.
 //!
-//! Exit codes: 0 certified; 1 not certified or undecided (the report says which);
-//! 2 bad input.
+//! With `--run DIR` the scenario is the run's `scenario.toml`, and the report adds
+//! whether the run stayed inside the certificate: every effective delay its
+//! receivers measured (`<role>.deliveries.csv`, real time: with the `network`
+//! delay model, the network's own delay) or, without those, `grants.csv`'s
+//! t_k − s_k, at most MAD.
+//!
+//! Exit codes: 0 certified (and, with `--run`, the run inside it); 1 not certified,
+//! undecided, or the run outside it (the report says which); 2 bad input.
 
 use std::path::{Path, PathBuf};
 
@@ -30,6 +36,11 @@ use crate::verdict::Verdict;
 pub(super) struct CheckArgs {
     #[command(flatten)]
     scenario: ScenarioArgs,
+    /// A run directory (`scripts/run.sh`, `teleop sim`): certify its `scenario.toml`
+    /// and say whether the run stayed inside the certificate (every effective delay
+    /// its receivers measured at most MAD).
+    #[arg(long, value_name = "DIR", conflicts_with = "scenario")]
+    run: Option<PathBuf>,
     /// Write a copy of the scenario whose slaves' tod_weight are the Q_i found (TOD only).
     #[arg(long, value_name = "FILE")]
     write_weights: Option<PathBuf>,
@@ -81,6 +92,74 @@ struct Report {
     inner_loops: Vec<InnerLoop>,
     /// Whether every inner loop is stable.
     inner_loops_stable: bool,
+    /// With `--run`: the run's measured delays against MAD.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    run: Option<RunDelays>,
+}
+
+/// A run's effective delays against the certificate's MAD (`--run`).
+#[derive(Debug, Serialize)]
+struct RunDelays {
+    dir: PathBuf,
+    /// Where the delays come from: `receivers` (a real-time run's
+    /// `<role>.deliveries.csv`: what each loop saw) or `grants` (`grants.csv`'s
+    /// effective t_k − s_k: the simulator's and lockstep's, where the model's delay
+    /// is what the loops see).
+    source: &'static str,
+    /// The largest effective delay (s); `None` when nothing was delivered.
+    max_effective_delay: Option<f64>,
+    /// Deliveries past MAD (per receiver with `receivers`, per instant with `grants`).
+    over_mad: usize,
+    /// Whether every effective delay was at most MAD.
+    inside: bool,
+}
+
+/// Reads the run directory's delays: the receivers' records when there are any,
+/// else `grants.csv`.
+fn run_delays(dir: &Path, mad: f64) -> Result<RunDelays, CliError> {
+    use teleop_files::deliveries::DeliveriesReport;
+    use teleop_files::run_dir::RunDir;
+    let bad = |e: teleop_files::run_dir::RunDirError| {
+        CliError::BadInput(format!(
+            "--run {}: {}: {}",
+            dir.display(),
+            e.file().display(),
+            e.why()
+        ))
+    };
+    let run = RunDir::open(dir).map_err(bad)?;
+    let mad_ns = teleop_common::time::secs_to_ns(mad);
+    let files = run.delivery_files();
+    if !files.is_empty() {
+        let mut report = DeliveriesReport::default();
+        for name in &files {
+            let records = run.deliveries(name).map_err(bad)?;
+            report.add(name.trim_end_matches(".deliveries.csv"), &records, mad_ns);
+        }
+        return Ok(RunDelays {
+            dir: dir.to_path_buf(),
+            source: "receivers",
+            max_effective_delay: report.max_effective_delay(),
+            over_mad: report.receivers.values().map(|r| r.over_mad).sum(),
+            inside: !report.outside_certified,
+        });
+    }
+    let grants = run.grants(None).map_err(bad)?;
+    let delays: Vec<i64> = grants
+        .log
+        .records()
+        .iter()
+        .filter(|r| r.sent_ns.is_some())
+        .map(|r| r.grant.arrival_ns - r.grant.s_k_ns)
+        .collect();
+    let over_mad = delays.iter().filter(|d| **d > mad_ns).count();
+    Ok(RunDelays {
+        dir: dir.to_path_buf(),
+        source: "grants",
+        max_effective_delay: delays.iter().max().map(|d| *d as f64 * 1e-9),
+        over_mad,
+        inside: over_mad == 0,
+    })
 }
 
 #[derive(Debug, Serialize)]
@@ -104,10 +183,27 @@ fn margins(p: &Problem, h: f64, mad: f64) -> Result<Margins, CliError> {
 
 /// Runs `teleop certify check`.
 pub(super) fn run(a: CheckArgs) -> Result<(), CliError> {
-    let s = a
-        .scenario
-        .load()
-        .map_err(|e| CliError::BadInput(e.to_string()))?;
+    let s = match &a.run {
+        Some(dir) => {
+            let path = dir.join("scenario.toml");
+            if !path.is_file() {
+                return Err(CliError::BadInput(format!(
+                    "--run {}: no scenario.toml there (allowed: a run directory of scripts/run.sh or teleop sim)",
+                    dir.display()
+                )));
+            }
+            let mut args = a.scenario.clone();
+            args.scenario = path.display().to_string();
+            args.load()
+        }
+        None => a.scenario.load(),
+    }
+    .map_err(|e| CliError::BadInput(e.to_string()))?;
+    let run_delays = a
+        .run
+        .as_deref()
+        .map(|dir| run_delays(dir, s.mad))
+        .transpose()?;
     let protocol = s.protocol;
     if a.write_weights.is_some() && protocol != ProtocolKind::Tod {
         return Err(CliError::BadInput(format!(
@@ -188,6 +284,7 @@ pub(super) fn run(a: CheckArgs) -> Result<(), CliError> {
         weights_written,
         inner_loops,
         inner_loops_stable,
+        run: run_delays,
     };
     if a.json {
         print_json(&report)?;
@@ -199,6 +296,14 @@ pub(super) fn run(a: CheckArgs) -> Result<(), CliError> {
             "teleop certify check: warning: faults.spike_delay = {} s exceeds MAD = {mad} s: the delay spikes it injects are outside what this certificate covers",
             s.faults.spike_delay
         );
+    }
+    if let Some(r) = report.run.as_ref().filter(|r| !r.inside) {
+        return Err(CliError::Failed(format!(
+            "run {} left its certificate: {} deliveries took effect more than MAD = {mad} s after their s_k (largest {} s)",
+            r.dir.display(),
+            r.over_mad,
+            r.max_effective_delay.unwrap_or(0.0)
+        )));
     }
     if certified {
         return Ok(());
@@ -265,6 +370,28 @@ fn print_text(r: &Report) {
     }
     print_inner_loops(&r.inner_loops);
     print_margins(&r.margins, r.sampling, r.mad);
+    if let Some(run) = &r.run {
+        let max = run
+            .max_effective_delay
+            .map_or("none delivered".to_string(), |d| format!("largest {d} s"));
+        let from = match run.source {
+            "receivers" => "as its receivers applied them",
+            _ => "grants.csv's t_k − s_k",
+        };
+        match run.inside {
+            true => teleop_cli::outln!(
+                "  run {}: INSIDE the certificate: every effective delay ≤ MAD = {} s ({max}, {from})",
+                run.dir.display(),
+                r.mad
+            ),
+            false => teleop_cli::outln!(
+                "  run {}: OUTSIDE the certificate: {} deliveries past MAD = {} s ({max}, {from})",
+                run.dir.display(),
+                run.over_mad,
+                r.mad
+            ),
+        }
+    }
     if let Some(f) = &r.free_weights {
         match &f.verdict {
             Verdict::Feasible(c) => {

@@ -37,15 +37,18 @@ pub enum RobotMetric {
     Period,
     /// Transport: the scheduler's send to our receive of a delivery.
     Transport,
+    /// Effective delay: the step a delivery took effect at minus its s_k.
+    Delay,
 }
 
 impl RobotMetric {
     /// Every metric, in recorder order.
-    pub const ALL: [RobotMetric; 4] = [
+    pub const ALL: [RobotMetric; 5] = [
         RobotMetric::Wake,
         RobotMetric::Exec,
         RobotMetric::Period,
         RobotMetric::Transport,
+        RobotMetric::Delay,
     ];
 
     /// The name in the files (`<role>.<name>.hgrm`, the `.hlog` tags, the stats).
@@ -55,11 +58,12 @@ impl RobotMetric {
             RobotMetric::Exec => "exec",
             RobotMetric::Period => "period",
             RobotMetric::Transport => "transport",
+            RobotMetric::Delay => "delay",
         }
     }
 
     /// Every name, in recorder order.
-    pub fn names() -> [&'static str; 4] {
+    pub fn names() -> [&'static str; 5] {
         RobotMetric::ALL.map(RobotMetric::name)
     }
 }
@@ -129,6 +133,9 @@ pub trait RobotClock {
     /// Whether a link lost past the grace period ends the loop: in real time the robot
     /// gives up on its own; in lockstep the scheduler drives it and decides.
     fn gives_up_on_lost_link(&self) -> bool;
+    /// The robot's estimate of the scheduler's clock moved by `shift_ns` (it runs
+    /// that much further ahead of ours): the steps' deadlines move the other way.
+    fn retime(&mut self, _shift_ns: i64) {}
 }
 
 /// Fixed-rate steps on CLOCK_MONOTONIC deadlines (`--clock realtime`).
@@ -230,6 +237,11 @@ impl RobotClock for Realtime {
 
     fn gives_up_on_lost_link(&self) -> bool {
         true
+    }
+
+    fn retime(&mut self, shift_ns: i64) {
+        // The epoch is the scheduler's, mapped onto our clock by the offset.
+        self.epoch_ns -= shift_ns;
     }
 }
 

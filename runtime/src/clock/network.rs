@@ -2,9 +2,9 @@
 //! ([`crate::scheduler`]) gets from one event (a sampling instant, arrivals, or
 //! both) to the next.
 //!
-//! - [`Realtime`]: events at their times on CLOCK_MONOTONIC after the session
-//!   epoch; a sampling instant waits (bounded) for the robots' samples; an arrival
-//!   due at or before a sampling instant is handled first, on time.
+//! - [`Realtime`]: sampling instants at their times on CLOCK_MONOTONIC after the
+//!   session epoch; each waits (bounded) for the robots' samples, and its
+//!   deliveries leave right after the grant, ahead of t_k ([`NetworkClock::sends_ahead`]).
 //! - [`Lockstep`]: events at integration steps, each announced to the robots by an
 //!   Advance; the scheduler waits until every robot is there (its sample at a
 //!   sampling instant, its Ack otherwise), so nothing depends on timing.
@@ -70,7 +70,7 @@ pub trait NetworkClock {
         host: &mut dyn NetworkHost,
     ) -> Result<Waited, ProcessError>;
     /// The session time (ns after the epoch) at `ev`, now: what is due by then is
-    /// delivered, and a delivery's `applied` time.
+    /// delivered, and a delivery's `sent` time.
     fn now(&self, ev: &Event) -> i64;
     /// Nothing is left to schedule: lockstep tells the robots to run to the end.
     fn finish(
@@ -80,6 +80,12 @@ pub trait NetworkClock {
     ) -> Result<(), ProcessError>;
     /// Whether delivery lateness and the loop's latencies are measured (real time).
     fn measures_latency(&self) -> bool;
+    /// Whether a sampling instant's deliveries are sent right after its grant, ahead
+    /// of t_k, for the receivers to apply at their first step at or after it (real
+    /// time: a network latency below T_k is then absorbed); otherwise they are sent
+    /// at t_k, which is an event of the loop (lockstep: the robots apply what the
+    /// Advance names).
+    fn sends_ahead(&self) -> bool;
     /// Whether every robot lost for the grace period ends the session: in real time;
     /// in lockstep the robots run on under the scheduler's Advance.
     fn gives_up_on_lost_link(&self) -> bool;
@@ -146,6 +152,9 @@ impl NetworkClock for Realtime {
         let give_up = at + self.patience_ns;
         loop {
             host.drain_samples()?;
+            // Robots ask for their in-run clock rounds just before s_k, so that the
+            // answer's t₂ and t₃ are taken now, not after the grant.
+            host.drain_status()?;
             let now = now_ns();
             if host.samples_in(k) || now >= give_up {
                 return Ok(Waited::Ready);
@@ -167,6 +176,10 @@ impl NetworkClock for Realtime {
     }
 
     fn measures_latency(&self) -> bool {
+        true
+    }
+
+    fn sends_ahead(&self) -> bool {
         true
     }
 
@@ -261,6 +274,10 @@ impl NetworkClock for Lockstep {
     }
 
     fn measures_latency(&self) -> bool {
+        false
+    }
+
+    fn sends_ahead(&self) -> bool {
         false
     }
 

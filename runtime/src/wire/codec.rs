@@ -6,7 +6,7 @@
 
 use super::{
     ClockMode, Command, ControlMsg, DeliveryMsg, Header, MASTER_FRESH, MAX_DOF, PAYLOAD_LAYOUT,
-    SENDER_SCHEDULER, SampleMsg, Status, StatusMsg, TARGET_ALL,
+    SENDER_SCHEDULER, SampleMsg, Status, StatusMsg, TARGET_ALL, TimeBase,
 };
 use std::fmt;
 use teleop_common::RobotId;
@@ -155,8 +155,10 @@ pub struct Session {
     pub fingerprint: u64,
     /// The session's clock.
     pub mode: ClockMode,
-    /// CLOCK_MONOTONIC of step 0 (real time), 0 in lockstep.
+    /// Step 0 on the time base's clock (real time), 0 in lockstep.
     pub epoch_ns: i64,
+    /// The clock every time of the session is read on.
+    pub time_base: TimeBase,
 }
 
 impl ControlMsg {
@@ -173,7 +175,7 @@ impl ControlMsg {
             target: TARGET_ALL,
             incarnation: 0,
             target_pid: 0,
-            reserved: 0,
+            time_base: s.time_base as u32,
             clock_t1_ns: 0,
             clock_t2_ns: 0,
             clock_t3_ns: 0,
@@ -247,6 +249,11 @@ impl ControlMsg {
     /// The session's clock.
     pub fn clock(&self) -> Option<ClockMode> {
         ClockMode::try_from(self.mode).ok()
+    }
+
+    /// The session's time base (`None` for a value this build does not know).
+    pub fn time_base(&self) -> Option<TimeBase> {
+        TimeBase::try_from(self.time_base).ok()
     }
 
     /// Lockstep: the last k whose delivery must be applied first.
@@ -345,7 +352,9 @@ mod tests {
             fingerprint: 42,
             mode: ClockMode::Lockstep,
             epoch_ns: 0,
+            time_base: TimeBase::Tai,
         };
+        assert_eq!(ControlMsg::start(1, &s).time_base(), Some(TimeBase::Tai));
         let a = ControlMsg::advance(3, &s, 100, None);
         assert_eq!(a.command(), Some(Command::Advance));
         assert_eq!((a.to_step, a.deliveries_through), (100, -1));

@@ -84,6 +84,47 @@ impl ClockMode {
     }
 }
 
+/// The clock every time of a session is read on (`--time-base`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+#[repr(u32)]
+pub enum TimeBase {
+    /// CLOCK_MONOTONIC: each host has its own, and every real-time robot estimates
+    /// its offset to the scheduler's (`clock::offset`).
+    #[default]
+    Monotonic = 0,
+    /// CLOCK_REALTIME, for hosts synchronised by PTP or chrony: no offset is
+    /// estimated (it would only add the estimate's noise to the synchronisation's).
+    Realtime = 1,
+    /// CLOCK_TAI, as `realtime` without leap seconds.
+    Tai = 2,
+}
+
+impl TimeBase {
+    /// `monotonic`, `realtime` or `tai`, as the flag and the stats name it.
+    pub fn name(self) -> &'static str {
+        match self {
+            TimeBase::Monotonic => "monotonic",
+            TimeBase::Realtime => "realtime",
+            TimeBase::Tai => "tai",
+        }
+    }
+
+    /// The clock's id for `clock_gettime` and `clock_nanosleep`.
+    pub fn clock_id(self) -> libc::clockid_t {
+        match self {
+            TimeBase::Monotonic => libc::CLOCK_MONOTONIC,
+            TimeBase::Realtime => libc::CLOCK_REALTIME,
+            TimeBase::Tai => libc::CLOCK_TAI,
+        }
+    }
+
+    /// Whether each host's clock is its own, so that a robot estimates its offset to
+    /// the scheduler's.
+    pub fn needs_offset(self) -> bool {
+        self == TimeBase::Monotonic
+    }
+}
+
 macro_rules! wire_enum {
     ($t:ident { $($v:ident),* }) => {
         impl TryFrom<u32> for $t {
@@ -108,6 +149,11 @@ wire_enum!(Status {
     Clock
 });
 wire_enum!(ClockMode { Realtime, Lockstep });
+wire_enum!(TimeBase {
+    Monotonic,
+    Realtime,
+    Tai
+});
 
 /// A fingerprint of the payload layouts of this build: processes built with another
 /// layout refuse to join.
@@ -119,7 +165,7 @@ pub const PAYLOAD_LAYOUT: u64 = {
         std::mem::size_of::<ControlMsg>() as u64,
         std::mem::size_of::<StatusMsg>() as u64,
         MAX_DOF as u64,
-        3, // bump when a field changes meaning without changing a size
+        4, // bump when a field changes meaning without changing a size
     ];
     let mut bytes = [0u8; 56];
     let mut i = 0;

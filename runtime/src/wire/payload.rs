@@ -8,7 +8,7 @@ use super::MAX_DOF;
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Common header of samples and deliveries.
-#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
 #[type_name("teleop.Header")]
 #[repr(C)]
 pub struct Header {
@@ -43,7 +43,7 @@ pub struct SampleMsg {
 
 /// A delivery at t_k, scheduler → master (`deliver-master`: the granted slave's
 /// q_si(s_k)) or scheduler → slaves (`deliver-slaves`: q_m(s_k)).
-#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
 #[type_name("teleop.DeliveryMsg")]
 #[repr(C)]
 pub struct DeliveryMsg {
@@ -102,8 +102,8 @@ pub struct ControlMsg {
     /// refusal of a stray process during the run names its pid, so that the robot of
     /// the same role it competes with ignores it.
     pub target_pid: u32,
-    /// Zero.
-    pub reserved: u32,
+    /// [`super::TimeBase`] as u32: the clock the epoch and every time are on.
+    pub time_base: u32,
     /// Clock: t₁, the request's send time on the robot's clock, echoed (ns).
     pub clock_t1_ns: i64,
     /// Clock: t₂, the request's receive time on the scheduler's clock (ns).

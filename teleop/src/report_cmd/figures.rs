@@ -278,7 +278,7 @@ pub fn grant_figure(
 
     let ms = |v: f64| v * 1e3;
     let mut bottom = Panel::new(
-        "Delays: T_k as drawn, effective t_k − s_k (in-order rule), and when applied",
+        "Delays: T_k as drawn, effective t_k − s_k (in-order rule), and when sent",
         "s_k (s)",
         "delay (ms)",
     );
@@ -288,19 +288,21 @@ pub fn grant_figure(
         RGBColor(31, 119, 180),
         Style::Line(2),
     ));
-    let applied: Vec<(f64, f64)> = g
+    // In real time the scheduler sends at the grant, ahead of t_k: sent − s_k is
+    // then its own latency, and t_k − s_k what the receivers wait for.
+    let sent: Vec<(f64, f64)> = g
         .iter()
-        .filter_map(|r| r.applied().map(|a| (r.s_k(), ms(a - r.s_k()))))
+        .filter_map(|r| r.sent().map(|a| (r.s_k(), ms(a - r.s_k()))))
         .collect();
-    if !applied.is_empty() {
+    if !sent.is_empty() {
         bottom.series.push(Series::new(
-            "applied − s_k",
-            applied,
+            "sent − s_k",
+            sent,
             RGBColor(44, 160, 44),
             Style::Points(dot.div_ceil(2)),
         ));
     }
-    // Rings, so that an effective delay equal to T_k or to the applied time (the
+    // Rings, so that an effective delay equal to T_k or to the sent time (the
     // usual case) stays visible around the other marks.
     bottom.series.push(Series::new(
         "t_k − s_k effective",
@@ -323,7 +325,7 @@ pub fn grant_figure(
             [
                 ms(r.delay()),
                 ms(r.t_k() - r.s_k()),
-                r.applied().map_or(0.0, |a| ms(a - r.s_k())),
+                r.sent().map_or(0.0, |a| ms(a - r.s_k())),
             ]
         })
         .chain(mad.map(ms))
