@@ -12,6 +12,7 @@
 #                  [--dma-latency] [--quiet] [--join-timeout S]
 #                  [--loss P] [--spike P:DELAY] [--outage I:FROM:TO] [--fault-seed S]
 #                  [--link-timeout N] [--netns]
+#                  [--hosts FILE --host NAME]   (real hosts: the same command on each)
 #
 # Exit code: 0 when every process exited 0 and the merged run is complete and did
 # not diverge; 1 when a process failed, the watchdog fired or the merge found a
@@ -19,7 +20,10 @@
 set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 netns=
-for a in "$@"; do [ "$a" = "--netns" ] && netns=--netns; done
+# --netns and --hosts both need iceoryx2's Zenoh tunnel (deps.sh --netns).
+for a in "$@"; do
+  case "$a" in --netns | --hosts | --hosts=*) netns=--netns ;; esac
+done
 (
   cd "$root"
   scripts/deps.sh $netns

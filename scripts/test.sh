@@ -9,9 +9,9 @@ cd "$(dirname "$0")/.."
 # tunnel (cargo install, about 8 minutes on 2 cores the first time).
 if [ "$(id -u)" -eq 0 ]; then scripts/deps.sh --netns; else scripts/deps.sh; fi
 cargo build --workspace --release --locked
-# The --netns tests run apart, one at a time: five hosts with a tunnel each per
-# run, beside the rest of the suite, would starve the tunnels on 2 cores.
-cargo test --workspace --release --locked -- --skip netns::
-cargo test --release --locked -p teleop-tests -p teleop-launch -- netns:: --test-threads 1
+# The --netns and --hosts tests run apart, one at a time: five hosts with a tunnel
+# each per run, beside the rest of the suite, would starve the tunnels on 2 cores.
+cargo test --workspace --release --locked -- --skip netns:: --skip hosts::
+cargo test --release --locked -p teleop-tests -p teleop-launch -- netns:: hosts:: --test-threads 1
 rm -rf target/soak-ci
 scripts/soak.sh --duration 120 --faults all --out target/soak-ci

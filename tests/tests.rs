@@ -5,6 +5,7 @@
 mod bad_input;
 mod check;
 mod faults;
+mod hosts;
 mod merge;
 mod netns;
 mod report;

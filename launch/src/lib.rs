@@ -4,6 +4,7 @@
 //! (`scripts/run.sh`), [`soak`] is `teleop-launch soak` (`scripts/soak.sh`) with its
 //! seeded fault [`schedule`] and [`rss`] sampling.
 
+pub mod hosts;
 pub mod layout;
 pub mod netns;
 pub mod rss;

@@ -18,11 +18,16 @@
 //! crosses once: each other host listens on its own address and connects to the
 //! scheduler's; scouting is off.
 //!
+//! The tunnel ([`Tunnel`]), its Zenoh configuration ([`zenoh_config`]) and the
+//! readiness rule ([`needed_services`], [`services_ready`]) are also those of
+//! `--hosts` (`crate::hosts`), where each real machine is one such host.
+//!
 //! Names carry the launcher's pid (`tb<pid>-<k>`, bridge `tb<pid>br`, veth
 //! `tb<pid>v<k>`/`tb<pid>p<k>`): [`remove_stale`] deletes those of a launcher that
 //! is no longer alive, and [`Hosts`]'s drop removes its own, after Ctrl-C too.
 
 use crate::testbed::Role;
+use std::collections::BTreeSet;
 use std::ffi::OsString;
 use std::fmt;
 use std::io;
@@ -37,7 +42,7 @@ pub const TUNNEL: &str = "iox2-link-tunnel-zenoh";
 const ZENOH_PORT: u16 = 7447;
 /// How long a host's role has to create its services before its tunnel starts
 /// anyway (the tunnel then mirrors with defaults, and the role's error says so).
-const SERVICES_WAIT: Duration = Duration::from_secs(10);
+pub const SERVICES_WAIT: Duration = Duration::from_secs(10);
 
 /// The tunnel's wake-up flags: `$TELEOP_TUNNEL_FLAGS` (split on spaces) when set,
 /// else [`DEFAULT_TUNNEL_FLAGS`].
@@ -159,8 +164,172 @@ pub fn preflight() -> Result<PathBuf, NetnsError> {
     }
     find_tool(TUNNEL).ok_or_else(|| NetnsError::Missing {
         tool: TUNNEL.into(),
-        hint: "scripts/deps.sh --netns installs it (cargo install --locked iceoryx2-integrations-zenoh-link-tunnel-cli --version 0.10.0, about 8 minutes on 2 cores)".into(),
+        hint: TUNNEL_HINT.into(),
     })
+}
+
+/// How to get the tunnel when it is missing.
+pub const TUNNEL_HINT: &str = "scripts/deps.sh --netns installs it (cargo install --locked iceoryx2-integrations-zenoh-link-tunnel-cli --version 0.10.0, about 8 minutes on 2 cores)";
+
+/// The Zenoh configuration of one host of the star: listen on `listen`, connect to
+/// `connect` (the scheduler's host's endpoint; none on that host); scouting off, so
+/// that no host connects to any but those named.
+pub fn zenoh_config(listen: &str, connect: &[String]) -> String {
+    let config = serde_json::json!({
+        "mode": "peer",
+        "listen": { "endpoints": [listen] },
+        "connect": { "endpoints": connect },
+        "scouting": { "multicast": { "enabled": false }, "gossip": { "enabled": false } },
+    });
+    // JSON is JSON5; a `Value` of strings and bools always serialises.
+    serde_json::to_string_pretty(&config).unwrap_or_default() + "\n"
+}
+
+/// The services `roles` create between them (the service table of the README):
+/// every process `samples`, `control`, `status`; the master and the scheduler
+/// `deliver-master`, a slave and the scheduler `deliver-slaves`.
+pub fn needed_services(prefix: &str, roles: &[Role]) -> BTreeSet<String> {
+    let mut what = vec!["samples", "control", "status"];
+    if roles
+        .iter()
+        .any(|r| matches!(r, Role::Scheduler | Role::Master))
+    {
+        what.push("deliver-master");
+    }
+    if roles
+        .iter()
+        .any(|r| matches!(r, Role::Scheduler | Role::Slave(_)))
+    {
+        what.push("deliver-slaves");
+    }
+    what.into_iter()
+        .map(|w| format!("teleop/{prefix}/{w}"))
+        .collect()
+}
+
+/// Whether every service of `want` exists where `enter` runs a program (here when
+/// empty): `scheduler services --prefix P` lists them.
+pub fn services_ready(
+    enter: &[OsString],
+    scheduler: &Path,
+    prefix: &str,
+    want: &BTreeSet<String>,
+) -> bool {
+    let mut cmd = match enter.split_first() {
+        Some((program, args)) => {
+            let mut c = Command::new(program);
+            c.args(args).arg(scheduler);
+            c
+        }
+        None => Command::new(scheduler),
+    };
+    cmd.args(["services", "--prefix", prefix])
+        .stderr(Stdio::null())
+        .output()
+        .is_ok_and(|o| {
+            let have: BTreeSet<String> = String::from_utf8_lossy(&o.stdout)
+                .lines()
+                .map(|l| l.trim().to_string())
+                .collect();
+            want.is_subset(&have)
+        })
+}
+
+/// Waits until `ready` (a host's role has created its services), at most
+/// [`SERVICES_WAIT`]; whether it became ready. The tunnel starts either way: one that
+/// mirrors with defaults makes the role refuse the service, naming it.
+pub fn await_services(ready: impl Fn() -> bool) -> bool {
+    let deadline = Instant::now() + SERVICES_WAIT;
+    loop {
+        if ready() {
+            return true;
+        }
+        if Instant::now() >= deadline {
+            return false;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// One running tunnel, stopped on drop (SIGINT, then SIGKILL after 2 s).
+#[derive(Debug)]
+pub struct Tunnel {
+    child: Child,
+    /// Its log file.
+    pub log: PathBuf,
+}
+
+impl Tunnel {
+    /// Starts the tunnel (`enter` first, when it runs in a host of `--netns`) with
+    /// Zenoh configuration `config`, bridging `teleop/<prefix>/*` and woken by the
+    /// run's processes; output into `log`. In a process group of its own, so that a
+    /// Ctrl-C at the terminal reaches only the launcher, which stops the tunnel once
+    /// its processes have flushed (a tunnel gone first would cut a host's Stop off).
+    pub fn start(
+        enter: &[OsString],
+        tunnel: &Path,
+        prefix: &str,
+        config: &Path,
+        log_path: &Path,
+    ) -> Result<Tunnel, NetnsError> {
+        use std::os::unix::process::CommandExt;
+        let io = |what: String| move |source| NetnsError::Io { what, source };
+        let log = std::fs::File::create(log_path)
+            .map_err(io(format!("create {}", log_path.display())))?;
+        let err = log
+            .try_clone()
+            .map_err(io(format!("create {}", log_path.display())))?;
+        let mut cmd = match enter.split_first() {
+            Some((program, args)) => {
+                let mut c = Command::new(program);
+                c.args(args).arg(tunnel);
+                c
+            }
+            None => Command::new(tunnel),
+        };
+        cmd.arg("--zenoh-config")
+            .arg(config)
+            .args(["--allow", &format!("teleop/{prefix}/*")])
+            .args(tunnel_flags())
+            // Our processes notify it after every send (transport iceoryx2+zenoh).
+            .args([
+                "--listener",
+                &teleop_runtime::transport::wake_service(prefix),
+            ])
+            .env("IOX2_LOG_LEVEL", "Warn")
+            .stdin(Stdio::null())
+            .stdout(log)
+            .stderr(err)
+            .process_group(0);
+        crate::testbed::die_with_launcher(&mut cmd);
+        let child = cmd
+            .spawn()
+            .map_err(io(format!("start {}", tunnel.display())))?;
+        Ok(Tunnel {
+            child,
+            log: log_path.to_path_buf(),
+        })
+    }
+
+    /// How it ended, once it has (reaped); `None` while it runs.
+    pub fn ended(&mut self) -> Option<std::process::ExitStatus> {
+        self.child.try_wait().ok().flatten()
+    }
+}
+
+impl Drop for Tunnel {
+    fn drop(&mut self) {
+        if self.ended().is_none() {
+            // SAFETY: kill(2) on our own child, not reaped yet (`ended` said so).
+            unsafe { libc::kill(self.child.id() as i32, libc::SIGINT) };
+            let deadline = Instant::now() + Duration::from_secs(2);
+            while self.ended().is_none() && Instant::now() < deadline {
+                std::thread::sleep(Duration::from_millis(10));
+            }
+        }
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
 }
 
 /// Deletes the namespaces and bridges of launchers that are no longer alive (a run
@@ -227,7 +396,7 @@ pub struct Host {
     /// The pid in the host's namespaces: the holder itself, or with a time
     /// namespace (which only children enter) its child.
     inside: u32,
-    tunnel: Option<Child>,
+    tunnel: Option<Tunnel>,
 }
 
 impl Host {
@@ -416,15 +585,12 @@ impl Hosts {
     /// The Zenoh configuration of host `k`: listen on its own address; every host
     /// but the scheduler's (the first) also connects to the scheduler's.
     pub fn zenoh_config(&self, k: usize) -> String {
-        let own = self.hosts[k].addr;
-        let center = self.hosts[0].addr;
+        let endpoint = |h: &Host| format!("tcp/{}:{ZENOH_PORT}", h.addr);
         let connect = match k {
-            0 => String::new(),
-            _ => format!("\"tcp/{center}:{ZENOH_PORT}\""),
+            0 => Vec::new(),
+            _ => vec![endpoint(&self.hosts[0])],
         };
-        format!(
-            "{{\n  mode: \"peer\",\n  listen: {{ endpoints: [\"tcp/{own}:{ZENOH_PORT}\"] }},\n  connect: {{ endpoints: [{connect}] }},\n  scouting: {{ multicast: {{ enabled: false }}, gossip: {{ enabled: false }} }},\n}}\n"
-        )
+        zenoh_config(&endpoint(&self.hosts[k]), &connect)
     }
 
     /// Starts the tunnel of host `k`, bridging `teleop/<prefix>/*`, once `ready`
@@ -438,10 +604,7 @@ impl Hosts {
         dir: &Path,
         ready: impl Fn() -> bool,
     ) -> Result<(), NetnsError> {
-        let deadline = Instant::now() + SERVICES_WAIT;
-        while !ready() && Instant::now() < deadline {
-            std::thread::sleep(Duration::from_millis(20));
-        }
+        await_services(ready);
         let host = &self.hosts[k];
         let name = format!("tunnel-{}", host.role);
         let config = dir.join(format!("{name}.json5"));
@@ -449,30 +612,8 @@ impl Hosts {
         std::fs::write(&config, self.zenoh_config(k))
             .map_err(io(format!("write {}", config.display())))?;
         let log_path = dir.join(format!("{name}.log"));
-        let log = std::fs::File::create(&log_path)
-            .map_err(io(format!("create {}", log_path.display())))?;
-        let err = log
-            .try_clone()
-            .map_err(io(format!("create {}", log_path.display())))?;
         let enter = self.enter(host.role).unwrap_or_default();
-        let mut cmd = Command::new(&enter[0]);
-        cmd.args(&enter[1..])
-            .arg(tunnel)
-            .arg("--zenoh-config")
-            .arg(&config)
-            .args(["--allow", &format!("teleop/{prefix}/*")])
-            .args(tunnel_flags())
-            // Our processes notify it after every send (transport iceoryx2+zenoh).
-            .args([
-                "--listener",
-                &teleop_runtime::transport::wake_service(prefix),
-            ])
-            .env("IOX2_LOG_LEVEL", "Warn")
-            .stdin(Stdio::null())
-            .stdout(log)
-            .stderr(err);
-        crate::testbed::die_with_launcher(&mut cmd);
-        let child = cmd.spawn().map_err(io(format!("start {name}")))?;
+        let child = Tunnel::start(&enter, tunnel, prefix, &config, &log_path)?;
         self.hosts[k].tunnel = Some(child);
         Ok(())
     }
@@ -513,16 +654,8 @@ impl Drop for Hosts {
     /// mount namespace.
     fn drop(&mut self) {
         for h in &mut self.hosts {
-            if let Some(mut t) = h.tunnel.take() {
-                // SAFETY: kill(2) on our own unreaped child.
-                unsafe { libc::kill(t.id() as i32, libc::SIGINT) };
-                let deadline = Instant::now() + Duration::from_secs(2);
-                while t.try_wait().ok().flatten().is_none() && Instant::now() < deadline {
-                    std::thread::sleep(Duration::from_millis(10));
-                }
-                let _ = t.kill();
-                let _ = t.wait();
-            }
+            // Stopped (SIGINT, then SIGKILL) before its host's holder goes.
+            drop(h.tunnel.take());
             if h.inside != h.holder.id() {
                 // SAFETY: kill(2) on the holder's child, which ends with it anyway.
                 unsafe { libc::kill(h.inside as i32, libc::SIGKILL) };

@@ -2,13 +2,17 @@
 //! testbed end to end. Resolves the scenario, runs the certification pre-flight,
 //! starts the scheduler, the master and N slaves with logs in the run directory,
 //! forwards Ctrl-C and SIGTERM, supervises them with a watchdog, names every process
-//! that failed, cleans up shared memory, merges and reports.
+//! that failed, cleans up shared memory, merges and reports. With `--hosts FILE
+//! --host NAME` it starts only that host's roles and its Zenoh tunnel
+//! ([`crate::hosts`]), and merges only on the scheduler's host once every role's
+//! files are there.
 //!
 //! Exit code: 0 when every process exited 0 and the merged run is complete and did
 //! not diverge (the merge's own code otherwise); 1 when a process failed, the
 //! watchdog fired or the run was refused as uncertified; 2 for bad options;
 //! 130/143 after SIGINT/SIGTERM.
 
+use crate::hosts::{HostsError, HostsPlan};
 use crate::layout::{self, Layout};
 use crate::signal::{self, Signal};
 use crate::testbed::{self, LaunchError, LogNaming, Output, Role, Spec, Testbed};
@@ -126,6 +130,14 @@ pub struct RunArgs {
     /// shows on one machine.
     #[arg(long, value_name = "S", allow_hyphen_values = true)]
     pub netns_skew: Option<String>,
+    /// Real hosts: a TOML hosts file (the run's prefix; per host its name, the Zenoh
+    /// endpoint the others reach it on, and its roles). With --host: this machine runs
+    /// that host's roles and a Zenoh tunnel; run the same command on every host.
+    #[arg(long, value_name = "FILE", allow_hyphen_values = true)]
+    pub hosts: Option<PathBuf>,
+    /// With --hosts: which host of the file this machine is.
+    #[arg(long, value_name = "NAME", allow_hyphen_values = true)]
+    pub host: Option<String>,
 }
 
 /// Why `run` stopped before or around its processes.
@@ -153,6 +165,9 @@ pub enum RunError {
     /// `--netns`: the hosts could not be set up (exit 2 when the user must fix
     /// something first: root, a missing tool; 1 otherwise).
     Netns(crate::netns::NetnsError),
+    /// `--hosts`: the hosts file, `--host` or the run directory refused (exit 2), or
+    /// a host's set-up failed (exit 1).
+    Hosts(HostsError),
 }
 
 impl fmt::Display for RunError {
@@ -175,6 +190,7 @@ impl fmt::Display for RunError {
             RunError::Setup(e) => write!(f, "{e}"),
             RunError::Launch(e) => write!(f, "{e}"),
             RunError::Netns(e) => write!(f, "{e}"),
+            RunError::Hosts(e) => write!(f, "{e}"),
         }
     }
 }
@@ -188,6 +204,7 @@ impl std::error::Error for RunError {
             }
             RunError::Launch(e) => Some(e),
             RunError::Netns(e) => Some(e),
+            RunError::Hosts(e) => Some(e),
             RunError::BadOption(_) | RunError::CertifyFailed(_) | RunError::Uncertified => None,
         }
     }
@@ -205,6 +222,7 @@ impl ExitStatus for RunError {
             | RunError::Setup(_)
             | RunError::Launch(_) => 1,
             RunError::Netns(e) => e.exit_code(),
+            RunError::Hosts(e) => e.exit_code(),
         }
     }
 }
@@ -265,14 +283,20 @@ impl RunArgs {
     fn passthrough(&self) -> Vec<String> {
         let mut f = Vec::new();
         // Across hosts, iceoryx2 wakes its host's tunnel after every send.
-        let transport = match self.netns {
+        let transport = match self.netns || self.hosts.is_some() {
             true => Some("iceoryx2+zenoh".to_string()),
             false => self.transport.clone(),
         };
         push(&mut f, "--transport", &transport);
         push(&mut f, "--fifo", &self.fifo);
         push(&mut f, "--cpu", &self.cpu);
-        push(&mut f, "--join-timeout", &self.join_timeout);
+        // Real hosts are started by hand, one after the other: a longer wait.
+        let join = self.join_timeout.clone().or_else(|| {
+            self.hosts
+                .as_ref()
+                .map(|_| crate::hosts::JOIN_TIMEOUT_S.to_string())
+        });
+        push(&mut f, "--join-timeout", &join);
         for (on, name) in [
             (self.mlockall, "--mlockall"),
             (self.dma_latency, "--dma-latency"),
@@ -306,6 +330,38 @@ impl RunArgs {
         if let Some(t) = &self.join_timeout {
             teleop_runtime::args::join_timeout(t)
                 .map_err(|e| RunError::BadOption(format!("--join-timeout '{t}': {e}")))?;
+        }
+        self.validate_hosts()
+    }
+
+    /// `--hosts` and `--host` come together, and without `--netns` or another
+    /// transport than iceoryx2 (the hosts file's own content is checked on loading).
+    fn validate_hosts(&self) -> Result<(), RunError> {
+        let bad = |m: String| Err(RunError::BadOption(m));
+        match (&self.hosts, &self.host) {
+            (None, None) => return Ok(()),
+            (None, Some(h)) => {
+                return bad(format!(
+                    "--host '{h}' without --hosts: the name is of a host in a hosts file (allowed: with --hosts FILE)"
+                ));
+            }
+            (Some(f), None) => {
+                return bad(format!(
+                    "--hosts '{}' without --host: name the host of the file this machine is (allowed: --host NAME)",
+                    f.display()
+                ));
+            }
+            (Some(_), Some(_)) => {}
+        }
+        if self.netns {
+            return bad(
+                "--hosts with --netns: real hosts, or one machine as several hosts (allowed: one of them)".into(),
+            );
+        }
+        if let Some(t) = self.transport.as_deref().filter(|t| *t != "iceoryx2") {
+            return bad(format!(
+                "--transport {t} with --hosts: the hosts reach each other through the Zenoh tunnel, which carries iceoryx2 (allowed: --transport iceoryx2)"
+            ));
         }
         Ok(())
     }
@@ -392,20 +448,9 @@ fn start_tunnels(
     let scheduler = lay.bin("scheduler");
     for k in 0..hosts.hosts.len() {
         let role = hosts.hosts[k].role;
-        let want = if role == Role::Scheduler { 5 } else { 4 };
+        let want = crate::netns::needed_services(prefix, &[role]);
         let enter = hosts.enter(role).unwrap_or_default();
-        let ready = || {
-            let Some((program, args)) = enter.split_first() else {
-                return true;
-            };
-            Command::new(program)
-                .args(args)
-                .arg(&scheduler)
-                .args(["services", "--prefix", prefix])
-                .stderr(Stdio::null())
-                .output()
-                .is_ok_and(|o| String::from_utf8_lossy(&o.stdout).lines().count() >= want)
-        };
+        let ready = || crate::netns::services_ready(&enter, &scheduler, prefix, &want);
         hosts
             .start_tunnel(k, tunnel, prefix, out, ready)
             .map_err(RunError::Netns)?;
@@ -437,13 +482,35 @@ pub fn main(args: RunArgs) -> ExitCode {
 fn run(args: RunArgs) -> Result<u8, RunError> {
     args.validate()?;
     let lay = Layout::discover().map_err(RunError::Setup)?;
-    let prefix = match args.prefix.as_deref() {
-        Some(p) if !p.is_empty() => p.to_string(),
+    let started = std::time::SystemTime::now();
+    // --hosts: the file and --host checked before anything else is looked at.
+    let plan = match (&args.hosts, &args.host) {
+        (Some(file), Some(name)) => Some(
+            HostsPlan::load(
+                file,
+                name,
+                args.prefix.as_deref(),
+                args.join_timeout.as_deref(),
+                &lay.caller,
+            )
+            .map_err(RunError::Hosts)?,
+        ),
+        _ => None,
+    };
+    let prefix = match (&plan, args.prefix.as_deref()) {
+        (Some(p), _) => p.file.prefix.clone(),
+        (None, Some(p)) if !p.is_empty() => p.to_string(),
         _ => layout::default_prefix("run"),
     };
+    // A host's default run directory is a fresh one: the file's prefix is the same
+    // run after run, and a directory that still held another host's files of an
+    // earlier run would be merged with them.
     let out = lay.out_dir(
         args.out.as_deref().filter(|p| !p.as_os_str().is_empty()),
-        &prefix,
+        &match plan {
+            Some(_) => layout::default_prefix(&prefix),
+            None => prefix.clone(),
+        },
     );
 
     let scenario = resolve_scenario(&args.scenario, &lay.caller);
@@ -464,7 +531,25 @@ fn run(args: RunArgs) -> Result<u8, RunError> {
         })?;
     let n = loaded.n_slaves();
     check_slaves(n)?;
-    let limit = watchdog_limit(loaded.duration);
+    let mut limit = watchdog_limit(loaded.duration);
+    let mut host_tunnel = None;
+    if let Some(p) = &plan {
+        p.file
+            .check_roles(n)
+            .map_err(|m| RunError::Hosts(HostsError::BadInput(m)))?;
+        p.check_out(&out).map_err(RunError::Hosts)?;
+        // The processes may wait that long for the other hosts before the run.
+        limit += p.join_timeout_s;
+        host_tunnel = Some(
+            crate::netns::find_tool(crate::netns::TUNNEL).ok_or_else(|| {
+                RunError::BadOption(format!(
+                    "--hosts needs `{}`: {}",
+                    crate::netns::TUNNEL,
+                    crate::netns::TUNNEL_HINT
+                ))
+            })?,
+        );
+    }
 
     // --netns: root and every tool checked before anything is written or started.
     let skew = match (&args.netns_skew, args.netns) {
@@ -552,7 +637,26 @@ fn run(args: RunArgs) -> Result<u8, RunError> {
         }
         hosts = Some(h);
     }
-    let mut tb = Testbed::start(spec, n)?;
+    let mut tb = match &plan {
+        Some(p) => {
+            p.write_descriptions(&out, n).map_err(RunError::Hosts)?;
+            let mut tb = Testbed::new(spec);
+            for role in crate::hosts::all_roles(n) {
+                if p.me.roles.contains(&role) {
+                    tb.spawn(role)?;
+                }
+            }
+            tb
+        }
+        None => Testbed::start(spec, n)?,
+    };
+    let mut zenoh = None;
+    if let (Some(p), Some(tunnel)) = (&plan, host_tunnel.as_deref()) {
+        zenoh = Some(
+            p.start_tunnel(tunnel, &lay.bin("scheduler"), &out)
+                .map_err(RunError::Hosts)?,
+        );
+    }
     if let (Some(h), Some(tunnel)) = (hosts.as_mut(), tunnel.as_deref()) {
         start_tunnels(h, tunnel, &lay, &prefix, &out)?;
         teleop_cli::say!(
@@ -569,7 +673,30 @@ fn run(args: RunArgs) -> Result<u8, RunError> {
     );
 
     let mut sup = Supervisor::new(limit);
-    sup.watch(&mut tb);
+    match zenoh.as_mut() {
+        // A tunnel that ends during the run (its endpoint refused, say) cuts the
+        // host off: stop rather than wait out the join timeout.
+        Some(t) => sup.watch_with(&mut tb, || {
+            let st = t.ended()?;
+            let mut why = format!(
+                "{NAME}: the Zenoh tunnel {} during the run (see {}); stopping this host's processes",
+                testbed::describe(st),
+                t.log.display()
+            );
+            // The tunnel's own error line when it printed one (a backtrace follows).
+            let lines = layout::last_lines(&t.log, 200);
+            let error: Vec<&String> = lines.iter().filter(|l| l.starts_with("Error")).collect();
+            let shown = match error.is_empty() {
+                true => lines.iter().rev().take(3).rev().collect(),
+                false => error,
+            };
+            for line in shown {
+                why += &format!("\n    {line}");
+            }
+            Some(why)
+        }),
+        None => sup.watch(&mut tb),
+    }
     let mut failed = sup.failed;
     for r in tb.results()? {
         let how = match (r.code, r.signal) {
@@ -595,12 +722,23 @@ fn run(args: RunArgs) -> Result<u8, RunError> {
     }
     // The hosts go before the merge: their shared memory with them.
     drop(hosts);
-    let cleanup = cleanup(&lay, &prefix, &out);
-    if !cleanup {
+    // The tunnel once every process of this host has flushed and ended.
+    drop(zenoh);
+    // Per host, so that copying the hosts' run directories together keeps each.
+    let cleanup_log = match &plan {
+        Some(p) => format!("cleanup-{}.log", p.me.name),
+        None => "cleanup.log".to_string(),
+    };
+    if !cleanup(&lay, &prefix, &out.join(&cleanup_log)) {
         teleop_cli::say!(
             "{NAME}: warning: 'scheduler cleanup --prefix {prefix}' failed (see {}); iceoryx2 resources may be left in /dev/shm",
-            out.join("cleanup.log").display()
+            out.join(&cleanup_log).display()
         );
+    }
+    if let Some(p) = &plan {
+        let code = p.finish(&lay, &out, started, args.no_report);
+        sup.forward(None);
+        return Ok(exit_code(sup.interrupted, failed, code));
     }
     let merge = match Command::new(lay.bin("teleop"))
         .arg("merge")
@@ -631,12 +769,12 @@ fn run(args: RunArgs) -> Result<u8, RunError> {
     Ok(exit_code(sup.interrupted, failed, merge))
 }
 
-/// `scheduler cleanup --prefix P >> OUT/cleanup.log`; whether it succeeded.
-fn cleanup(lay: &Layout, prefix: &str, out: &Path) -> bool {
+/// `scheduler cleanup --prefix P >> LOG`; whether it succeeded.
+fn cleanup(lay: &Layout, prefix: &str, log: &Path) -> bool {
     let log = std::fs::OpenOptions::new()
         .create(true)
         .append(true)
-        .open(out.join("cleanup.log"));
+        .open(log);
     let Ok(log) = log else { return false };
     let Ok(err) = log.try_clone() else {
         return false;
@@ -717,10 +855,27 @@ impl Supervisor {
     /// Until every process has ended: forward signals, fire the watchdog, enforce
     /// the stop deadline.
     fn watch(&mut self, tb: &mut Testbed) {
+        self.watch_with(tb, || None);
+    }
+
+    /// [`Supervisor::watch`], and once `gone` names something the run cannot go on
+    /// without (a host's tunnel), that is said, every process is sent SIGTERM and the
+    /// run failed.
+    fn watch_with(&mut self, tb: &mut Testbed, mut gone: impl FnMut() -> Option<String>) {
+        let mut told = false;
         loop {
             self.forward(Some(tb));
             if tb.reap() == 0 {
                 return;
+            }
+            if !told && let Some(why) = gone() {
+                told = true;
+                teleop_cli::say!("{why}");
+                tb.signal_running(Signal::Term);
+                self.failed = true;
+                if self.stop == StopDeadline::None {
+                    self.stop = StopDeadline::At(Instant::now() + STOP_GRACE);
+                }
             }
             let now = Instant::now();
             match (self.watchdog, self.stop) {
@@ -829,6 +984,37 @@ mod tests {
         assert_eq!(a.certify_overrides(), ["--sampling", "0.10"]);
         assert_eq!(a.passthrough(), ["--transport", "udp", "--quiet"]);
         assert_eq!(a.faults(), ["--loss", "0.1", "--outage", "2:5:8"]);
+    }
+
+    /// With --hosts the processes get the tunnel's transport and, unless given, a
+    /// join timeout long enough to start the other hosts by hand.
+    #[test]
+    fn hosts_flags() {
+        let a = args(&["--hosts", "h.toml", "--host", "a", "--quiet"]);
+        assert_eq!(
+            a.passthrough(),
+            [
+                "--transport",
+                "iceoryx2+zenoh",
+                "--join-timeout",
+                "300",
+                "--quiet"
+            ]
+        );
+        let a = args(&["--hosts", "h.toml", "--host", "a", "--join-timeout", "9"]);
+        assert_eq!(
+            a.passthrough(),
+            ["--transport", "iceoryx2+zenoh", "--join-timeout", "9"]
+        );
+        assert!(a.validate().is_ok());
+        let e = args(&["--hosts", "h.toml"])
+            .validate()
+            .expect_err("no --host");
+        assert_eq!(
+            e.to_string(),
+            "--hosts 'h.toml' without --host: name the host of the file this machine is (allowed: --host NAME)"
+        );
+        assert_eq!(e.exit_code(), 2);
     }
 
     /// A file in the caller's directory is made absolute; a built-in name wins over
