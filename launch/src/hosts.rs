@@ -615,7 +615,9 @@ impl HostsPlan {
             return 0;
         }
         // Copies keep their times (cp -a, scp -p): only files of this run count.
-        let since = started - std::time::Duration::from_secs(2);
+        let since = started
+            .checked_sub(std::time::Duration::from_secs(2))
+            .unwrap_or(started);
         let fresh = |f: &str| {
             std::fs::metadata(out.join(f))
                 .and_then(|m| m.modified())
