@@ -226,6 +226,55 @@ fn realtime_across_hosts_is_isolated_checked_and_tracks_the_simulator() {
     assert_no_leftovers(&prefix);
 }
 
+/// With `--time-base realtime` every time is read on CLOCK_REALTIME, which time
+/// namespaces do not shift: across five hosts whose CLOCK_MONOTONIC is skewed by
+/// 1000·i s, no robot estimates an offset (no round, offset 0), and the run passes
+/// `teleop check` and tracks the simulator as closely as with the estimate.
+#[test]
+fn realtime_time_base_needs_no_offset_across_skewed_hosts() {
+    if !root() {
+        teleop_cli::say!("netns: skipped, needs root");
+        return;
+    }
+    let _one = serial();
+    let tmp = TempDir::new("netns-tb");
+    let dir = tmp.path();
+    let prefix = format!("t{}-netns-tb", std::process::id());
+    let flags = [
+        "--netns",
+        "--netns-skew",
+        "1000",
+        "--time-base",
+        "realtime",
+        "--duration",
+        "6",
+    ];
+    let (child, out) = run_sh(dir, &prefix, &flags);
+    let launcher = child.id();
+    let r = finish(child, Duration::from_secs(180));
+    assert_eq!(r.code(), 0, "{}", r.describe());
+    run_in(dir, "teleop", &["check", "run"]).expect_code(0);
+    for role in ["master", "slave1", "slave2", "slave3"] {
+        let stats = teleop_tests::read_json(&out.join(format!("{role}.stats.json")));
+        assert_eq!(stats["time_base"], "realtime", "{role}");
+        assert_eq!(
+            stats["clock_rounds"], 0,
+            "{role}: no round on a shared clock"
+        );
+        assert_eq!(stats["clock_offset_ns"], 0, "{role}");
+    }
+    run_in(
+        dir,
+        "teleop",
+        &["sim", "--duration", "6", "--out", "sim", "--quiet"],
+    )
+    .expect_code(0);
+    let worst = departure(&out.join("trace.csv"), &dir.join("sim/trace.csv"));
+    assert!(worst < 0.1, "across hosts, {worst} rad from the simulator");
+    assert!(left_by(launcher).is_empty(), "{:?}", left_by(launcher));
+    assert_no_leftovers(&prefix);
+}
+
 /// The largest |q| difference between two merged traces, over every joint column.
 fn departure(run: &Path, sim: &Path) -> f64 {
     let (h, rows) = read_csv(run);

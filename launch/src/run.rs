@@ -88,6 +88,15 @@ pub struct RunArgs {
     /// Process flag: iceoryx2 or udp.
     #[arg(long, value_name = "iceoryx2|udp", allow_hyphen_values = true)]
     pub transport: Option<String>,
+    /// Process flag: the clock every time is read on: monotonic (default; the robots
+    /// estimate their offset to the scheduler's clock), realtime or tai (hosts
+    /// synchronised by PTP or chrony).
+    #[arg(
+        long,
+        value_name = "monotonic|realtime|tai",
+        allow_hyphen_values = true
+    )]
+    pub time_base: Option<String>,
     /// Process flag: SCHED_FIFO priority.
     #[arg(long, value_name = "PRIO", allow_hyphen_values = true)]
     pub fifo: Option<String>,
@@ -288,6 +297,7 @@ impl RunArgs {
             false => self.transport.clone(),
         };
         push(&mut f, "--transport", &transport);
+        push(&mut f, "--time-base", &self.time_base);
         push(&mut f, "--fifo", &self.fifo);
         push(&mut f, "--cpu", &self.cpu);
         // Real hosts are started by hand, one after the other: a longer wait.
