@@ -3,7 +3,9 @@
 # background CPU load this script starts and stops itself,
 #   (a) cyclictest at the robots' rate (1 kHz) and duration: the OS's wake-up floor;
 #   (b) the testbed over iceoryx2;  (c) the testbed over UDP loopback;
-# for N = 3, then the testbed over iceoryx2 for N = 2, 8, 16, 32. Writes
+# for N = 3, then the testbed over iceoryx2 for N = 2, 8, 16, 32, then (as root,
+# with the Zenoh tunnel installed) N = 3 across five hosts (`--netns --netns-skew
+# 1000`): one-way latency, send lateness and the clock-offset error. Writes
 # BENCHMARKS.md with the raw percentiles and the ratios against the baselines
 # measured in the same run.
 #   scripts/bench.sh [--duration S] [--out FILE]      (default 10 s per case)
@@ -61,6 +63,16 @@ for load in idle loaded; do
   for n in 2 8 16 32; do testbed "iox-n$n-$load" iceoryx2 "$n"; done
   stop_load
 done
+
+# Across hosts: five network namespaces joined by the Zenoh tunnel, each slave's
+# clock skewed by 1000·i s; needs root and the tunnel, else a row says skipped.
+if [ "$(id -u)" -eq 0 ] && { command -v iox2-link-tunnel-zenoh >/dev/null 2>&1 \
+  || [ -x "$HOME/.cargo/bin/iox2-link-tunnel-zenoh" ]; }; then
+  scripts/run.sh --duration "$duration" --netns --netns-skew 1000 --no-report --quiet \
+    --out "$work/netns" --prefix "bench-netns-$$" >"$work/netns.log" 2>&1 || true
+else
+  touch "$work/netns.skipped"
+fi
 
 # The tables, read from the run directories through the same typed reader as
 # `teleop merge` and `teleop report`.

@@ -2,8 +2,10 @@
 //! `BENCHMARKS.md` from the run directories `scripts/bench.sh` leaves in `WORK`:
 //! `ct-<load>/cyclictest.hgrm` (cyclictest's wake-up floor), `iox-<load>` and
 //! `udp-<load>` (N = 3 over iceoryx2 and UDP), `iox-n<N>-<load>` (N = 2, 8, 16, 32),
-//! for `<load>` `idle` and `loaded`. Every figure is read through [`RunDir`]: the
-//! robots' and the scheduler's stats, typed, and the baseline's `.hgrm`.
+//! for `<load>` `idle` and `loaded`, and `netns` (N = 3 across five hosts through
+//! the Zenoh tunnel, `--netns-skew 1000`, when bench.sh could run it). Every figure
+//! is read through [`RunDir`]: the robots' and the scheduler's stats, typed, the
+//! receivers' `<role>.deliveries.csv`, and the baseline's `.hgrm`.
 //!
 //! A case whose run has no `summary.json` (its merge never ran) is a row saying the
 //! run failed. Values print as Python's `{:.1f}` does, `nan` for a figure with no data.
@@ -31,6 +33,7 @@ pub struct BenchTableArgs {
 
 /// What a case's run left: its robot processes' and scheduler's stats.
 struct Case {
+    dir: RunDir,
     robots: Vec<RobotStats>,
     scheduler: Option<SchedulerStats>,
 }
@@ -52,7 +55,75 @@ impl Case {
         Some(Case {
             robots,
             scheduler: dir.scheduler_stats().ok(),
+            dir,
         })
+    }
+
+    /// The scheduler's send lateness percentile `pick` (send − s_k), in µs.
+    fn send(&self, pick: fn(&teleop_files::hdr::LatencySummary) -> u64) -> f64 {
+        self.scheduler
+            .as_ref()
+            .and_then(|s| s.latency.get("lateness"))
+            .map_or(f64::NAN, |t| pick(t) as f64 / 1000.0)
+    }
+
+    /// Over every receiver's deliveries: received − s_k at p50 and p99 (µs), how
+    /// many arrived after their t_k, how many took effect late, and of how many.
+    fn deliveries(&self) -> (f64, f64, usize, usize, usize) {
+        let mut received = Vec::new();
+        let (mut after, mut late) = (0, 0);
+        for name in self.dir.delivery_files() {
+            for d in self.dir.deliveries(&name).unwrap_or_default() {
+                received.push((d.received_ns - d.s_k_ns) as f64 / 1000.0);
+                after += usize::from(d.received_ns > d.t_k_ns);
+                late += usize::from(d.late);
+            }
+        }
+        received.sort_by(f64::total_cmp);
+        let q = |p: f64| {
+            received
+                .get(((received.len() as f64 * p) as usize).min(received.len().saturating_sub(1)))
+                .copied()
+                .unwrap_or(f64::NAN)
+        };
+        (q(0.5), q(0.99), after, late, received.len())
+    }
+
+    /// The robots' clock-offset estimates against the truth: the largest error and
+    /// the median uncertainty, in µs. The truth is each host's `monotonic_skew_s`
+    /// in `hosts.json` (the scheduler's minus the robot's), 0 without one.
+    fn offset_error(&self) -> (f64, f64) {
+        let skews: std::collections::BTreeMap<String, i64> =
+            std::fs::read_to_string(self.dir.file("hosts.json"))
+                .ok()
+                .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+                .and_then(|v| v["hosts"].as_array().cloned())
+                .unwrap_or_default()
+                .iter()
+                .filter_map(|h| {
+                    Some((
+                        h["role"].as_str()?.to_string(),
+                        h["monotonic_skew_s"].as_i64()?,
+                    ))
+                })
+                .collect();
+        let skew = |role: &str| skews.get(role).copied().unwrap_or(0) * 1_000_000_000;
+        let mut worst = f64::NAN;
+        let mut u: Vec<f64> = Vec::new();
+        for r in &self.robots {
+            let truth = skew("scheduler") - skew(&r.role);
+            let error = (r.clock_offset_ns - truth).abs() as f64 / 1000.0;
+            worst = if worst.is_nan() {
+                error
+            } else {
+                worst.max(error)
+            };
+            if let Some(x) = r.clock_uncertainty_ns {
+                u.push(x as f64 / 1000.0);
+            }
+        }
+        u.sort_by(f64::total_cmp);
+        (worst, u.get(u.len() / 2).copied().unwrap_or(f64::NAN))
     }
 
     /// The median over the robot processes (the upper one of an even count) of each
@@ -212,6 +283,53 @@ pub fn table(work: &Path, duration: &str, policy: &str) -> Vec<String> {
     }
     lines.extend([
         String::new(),
+        "## Across hosts (N = 3, idle)".into(),
+        String::new(),
+        "One-way: a delivery's receive minus its send, on the scheduler's clock through \
+         each robot's offset estimate (median over the robots). Send: the scheduler's send \
+         minus s_k (it sends at the grant, ahead of t_k, after waiting for the samples). \
+         Received: receive minus s_k over every delivery; after t_k: deliveries that \
+         arrived after their t_k; late: that took effect after their step (arrived late, or \
+         the loop was behind). Offset error: |estimate − true offset| at worst, the truth \
+         being the hosts' CLOCK_MONOTONIC skews; uncertainty: half the best round trip, \
+         median."
+            .into(),
+        String::new(),
+        "| case | one-way p50 | one-way p99 | send p50 | send p99 | received p50 | received p99 | after t_k | late | offset error max | uncertainty median |".into(),
+        "|---|---|---|---|---|---|---|---|---|---|---|".into(),
+    ]);
+    for (name, label) in [
+        ("iox-idle", "iceoryx2, one host"),
+        ("udp-idle", "UDP loopback, one host"),
+        (
+            "netns",
+            "iceoryx2 + Zenoh tunnel, 5 hosts (`--netns --netns-skew 1000`)",
+        ),
+    ] {
+        let Some(c) = Case::read(work, name) else {
+            let why = match work.join(format!("{name}.skipped")).exists() {
+                true => "skipped: needs root and the tunnel (`scripts/deps.sh --netns`)",
+                false => "run failed, see logs",
+            };
+            lines.push(format!("| {label} | {why} | | | | | | | | | |"));
+            continue;
+        };
+        let (r50, r99, after, late, count) = c.deliveries();
+        let (error, u) = c.offset_error();
+        lines.push(format!(
+            "| {label} | {} | {} | {} | {} | {} | {} | {after} of {count} | {late} | {} | {} |",
+            f1(c.pooled("transport", p50)),
+            f1(c.pooled("transport", p99)),
+            f1(c.send(p50)),
+            f1(c.send(p99)),
+            f1(r50),
+            f1(r99),
+            f1(error),
+            f1(u)
+        ));
+    }
+    lines.extend([
+        String::new(),
         "Targets (benchmark, never a test): wake p50 and p99 within 1.2× of cyclictest's; \
          iceoryx2 transport p50 at least 2× lower than UDP's; N = 32 with overruns below 1 %."
             .into(),
@@ -229,4 +347,77 @@ pub fn run(a: BenchTableArgs) -> Result<(), CliError> {
     }
     teleop_cli::outln!("{}", table(&a.work, &a.duration, &a.policy).join("\n"));
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use teleop_common::config::Scenario;
+
+    /// The across-hosts row reads each robot's offset error against the skews in
+    /// `hosts.json` (slave i's clock i·1000 s ahead: true offset −i·1000 s) and the
+    /// receivers' deliveries: one arrived after its t_k, one took effect late.
+    #[test]
+    fn across_hosts_row_reads_offsets_against_skews_and_the_deliveries() {
+        let work = std::env::temp_dir().join(format!("bench-table-{}", std::process::id()));
+        let run = work.join("netns");
+        std::fs::create_dir_all(&run).expect("dir");
+        let s = Scenario::builtin("free-motion").expect("built-in");
+        std::fs::write(run.join("scenario.toml"), s.to_toml()).expect("scenario");
+        std::fs::write(run.join("summary.json"), "{}").expect("summary");
+        let mut hosts = Vec::new();
+        for (i, role) in ["scheduler", "master", "slave1", "slave2", "slave3"]
+            .iter()
+            .enumerate()
+        {
+            let skew = i.saturating_sub(1) as i64 * 1000;
+            hosts.push(serde_json::json!({"role": role, "monotonic_skew_s": skew}));
+            if i == 0 {
+                continue;
+            }
+            let stats = RobotStats {
+                role: role.to_string(),
+                // 3 ms off the truth for slave 3, within 1 ms for the others.
+                clock_offset_ns: -skew * 1_000_000_000 + if i == 4 { 3_000_000 } else { 500_000 },
+                clock_uncertainty_ns: Some(4_000_000),
+                ..RobotStats::default()
+            };
+            teleop_files::write_json(&run.join(format!("{role}.stats.json")), &stats)
+                .expect("stats");
+            let header = teleop_files::deliveries::DELIVERIES_HEADER_LINE;
+            // k = 1 arrived 2 ms after its t_k (and so is late); the rest early.
+            let rows = match i {
+                1 => {
+                    "0,0,40000000,20000000,40000000,0\n1,100000000,140000000,142000000,143000000,1\n"
+                }
+                _ => "0,0,40000000,20000000,40000000,0\n",
+            };
+            std::fs::write(
+                run.join(format!("{role}.deliveries.csv")),
+                format!("{header}\n{rows}"),
+            )
+            .expect("deliveries");
+        }
+        std::fs::write(
+            run.join("hosts.json"),
+            serde_json::json!({ "hosts": hosts }).to_string(),
+        )
+        .expect("hosts");
+        let lines = table(&work, "10", "SCHED_OTHER");
+        let row = lines
+            .iter()
+            .find(|l| l.starts_with("| iceoryx2 + Zenoh tunnel"))
+            .expect("the netns row");
+        let cells: Vec<&str> = row.split('|').map(str::trim).collect();
+        assert_eq!(cells[8], "1 of 5", "{row}");
+        assert_eq!(cells[9], "1", "{row}");
+        assert_eq!(cells[10], "3000.0", "offset error µs: {row}");
+        assert_eq!(cells[11], "4000.0", "uncertainty µs: {row}");
+        let one_host = lines
+            .iter()
+            .find(|l| l.starts_with("| iceoryx2, one host"))
+            .expect("the one-host row");
+        assert!(one_host.contains("run failed"), "{one_host}");
+        std::fs::remove_dir_all(&work).ok();
+    }
 }
