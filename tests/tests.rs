@@ -8,6 +8,7 @@ mod faults;
 mod hosts;
 mod merge;
 mod netns;
+mod replay;
 mod report;
 mod scenarios;
 mod sim_cli;

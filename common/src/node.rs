@@ -81,6 +81,29 @@ pub trait Node {
     fn control(&mut self, step: i64, t: f64);
 }
 
+/// The control half of integration step j of a robot, as every driver of one robot
+/// runs it (the process runtime, `teleop replay`): a fresh control tick, or with
+/// `held` (a late loop catching up) the torque of the last tick kept, as a drive
+/// holds its last command, while the link is up; once the link timeout makes it
+/// lost, the safe hold's tick.
+pub fn tick<N: Node>(node: &mut N, j: i64, dt_ns: i64, held: bool) {
+    let t = crate::time::step_time(j, dt_ns);
+    if held && node.link_mut().check(j) {
+        node.robot_mut().sense(t);
+    } else {
+        node.control(j, t);
+    }
+}
+
+/// The plant half of step j: integrated over [t, t + dt] with the tick's torque,
+/// except after the run's last step.
+pub fn integrate<N: Node>(node: &mut N, j: i64, dt_ns: i64, total_steps: i64) {
+    if j < total_steps {
+        let t = crate::time::step_time(j, dt_ns);
+        node.robot_mut().integrate(t, dt_ns as f64 * 1e-9);
+    }
+}
+
 fn link_watch(s: &Scenario) -> LinkWatch {
     LinkWatch::new(&s.link, s.steps_per_sample(), secs_to_ns(s.mad), s.dt_ns())
 }

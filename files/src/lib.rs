@@ -7,6 +7,7 @@
 //! | `trace.csv`, `<role>.trace.csv` | [`trace`] (columns: [`teleop_common::trace::TraceLayout`]) |
 //! | `grants.csv` | [`grants`] |
 //! | `<role>.deliveries.csv`, `deliveries.csv` | [`deliveries`] |
+//! | `samples.csv`, `<role>.held.csv` | [`replay`] |
 //! | `summary.json` | [`summary`] |
 //! | `<role>.stats.json`, `scheduler.stats.json` | [`stats`] |
 //! | `<role>.<metric>.hgrm`, `<role>.hlog`, `<role>.cyclictest` | [`hdr`] |
@@ -18,6 +19,7 @@ pub mod deliveries;
 pub mod grants;
 pub mod handoff;
 pub mod hdr;
+pub mod replay;
 pub mod run_dir;
 pub mod stats;
 pub mod summary;

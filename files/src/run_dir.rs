@@ -28,6 +28,7 @@ use teleop_common::RobotId;
 use teleop_common::config::{ConfigError, Scenario};
 
 use crate::deliveries::{DELIVERIES_HEADER, DELIVERIES_HEADER_LINE, DeliveryRecord};
+use crate::replay::{HeldSpan, SampleRecord, held_header, samples_header};
 
 /// Why a file of a run directory cannot be read. Each variant names the file, and
 /// the line and field where there is one; [`RunDirError::why`] says it without the
@@ -520,6 +521,83 @@ impl RunDir {
             out.push(d);
         }
         Ok(out)
+    }
+
+    /// The rows of a CSV file of numbers whose header is `header` (a row of a trace
+    /// or of a record the robots write through their `RowSink`). A last line cut off
+    /// (its process was killed mid-write) is left out.
+    pub fn number_rows(&self, name: &str, header: &[String]) -> Result<Vec<Vec<f64>>, RunDirError> {
+        let file = self.file(name);
+        let text = read_text(&file)?;
+        let mut lines = text.split_inclusive('\n');
+        let expected = header.join(",");
+        match lines.next() {
+            Some(h) if h.trim_end_matches('\n') == expected => {}
+            Some(h) if h.ends_with('\n') => {
+                return Err(RunDirError::Field {
+                    file,
+                    line: 1,
+                    source: GrantFieldError {
+                        field: "header",
+                        message: format!("header `{}` is not `{expected}`", h.trim_end()),
+                    },
+                });
+            }
+            _ => return Err(RunDirError::NoHeader { file }),
+        }
+        let mut rows = Vec::new();
+        for (i, line) in lines.enumerate() {
+            let Some(line) = line.strip_suffix('\n') else {
+                break;
+            };
+            let row: Result<Vec<f64>, _> = line.split(',').map(str::parse::<f64>).collect();
+            match row {
+                Ok(r) if r.len() == header.len() => rows.push(r),
+                _ => {
+                    return Err(RunDirError::Field {
+                        file,
+                        line: i + 2,
+                        source: GrantFieldError {
+                            field: "line",
+                            message: format!(
+                                "`{line}` is not {} numbers ({expected})",
+                                header.len()
+                            ),
+                        },
+                    });
+                }
+            }
+        }
+        Ok(rows)
+    }
+
+    /// `samples.csv` (real time) for `dof` joints, by instant.
+    pub fn samples(&self, dof: usize) -> Result<Vec<SampleRecord>, RunDirError> {
+        let rows = self.number_rows("samples.csv", &samples_header(dof))?;
+        Ok(rows
+            .iter()
+            .filter_map(|r| SampleRecord::of_row(r, dof))
+            .collect())
+    }
+
+    /// A robot process's `<stem>.held.csv`: its catch-ups, in order; none when the
+    /// file is not there (a lockstep run, or a process killed before it made one).
+    pub fn held(&self, stem: &str) -> Result<Vec<HeldSpan>, RunDirError> {
+        let name = format!("{stem}.held.csv");
+        if !self.file(&name).exists() {
+            return Ok(Vec::new());
+        }
+        let rows = match self.number_rows(&name, &held_header()) {
+            Err(RunDirError::NoHeader { .. }) => return Ok(Vec::new()),
+            r => r?,
+        };
+        Ok(rows
+            .iter()
+            .map(|r| HeldSpan {
+                from_step: r[0] as i64,
+                steps: r[1] as i64,
+            })
+            .collect())
     }
 
     /// The stats file name of a process.

@@ -101,6 +101,8 @@ pub struct RobotProcess<N: RobotNode> {
     trace: Option<RowSink>,
     /// Real time: `<stem>.deliveries.csv`, one line per delivery applied.
     delivery_log: Option<RowSink>,
+    /// Real time: `<stem>.held.csv`, one line per catch-up.
+    held_log: Option<RowSink>,
     /// Deliveries received ahead of their step.
     pending: Pending,
     /// The session epoch on the scheduler's clock (real time): the origin of the
@@ -190,6 +192,7 @@ impl<N: RobotNode> RobotProcess<N> {
             ports,
             trace: None,
             delivery_log: None,
+            held_log: None,
             pending: Pending::new(
                 teleop_common::time::secs_to_ns(scenario.mad),
                 scenario.sampling_ns(),
@@ -342,11 +345,7 @@ impl<N: RobotNode> RobotProcess<N> {
     /// last command, until the link timeout makes the drive hold safely).
     fn run_step(&mut self, j: i64, held: bool) {
         let t = step_time(j, self.dt_ns);
-        if held && self.node.link_mut().check(j) {
-            self.node.robot_mut().sense(t);
-        } else {
-            self.node.control(j, t);
-        }
+        teleop_common::node::tick(&mut self.node, j, self.dt_ns, held);
         self.row[0] = t;
         self.node.robot().record(&self.layout, 1, &mut self.row);
         if let Some(sink) = self.trace.as_mut()
@@ -354,10 +353,7 @@ impl<N: RobotNode> RobotProcess<N> {
         {
             sink.push(&self.row);
         }
-        if j < self.total_steps {
-            let dt = self.dt_ns as f64 * 1e-9;
-            self.node.robot_mut().integrate(t, dt);
-        }
+        teleop_common::node::integrate(&mut self.node, j, self.dt_ns, self.total_steps);
         self.stats.steps = j + 1;
     }
 
@@ -516,11 +512,16 @@ impl<N: RobotNode> RobotProcess<N> {
             self.jitter = Some(recorder);
             self.session_epoch_ns = start.epoch_ns;
             let path = self.out.join(format!("{}.deliveries.csv", self.stem));
-            // Written every 8 deliveries (0.8 s at h = 0.1 s): a killed robot loses
-            // at most those.
-            let log = RowSink::create_with_blocks(&path, &teleop_files::deliveries::header(), 8)
+            // Each line handed over at once (one per sampling interval): a killed
+            // robot loses none its trace already shows, which `teleop replay` needs.
+            let log = RowSink::create_with_blocks(&path, &teleop_files::deliveries::header(), 1)
                 .map_err(|e| ProcessError::io(format!("cannot write {}", path.display()), e))?;
             self.delivery_log = Some(log);
+            let path = self.out.join(format!("{}.held.csv", self.stem));
+            let log =
+                RowSink::create_with_blocks(&path, &teleop_files::replay::held_header(), 1)
+                    .map_err(|e| ProcessError::io(format!("cannot write {}", path.display()), e))?;
+            self.held_log = Some(log);
         }
         let rejoins = start.incarnation > 0;
         let first = clock.first_step(rejoins);
@@ -581,6 +582,7 @@ impl<N: RobotNode> RobotProcess<N> {
     fn finish(&mut self) -> Result<(), ProcessError> {
         let trace = self.trace.take().map(RowSink::finish).transpose();
         let deliveries = self.delivery_log.take().map(RowSink::finish).transpose();
+        let held = self.held_log.take().map(RowSink::finish).transpose();
         let latency = match self.jitter.take().map(|rec| rec.finish(now_ns())) {
             Some(Ok(summaries)) => {
                 for (name, s) in summaries {
@@ -595,6 +597,7 @@ impl<N: RobotNode> RobotProcess<N> {
         let stats = write_json(&path, &self.stats);
         trace.map_err(|e| ProcessError::io(format!("{}: trace", self.stem), e))?;
         deliveries.map_err(|e| ProcessError::io(format!("{}: deliveries", self.stem), e))?;
+        held.map_err(|e| ProcessError::io(format!("{}: held steps", self.stem), e))?;
         latency?;
         stats
     }
@@ -666,7 +669,10 @@ impl<N: RobotNode> StepHost for RobotProcess<N> {
         }
     }
 
-    fn overrun(&mut self, _missed: i64) {
+    fn overrun(&mut self, from: i64, missed: i64) {
         self.stats.overruns += 1;
+        if let Some(log) = self.held_log.as_mut() {
+            log.push(&[from as f64, missed as f64]);
+        }
     }
 }

@@ -27,6 +27,7 @@ use teleop_common::time::step_at_or_after;
 use teleop_files::grants::{GrantLog, GrantWriter};
 use teleop_files::hdr::LatencyFiles;
 use teleop_files::stats::{Refused, Rejoin, SchedulerStats};
+use teleop_files::trace::RowSink;
 
 /// Metrics the scheduler records, in [`JitterRecorder`] order.
 pub const SCHEDULER_METRICS: [&str; 2] = ["lateness", "transport"];
@@ -66,6 +67,10 @@ pub struct Scheduler {
     /// refuses (it cannot catch up event by event).
     mode: ClockMode,
     jitter: Option<JitterRecorder>,
+    /// Real time: `samples.csv`, the samples each instant's deliveries carried.
+    samples_log: Option<RowSink>,
+    /// Its row, reused.
+    samples_row: Vec<f64>,
     quiet: bool,
     out: std::path::PathBuf,
     /// The run's `--prefix`, which names its processes' iceoryx2 nodes.
@@ -351,6 +356,21 @@ impl Scheduler {
         }
         let g = self.network.sample(&self.master_q, &self.slave_q);
         self.log.granted(g, self.network.lost());
+        if let Some(log) = self.samples_log.as_mut() {
+            // The samples the deliveries of k carry, and which instant each was
+            // taken at: what `teleop replay` feeds the receivers.
+            let row = &mut self.samples_row;
+            let sample_k = |r: usize| self.latest[r].map_or(-1.0, |(kk, _)| kk as f64);
+            row[0] = k as f64;
+            row[1] = sample_k(0);
+            row[2] = g.slave.map_or(-1.0, |i| sample_k(i + 1));
+            row[3..3 + n].copy_from_slice(self.master_q.as_slice());
+            match g.slave {
+                Some(i) => row[3 + n..].copy_from_slice(self.slave_q[i].as_slice()),
+                None => row[3 + n..].fill(f64::NAN),
+            }
+            log.push(row);
+        }
     }
 
     fn deliver(&mut self, p: &Packet, apply_step: i64) -> Result<(), ProcessError> {
@@ -661,6 +681,8 @@ pub fn run(a: &ProcessArgs) -> Result<(), ProcessError> {
             ..SchedulerStats::default()
         },
         jitter: None,
+        samples_log: None,
+        samples_row: Vec::new(),
         quiet: a.quiet,
         out: a.out.clone(),
         prefix: a.prefix.clone(),
@@ -698,6 +720,14 @@ pub fn run(a: &ProcessArgs) -> Result<(), ProcessError> {
                 let recorder = JitterRecorder::new(&SCHEDULER_METRICS, epoch, files)
                     .map_err(|e| ProcessError::io("scheduler: latency log", e))?;
                 sch.jitter = Some(recorder);
+                let path = sch.out.join("samples.csv");
+                let header = teleop_files::replay::samples_header(sch.s.dof);
+                // A row per instant, each written at once: a killed scheduler loses
+                // none that a delivery already carried.
+                let log = RowSink::create_with_blocks(&path, &header, 1)
+                    .map_err(|e| ProcessError::io(format!("cannot write {}", path.display()), e))?;
+                sch.samples_row = vec![0.0; header.len()];
+                sch.samples_log = Some(log);
                 Box::new(Realtime::new(epoch, sch.s.sampling_ns()))
             }
         };
@@ -709,6 +739,12 @@ pub fn run(a: &ProcessArgs) -> Result<(), ProcessError> {
         let _ = sch.stop_all(a.clock);
     }
     let jitter = sch.finish_jitter();
+    let samples = sch
+        .samples_log
+        .take()
+        .map(RowSink::finish)
+        .transpose()
+        .map_err(|e| ProcessError::io("scheduler: samples.csv", e));
     sch.stats.grants = sch.log.records().len();
     let Scheduler {
         grants,
@@ -721,7 +757,7 @@ pub fn run(a: &ProcessArgs) -> Result<(), ProcessError> {
         .finish(&log)
         .map_err(|e| ProcessError::io(format!("cannot write {}", grants_path.display()), e))
         .and_then(|()| write_json(&a.out.join("scheduler.stats.json"), &stats));
-    result.and(written).and(jitter)?;
+    result.and(written).and(jitter).and(samples.map(|_| ()))?;
     if !stats.unfinished.is_empty() {
         return Err(ProcessError::Timeout(format!(
             "robots did not finish: {}",

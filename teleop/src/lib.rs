@@ -10,6 +10,7 @@ pub mod baseline_cmd;
 pub mod bench_cmd;
 pub mod check_cmd;
 pub mod merge_cmd;
+pub mod replay_cmd;
 pub mod report_cmd;
 pub mod sim_cmd;
 pub mod summary_print;

@@ -82,9 +82,9 @@ pub trait StepHost {
     fn report(&mut self, kind: Status, step: i64) -> Result<(), ProcessError>;
     /// Records a latency.
     fn record(&mut self, metric: RobotMetric, ns: i64);
-    /// A wake-up came after later deadlines: `missed` steps follow with the torque
-    /// held.
-    fn overrun(&mut self, missed: i64);
+    /// A wake-up came after later deadlines: `missed` steps from step `from` on run
+    /// with the torque held.
+    fn overrun(&mut self, from: i64, missed: i64);
 }
 
 /// Which deliveries to apply before a step runs.
@@ -213,7 +213,7 @@ impl RobotClock for Realtime {
             // Woke past later deadlines: those steps run with the held torque first.
             let behind = ((wake - deadline) / self.dt_ns).min(self.total_steps - j);
             if behind > 0 {
-                host.overrun(behind);
+                host.overrun(j, behind);
                 self.held_left = behind - 1;
                 self.catching_up = true;
                 host.at_step(j)?;
