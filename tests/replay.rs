@@ -96,3 +96,128 @@ fn a_lockstep_run_is_refused() {
     );
     assert!(!dir.join("run/replay").exists(), "nothing written");
 }
+
+/// Counterfactuals on a real-time run's measured timing: with the run's own protocol
+/// (nothing changed) the replayed closed loop is the run itself, its trace.csv byte
+/// for byte the merged one and its cost the recorded cost; under TOD the grants are
+/// recomputed (some instant granted otherwise) and summary.json's `replay` puts the
+/// two costs side by side; `--ideal` is `teleop sim`'s cost; a gain that is no gain
+/// is refused (exit 2, naming it).
+#[test]
+fn counterfactuals_keep_the_timing_and_change_one_thing() {
+    let tmp = TempDir::new("replay-cf");
+    let dir = tmp.path();
+    let prefix = format!("t{}-replay-cf", std::process::id());
+    let flags = ["--duration", "6", "--quiet"];
+    let results = Testbed::start(dir, &prefix, 3, &flags).wait(Duration::from_secs(40));
+    teleop_tests::expect_all_ok(&results);
+    assert_no_leftovers(&prefix);
+    run_in(dir, "teleop", &["merge", "run"]).expect_code(0);
+
+    let same = run_in(
+        dir,
+        "teleop",
+        &["replay", "run", "--protocol", "rr", "--out", "rr"],
+    );
+    assert_eq!(same.code(), 0, "{}", same.describe());
+    let merged = std::fs::read(dir.join("run/trace.csv")).expect("merged trace");
+    let replayed = std::fs::read(dir.join("rr/trace.csv")).expect("replayed trace");
+    assert!(merged == replayed, "nothing changed, yet the trace differs");
+    let s = teleop_tests::read_json(&dir.join("rr/summary.json"));
+    assert_eq!(s["replay"]["explained"], true, "{s}");
+    assert_eq!(
+        s["replay"]["recorded"]["cost"], s["replay"]["counterfactual"]["cost"],
+        "{s}"
+    );
+
+    run_in(
+        dir,
+        "teleop",
+        &["replay", "run", "--protocol", "tod", "--out", "tod"],
+    )
+    .expect_code(0);
+    let s = teleop_tests::read_json(&dir.join("tod/summary.json"));
+    assert_eq!(s["protocol"], "tod", "{s}");
+    assert!(
+        s["replay"]["changed"]
+            .as_str()
+            .is_some_and(|c| c.contains("tod")),
+        "{s}"
+    );
+    let rr = teleop_tests::read_grants(&dir.join("run"), 3);
+    let tod = teleop_tests::read_grants(&dir.join("tod"), 3);
+    assert_eq!(rr.records().len(), tod.records().len());
+    let differ = rr
+        .records()
+        .iter()
+        .zip(tod.records())
+        .filter(|(a, b)| a.grant.slave != b.grant.slave)
+        .count();
+    assert!(differ > 0, "TOD granted exactly as RR did");
+    assert!(
+        s["replay"]["counterfactual"]["cost"]
+            .as_f64()
+            .is_some_and(f64::is_finite)
+    );
+
+    run_in(
+        dir,
+        "teleop",
+        &["replay", "run", "--ideal", "--out", "ideal"],
+    )
+    .expect_code(0);
+    run_in(
+        dir,
+        "teleop",
+        &["sim", "--duration", "6", "--out", "sim", "--quiet"],
+    )
+    .expect_code(0);
+    let ideal = teleop_tests::read_json(&dir.join("ideal/summary.json"));
+    let sim = teleop_tests::read_json(&dir.join("sim/summary.json"));
+    assert_eq!(
+        ideal["replay"]["counterfactual"]["cost"], sim["cost"],
+        "{ideal}"
+    );
+
+    // `teleop sim --timing`: the scenario through the run's timing is the run.
+    run_in(
+        dir,
+        "teleop",
+        &[
+            "sim",
+            "--duration",
+            "6",
+            "--timing",
+            "run",
+            "--out",
+            "timed",
+            "--quiet",
+        ],
+    )
+    .expect_code(0);
+    let timed = std::fs::read(dir.join("timed/trace.csv")).expect("timed trace");
+    assert!(merged == timed, "sim --timing is not the run");
+
+    // The report of a real-time run: what its timing cost, and the counterfactuals.
+    run_in(dir, "teleop", &["report", "run"]).expect_code(0);
+    let md = std::fs::read_to_string(dir.join("run/report.md")).expect("report.md");
+    for row in [
+        "### The cost of real time",
+        "| recorded |",
+        "| without overruns",
+        "| without late deliveries",
+        "| without lost samples",
+        "| without safe holds",
+        "| without every departure: ideal timing",
+        "| under tod (grants recomputed) |",
+        "| every delay capped at MAD = 0.1 s |",
+        "cost_of_real_time.svg",
+    ] {
+        assert!(md.contains(row), "{row} not in report.md");
+    }
+    assert!(dir.join("run/cost_of_real_time.png").exists());
+
+    let bad = run_in(dir, "teleop", &["replay", "run", "--kp", "-1"]);
+    assert_eq!(bad.code(), 2, "{}", bad.describe());
+    assert!(bad.stderr().contains("kp"), "{}", bad.describe());
+}

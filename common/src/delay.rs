@@ -35,8 +35,10 @@ pub enum DelayModel {
         seed: u64,
     },
     /// T_k read from a CSV file with one delay in seconds per line (a header line is
-    /// allowed); when the list runs out it repeats from the start. A relative path is
-    /// relative to the scenario file's folder.
+    /// allowed), or from the column named `T_k` of a file whose header has one (a
+    /// run's `grants.csv`: its delays drive `teleop sim`); when the list runs out it
+    /// repeats from the start. A relative path is relative to the scenario file's
+    /// folder.
     Csv {
         /// Path of the file.
         path: PathBuf,
@@ -230,8 +232,29 @@ fn read_delay_list(path: &Path) -> Result<Vec<f64>, DelayError> {
         .flexible(true)
         .from_reader(text.as_bytes());
     let mut values = Vec::new();
+    // A header naming `T_k` (a run's grants.csv) picks that column.
+    let mut column: Option<usize> = None;
     for (line, record) in reader.records().enumerate() {
         let record = record.map_err(|e| err(e.to_string()))?;
+        if line == 0
+            && let Some(c) = record.iter().position(|f| f.trim() == "T_k")
+        {
+            column = Some(c);
+            continue;
+        }
+        if let Some(c) = column {
+            let field = record.get(c).unwrap_or("").trim();
+            match field.parse::<f64>() {
+                Ok(v) if v.is_finite() => values.push(v),
+                _ => {
+                    return Err(err(format!(
+                        "line {}: T_k = `{field}` is not a delay in seconds",
+                        line + 1
+                    )));
+                }
+            }
+            continue;
+        }
         let Some(field) = record.get(0) else { continue };
         let parsed = field.trim().parse::<f64>();
         // One delay per line: a second number would be silently dropped.
@@ -333,6 +356,18 @@ mod tests {
         ));
         std::fs::write(dir.join("d.csv"), "0.01\nabc\n").expect("write");
         assert!(matches!(m.build(0.05, &dir), Err(DelayError::Csv { .. })));
+        // A run's grants.csv: its T_k column, by name.
+        std::fs::write(
+            dir.join("d.csv"),
+            "k,s_k,slave,T_k,t_k,sent,fault,lost\n0,0,1,0.04,0.04,0.04,,\n1,0.1,2,0.045,0.145,0.145,,2\n",
+        )
+        .expect("write");
+        let mut s = m.build(0.05, &dir).expect("grants.csv");
+        assert_eq!([s.next(0, 0.0), s.next(1, 0.1)], [0.04, 0.045]);
+        std::fs::write(dir.join("d.csv"), "k,T_k\n0,x\n").expect("write");
+        assert!(
+            matches!(m.build(0.05, &dir), Err(DelayError::Csv { reason, .. }) if reason.contains("T_k = `x`"))
+        );
         std::fs::remove_dir_all(&dir).ok();
     }
 }

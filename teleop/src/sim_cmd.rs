@@ -27,6 +27,11 @@ pub struct SimArgs {
     /// Print nothing but errors.
     #[arg(long)]
     quiet: bool,
+    /// Run through the recorded timing of a real-time run (its processes' lives,
+    /// overruns, delays and sample instants; `teleop replay`), not the scenario's
+    /// delay model: the scenario must have the run's N, n, dt and h.
+    #[arg(long, value_name = "RUN_DIR")]
+    timing: Option<PathBuf>,
 }
 
 /// Arguments of `teleop scenarios`.
@@ -85,6 +90,9 @@ pub fn run_sim(a: SimArgs) -> Result<(), CliError> {
         .clone()
         .unwrap_or_else(|| PathBuf::from(format!("runs/sim-{}-{}", s.name, s.protocol)));
     let mut sim = Simulation::new(&s).map_err(|e| CliError::BadInput(e.to_string()))?;
+    if let Some(run) = &a.timing {
+        return timed(&a, &s, run, &out);
+    }
     fs::create_dir_all(&out).map_err(|e| io_failed(&out, e))?;
     let layout: TraceLayout = sim.layout();
     let trace_path = out.join("trace.csv");
@@ -122,6 +130,39 @@ pub fn run_sim(a: SimArgs) -> Result<(), CliError> {
     if !a.quiet {
         print_summary(&s, &run, wall);
         teleop_cli::outln!("wrote {}", out.display());
+    }
+    Ok(())
+}
+
+/// `--timing RUN_DIR`: the scenario through a run's recorded timing.
+fn timed(a: &SimArgs, s: &Scenario, run: &Path, out: &Path) -> Result<(), CliError> {
+    // Read and check the run before anything is written.
+    let layout = TraceLayout {
+        dof: s.dof,
+        slaves: s.n_slaves(),
+        task: 2,
+    };
+    let mut buffer = Vec::new();
+    let mut trace = TraceWriter::new(&mut buffer, &layout).map_err(|e| io_failed(out, e))?;
+    let started = Instant::now();
+    let (summary, grants) = crate::replay_cmd::timed_sim(run, s, &mut trace)?;
+    let wall = started.elapsed().as_secs_f64();
+    drop(trace);
+    fs::create_dir_all(out).map_err(|e| io_failed(out, e))?;
+    let trace_path = out.join("trace.csv");
+    fs::write(&trace_path, &buffer).map_err(|e| io_failed(&trace_path, e))?;
+    let grants_path = out.join("grants.csv");
+    grants
+        .write_csv(&grants_path)
+        .map_err(|e| io_failed(&grants_path, e))?;
+    let faults = FaultReport::new(s, &grants, Vec::new());
+    let r = RunSummary::new(s, summary, GrantStats::of(&grants, s.n_slaves()), faults);
+    let summary_path = out.join("summary.json");
+    r.write(&summary_path)
+        .map_err(|e| io_failed(&summary_path, e))?;
+    if !a.quiet {
+        print_summary(s, &r, wall);
+        teleop_cli::outln!("wrote {} (timing of {})", out.display(), run.display());
     }
     Ok(())
 }

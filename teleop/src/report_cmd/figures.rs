@@ -498,3 +498,39 @@ pub fn compare_figure(a: &Run, b: &Run, labels: (&str, &str)) -> Option<Figure> 
         panels: vec![p],
     })
 }
+
+/// The cost of real time: every e_i of the recorded run against its ideal-timing
+/// replay (`teleop sim`), one panel per joint, slave i's colour for both, the ideal
+/// dashed.
+pub fn cost_of_real_time_figure(recorded: &Trace, ideal: &Trace, label: &str) -> Figure {
+    let panels = (1..=recorded.dof)
+        .map(|j| {
+            let mut p = Panel::new(
+                format!("Position errors, joint {j}: recorded and ideal timing"),
+                TIME,
+                format!("e_i{j} (rad)"),
+            );
+            for i in 1..=recorded.slaves {
+                let name = format!("e{i}_{j}");
+                p.series.push(Series::new(
+                    format!("e_{i} recorded"),
+                    pts(recorded, &name),
+                    slave_color(i),
+                    Style::Line(1),
+                ));
+                p.series.push(Series::new(
+                    format!("e_{i} ideal timing"),
+                    pts(ideal, &name),
+                    slave_color(i),
+                    Style::Dashed(1),
+                ));
+            }
+            p
+        })
+        .collect();
+    Figure {
+        stem: "cost_of_real_time".into(),
+        title: format!("{label}: the recorded run against its ideal-timing replay"),
+        panels,
+    }
+}

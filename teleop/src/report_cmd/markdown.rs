@@ -601,6 +601,59 @@ pub fn compare_section(
     }
 }
 
+/// The cost of real time of a real-time run: its cost beside its replays with each
+/// departure from the model removed, then the figure.
+pub fn cost_section(
+    out: &mut String,
+    c: &crate::replay_cmd::CostOfRealTime,
+    figure: Option<&Figure>,
+) {
+    out.push_str(
+        "### The cost of real time
+
+",
+    );
+    let _ = writeln!(
+        out,
+        "`teleop replay` drives the model through the run's recorded decisions ({}), then \
+         again with one departure from the model removed at a time, and with all of them \
+         (ideal timing: what `teleop sim` does). Δ is the cost the departure caused: the \
+         recorded cost minus the replay's (they interact, so the rows need not add up to \
+         the last).\n",
+        if c.explained {
+            "which reproduce it bit for bit"
+        } else {
+            "which do **not** reproduce it bit for bit: read the rows with care"
+        }
+    );
+    out.push_str("| replay | cost (rad²·s) | Δ cost | settling time (s) |\n|---|---|---|---|\n");
+    let settle = |t: Option<f64>| t.map_or("not settled".to_string(), |t| format!("{t:.3}"));
+    let (cost, settling) = c.recorded;
+    let _ = writeln!(out, "| recorded | {cost:.6} | 0 | {} |", settle(settling));
+    for (what, cf, st) in &c.removed {
+        let _ = writeln!(
+            out,
+            "| without {what} | {cf:.6} | {:+.6} | {} |",
+            cost - cf,
+            settle(*st)
+        );
+    }
+    out.push_str("\nThe same timing with one thing changed (`teleop replay RUN_DIR --protocol …`, `--mad …`):\n\n");
+    out.push_str("| counterfactual | cost (rad²·s) | against recorded | settling time (s) |\n|---|---|---|---|\n");
+    for (what, cf, st) in &c.counterfactuals {
+        let _ = writeln!(
+            out,
+            "| {what} | {cf:.6} | {:+.6} | {} |",
+            cf - cost,
+            settle(*st)
+        );
+    }
+    out.push('\n');
+    if let Some(f) = figure {
+        embed(out, f);
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -13,6 +13,7 @@
 //! | `grants` | the grant timeline (granted slave per s_k, packet in flight to t_k) and T_k, t_k − s_k against MAD |
 //! | `latency_<metric>` | only with `<role>.<metric>.hgrm` files: percentile curves per process, `cyclictest.hgrm` overlaid |
 //! | `compare` | only with RUN_DIR_B: max_i max_j \|e_ij\| of both runs over time |
+//! | `cost_of_real_time` | only for a real-time run of the process testbed: every e_i recorded against its ideal-timing replay (`teleop replay`), with a table of the cost each departure from the model caused |
 //!
 //! With RUN_DIR_B its own figures are written too, prefixed `b_`. `report.md` holds
 //! the tables of `summary.json` (and of the histograms) and embeds every figure by a
@@ -126,6 +127,23 @@ pub fn run(a: ReportArgs) -> Result<(), CliError> {
     figure::register_font().map_err(CliError::Failed)?;
 
     let (figs_a, lat_a) = figures_of(&run_a, "");
+    // A real-time run: what its timing cost, by replaying it (nothing for others).
+    let cost = match crate::replay_cmd::cost_of_real_time(&a.run_dir) {
+        Ok(c) => c,
+        Err(e) => {
+            teleop_cli::say!("teleop report: the cost of real time is left out: {e}");
+            None
+        }
+    };
+    let cost_fig = cost.as_ref().and_then(|c| {
+        let ideal =
+            data::Trace::from_reader(std::io::Cursor::new(&c.ideal_trace), "ideal replay").ok()?;
+        Some(figures::cost_of_real_time_figure(
+            run_a.trace.as_ref()?,
+            &ideal,
+            &run_a.label(),
+        ))
+    });
     let b = run_b.as_ref().map(|rb| {
         let names = labels(&run_a, rb);
         let (figs, lat) = figures_of(rb, "b_");
@@ -135,7 +153,7 @@ pub fn run(a: ReportArgs) -> Result<(), CliError> {
 
     fs::create_dir_all(&out)
         .map_err(|e| CliError::Failed(format!("cannot create {}: {e}", out.display())))?;
-    let mut all: Vec<&Figure> = figs_a.iter().chain(&lat_a).collect();
+    let mut all: Vec<&Figure> = figs_a.iter().chain(&lat_a).chain(&cost_fig).collect();
     if let Some((_, _, figs, lat, cmp)) = &b {
         all.extend(cmp.iter().chain(figs).chain(lat));
     }
@@ -158,6 +176,9 @@ pub fn run(a: ReportArgs) -> Result<(), CliError> {
     }
     let heading_a = if b.is_some() { "Run A" } else { "Run" };
     markdown::run_section(&mut md, heading_a, &run_a, &figs_a, &lat_a);
+    if let Some(c) = &cost {
+        markdown::cost_section(&mut md, c, cost_fig.as_ref());
+    }
     if let Some((rb, _, figs, lat, _)) = &b {
         markdown::run_section(&mut md, "Run B", rb, figs, lat);
     }
