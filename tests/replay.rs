@@ -207,6 +207,7 @@ fn counterfactuals_keep_the_timing_and_change_one_thing() {
         "| without overruns",
         "| without late deliveries",
         "| without lost samples",
+        "| without process deaths",
         "| without safe holds",
         "| without every departure: ideal timing",
         "| under tod (grants recomputed) |",

@@ -11,7 +11,11 @@
 //!   `from_step, steps`: the steps integrated with the torque held, without a
 //!   control tick and without taking a delivery.
 //!
-//! Both are written off the loop by a [`crate::trace::RowSink`] that hands over
+//! - `<role>.start.json` (each robot process of a real-time run, before its loop):
+//!   its role, incarnation, first step and pid, so that a process killed before
+//!   its trace's first block still tells where it began.
+//!
+//! The two CSV files are written off the loop by a [`crate::trace::RowSink`] that hands over
 //! every row at once (they are rare), so a killed process loses none its trace
 //! already shows. Values go through `f64`; step and instant numbers are integers
 //! below 2^53, exact.
@@ -22,6 +26,19 @@ pub fn samples_header(dof: usize) -> Vec<String> {
     h.extend((1..=dof).map(|j| format!("qm_{j}")));
     h.extend((1..=dof).map(|j| format!("qs_{j}")));
     h
+}
+
+/// `<role>.start.json`.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct StartRecord {
+    /// `master` or `slave<i>`.
+    pub role: String,
+    /// Joins before this process (0: from the start).
+    pub incarnation: u32,
+    /// The first step it ran.
+    pub first_step: i64,
+    /// Its pid.
+    pub pid: u32,
 }
 
 /// The header of `<role>.held.csv`.
@@ -80,6 +97,13 @@ impl HeldSpan {
     pub fn contains(&self, j: i64) -> bool {
         (self.from_step..self.from_step + self.steps).contains(&j)
     }
+
+    /// The span of `spans` (in order of step, as a process writes them) that holds
+    /// step `j`, by bisection: a long run has thousands.
+    pub fn at(spans: &[HeldSpan], j: i64) -> Option<&HeldSpan> {
+        let i = spans.partition_point(|h| h.from_step + h.steps <= j);
+        spans.get(i).filter(|h| h.contains(j))
+    }
 }
 
 #[cfg(test)]
@@ -113,5 +137,11 @@ mod tests {
             }
             .contains(7)
         );
+        let spans =
+            [(5, 2), (10, 1), (20, 5)].map(|(from_step, steps)| HeldSpan { from_step, steps });
+        let found: Vec<i64> = (0..30)
+            .filter(|j| HeldSpan::at(&spans, *j).is_some())
+            .collect();
+        assert_eq!(found, [5, 6, 10, 20, 21, 22, 23, 24]);
     }
 }

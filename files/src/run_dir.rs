@@ -28,7 +28,7 @@ use teleop_common::RobotId;
 use teleop_common::config::{ConfigError, Scenario};
 
 use crate::deliveries::{DELIVERIES_HEADER, DELIVERIES_HEADER_LINE, DeliveryRecord};
-use crate::replay::{HeldSpan, SampleRecord, held_header, samples_header};
+use crate::replay::{HeldSpan, SampleRecord, StartRecord, held_header, samples_header};
 
 /// Why a file of a run directory cannot be read. Each variant names the file, and
 /// the line and field where there is one; [`RunDirError::why`] says it without the
@@ -598,6 +598,11 @@ impl RunDir {
                 steps: r[1] as i64,
             })
             .collect())
+    }
+
+    /// A robot process's `<stem>.start.json` (real time), if it wrote one.
+    pub fn start(&self, stem: &str) -> Option<StartRecord> {
+        self.json(&format!("{stem}.start.json")).ok()
     }
 
     /// The stats file name of a process.

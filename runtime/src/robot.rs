@@ -528,6 +528,17 @@ impl<N: RobotNode> RobotProcess<N> {
         if rejoins {
             self.node.rejoin(first);
         }
+        if clock.mode() == ClockMode::Realtime {
+            // Before the loop, and whole: a process killed later has told its first
+            // step all the same (`teleop replay` starts it there).
+            let start = teleop_files::replay::StartRecord {
+                role: self.id.name(),
+                incarnation: start.incarnation,
+                first_step: first,
+                pid: self.pid,
+            };
+            write_json(&self.out.join(format!("{}.start.json", self.stem)), &start)?;
+        }
         self.run_loop(&mut clock, first)
     }
 

@@ -3,9 +3,10 @@
 //! --mad`), to read off what that timing would have cost.
 //!
 //! What is kept, and how each is defined:
-//! - **every robot process's life**: it runs from the first to the last step its
-//!   trace shows (a restart comes back at its own first step, fresh, as the process
-//!   did); a robot with no process at a step has no state there (its columns are
+//! - **every robot process's life**: it runs from its first step
+//!   (`<role>.start.json`) to the last step any of its files shows (a killed
+//!   process's trace is the last to be flushed; a restart comes back at its own
+//!   first step, fresh, as the process did); a robot with no process at a step has no state there (its columns are
 //!   NaN, and the row is left out of the summary, as `teleop merge` does);
 //! - **overruns**: the steps each process ran with the torque held (`held.csv`);
 //! - **delays**: each receiver applies the delivery of instant k at the step it
@@ -54,6 +55,11 @@ pub(super) struct Change {
     pub no_late: bool,
     /// Lost samples removed: every delivery carries its own instant's samples.
     pub on_time_samples: bool,
+    /// Process deaths removed: every robot's first process lives the whole run
+    /// (its restarts' held steps kept), takes every delivery the network did not
+    /// lose (at the run's step where a process of it applied one, else at t_k's),
+    /// and sends its own instant's sample while the run's robot was dead.
+    pub no_deaths: bool,
 }
 
 /// One robot process's span of life and its catch-ups.
@@ -137,7 +143,6 @@ pub(super) fn run(
     let n = s.n_slaves();
     let robots = n + 1;
     let (dt_ns, spp, total) = (s.dt_ns(), s.steps_per_sample(), s.total_steps());
-    let step_of = |t: f64| (t * 1e9 / dt_ns as f64).round() as i64;
     let mut lives: Vec<Vec<Life>> = (0..robots).map(|_| Vec::new()).collect();
     let mut applied: Vec<std::collections::BTreeMap<u64, i64>> =
         (0..robots).map(|_| Default::default()).collect();
@@ -145,14 +150,14 @@ pub(super) fn run(
         let teleop_files::run_dir::Process::Robot(robot, incarnation) = rec.process else {
             continue;
         };
-        let (Some(first), Some(last)) = (rec.rows.first(), rec.rows.last()) else {
+        if rec.last < rec.first {
             continue;
-        };
+        }
         let r = robot.index();
         lives[r].push(Life {
             incarnation,
-            first: step_of(first[0]),
-            last: step_of(last[0]),
+            first: rec.first,
+            last: rec.last,
             held: match change.no_overruns {
                 true => Vec::new(),
                 false => rec.held.clone(),
@@ -164,7 +169,25 @@ pub(super) fn run(
     }
     for l in &mut lives {
         l.sort_by_key(|x| x.first);
+        if change.no_deaths && !l.is_empty() {
+            let mut held: Vec<HeldSpan> = l.iter().flat_map(|x| x.held.clone()).collect();
+            held.sort_by_key(|h| h.from_step);
+            *l = vec![Life {
+                incarnation: 0,
+                first: 0,
+                last: total,
+                held,
+            }];
+        }
     }
+    // Where a robot was dead in the run: the instants whose sample it did not send.
+    let dead_at = |r: usize, k: u64| -> bool {
+        let j = k as i64 * spp;
+        !records.iter().any(|rec| {
+            matches!(rec.process, teleop_files::run_dir::Process::Robot(id, _) if id.index() == r)
+                && (rec.first..=rec.last).contains(&j)
+        })
+    };
     let life_at = |r: usize, j: i64| lives[r].iter().find(|l| (l.first..=l.last).contains(&j));
     let layout = TraceLayout {
         dof: s.dof,
@@ -199,18 +222,21 @@ pub(super) fn run(
                 None => *slot = None,
             }
         }
-        let held_at =
-            |r: usize| life_at(r, j).is_some_and(|l| l.held.iter().any(|x| x.contains(j)));
+        let held_at = |r: usize| life_at(r, j).is_some_and(|l| HeldSpan::at(&l.held, j).is_some());
         if j % spp == 0 {
             let k = (j / spp) as u64;
             for r in 0..robots {
                 let q = arms[r].as_ref().map(|a| a.q().to_vec());
                 sampled[r].push(q);
             }
+            let dead: Vec<bool> = (0..robots)
+                .map(|r| change.no_deaths && dead_at(r, k))
+                .collect();
             if let Some(p) = grant(
                 s,
                 d,
                 change,
+                &dead,
                 k,
                 j,
                 &sampled,
@@ -301,6 +327,7 @@ fn grant(
     s: &Scenario,
     d: &Decisions,
     change: &Change,
+    dead: &[bool],
     k: u64,
     j: i64,
     sampled: &[Vec<Option<Vec<f64>>>],
@@ -338,12 +365,12 @@ fn grant(
     };
     // The instants the samples were of: the run's for the master and for the run's
     // granted slave; for another slave, k when it ran at s_k, else its latest.
-    let master_k = match change.on_time_samples {
+    let master_k = match change.on_time_samples || dead[0] {
         true => k,
         false => sample.and_then(|x| x.master_k).unwrap_or(k),
     };
     let slave_k = match slave {
-        Some(i) if Some(i) == recorded.grant.slave && !change.on_time_samples => {
+        Some(i) if Some(i) == recorded.grant.slave && !change.on_time_samples && !dead[i + 1] => {
             sample.and_then(|x| x.slave_k).unwrap_or(k)
         }
         _ => k,
@@ -371,7 +398,11 @@ fn grant(
     let at: Vec<Option<i64>> = applied
         .iter()
         .map(|a| {
-            let mut step = *a.get(&k)?;
+            let mut step = match (a.get(&k), change.no_deaths) {
+                (Some(step), _) => *step,
+                (None, true) => step_at_or_after(recorded.grant.arrival_ns, s.dt_ns()),
+                (None, false) => return None,
+            };
             if change.no_late {
                 step = step.min(step_at_or_after(recorded.grant.arrival_ns, s.dt_ns()));
             }

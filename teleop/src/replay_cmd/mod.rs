@@ -213,6 +213,11 @@ struct Record {
     rows: Vec<Vec<f64>>,
     deliveries: Vec<DeliveryRecord>,
     held: Vec<HeldSpan>,
+    /// Its first step (`<stem>.start.json`, else its trace's first row).
+    first: i64,
+    /// The last step anything of it shows: its trace, a delivery it applied, a step
+    /// it held (a killed process's trace is the last of its files to be written).
+    last: i64,
 }
 
 /// Replays one process; its sampled q by step go to `sampled`.
@@ -226,8 +231,7 @@ fn replay<N: Node>(
     let s = d.s;
     let (dt_ns, spp, total) = (s.dt_ns(), s.steps_per_sample(), s.total_steps());
     let step_of = |t: f64| (t * 1e9 / dt_ns as f64).round() as i64;
-    let first = rec.rows.first().map_or(0, |r| step_of(r[0]));
-    let last = rec.rows.last().map_or(-1, |r| step_of(r[0]));
+    let (first, last) = (rec.first, rec.last);
     let id = node.id();
     if let Process::Robot(_, n) = rec.process
         && n > 0
@@ -248,7 +252,7 @@ fn replay<N: Node>(
     let mut next_row = 0;
     let mut last_applied: Option<&DeliveryRecord> = None;
     for j in first..=last {
-        let held = rec.held.iter().find(|h| h.contains(j));
+        let held = HeldSpan::at(&rec.held, j);
         if j % spp == 0 {
             sampled.insert(
                 (id.index(), j),
@@ -331,19 +335,39 @@ fn bad(e: RunDirError) -> CliError {
 /// Reads a robot process's record: its trace, its deliveries and its held steps.
 fn read_record(dir: &RunDir, process: Process, header: Vec<String>) -> Result<Record, CliError> {
     let stem = process.stem();
-    let rows = dir
-        .number_rows(&format!("{stem}.trace.csv"), &header)
-        .map_err(bad)?;
+    // A process killed before its trace's first block left it empty: nothing of it
+    // to replay.
+    let rows = match dir.number_rows(&format!("{stem}.trace.csv"), &header) {
+        Err(RunDirError::NoHeader { .. }) => Vec::new(),
+        r => r.map_err(bad)?,
+    };
     let deliveries = match dir.deliveries(&format!("{stem}.deliveries.csv")) {
         Err(RunDirError::NoHeader { .. }) => Vec::new(),
         r => r.map_err(bad)?,
     };
+    let held = dir.held(&stem).map_err(bad)?;
+    let dt_ns = dir.scenario().map_err(bad)?.dt_ns();
+    let step_of = |t: f64| (t * 1e9 / dt_ns as f64).round() as i64;
+    let first = match dir.start(&stem) {
+        Some(s) => s.first_step,
+        None => rows.first().map_or(0, |r| step_of(r[0])),
+    };
+    let last = [
+        rows.last().map_or(-1, |r| step_of(r[0])),
+        deliveries.last().map_or(-1, |d| d.applied_ns / dt_ns),
+        held.last().map_or(-1, |h| h.from_step + h.steps - 1),
+    ]
+    .into_iter()
+    .max()
+    .unwrap_or(-1);
     Ok(Record {
         process,
         header,
         rows,
         deliveries,
-        held: dir.held(&stem).map_err(bad)?,
+        held,
+        first,
+        last,
     })
 }
 
@@ -564,6 +588,8 @@ struct ReplayBlock {
     changed: String,
     /// Whether the run's own replay was bit-identical (its records explain it).
     explained: bool,
+    /// The run as its records replay it, nothing changed: the run itself when they
+    /// explain it, computed at every step.
     recorded: CostFigures,
     counterfactual: CostFigures,
 }
@@ -595,8 +621,7 @@ fn counterfactual_run(
     out: &Path,
     changed: String,
 ) -> Result<(), CliError> {
-    let (recorded_s, dir, records, report) =
-        (&loaded.s, &loaded.dir, &loaded.records, &loaded.report);
+    let (recorded_s, records, report) = (&loaded.s, &loaded.records, &loaded.report);
     let decisions = &loaded.decisions();
     let mut s = recorded_s.clone();
     let mut changed = changed;
@@ -623,13 +648,22 @@ fn counterfactual_run(
             "--mad {m}: allowed is a finite number of seconds ≥ 0"
         )));
     }
-    let recorded = dir.summary().map_err(|e| {
-        CliError::BadInput(format!(
-            "{} (run `teleop merge {}` first)",
-            e,
-            dir.path().display()
-        ))
-    })?;
+    // The run as its records replay it: the run itself when they explain it, and
+    // computed at every step (a soak's trace may hold every K-th only).
+    let recorded = {
+        let layout = TraceLayout {
+            dof: recorded_s.dof,
+            slaves: recorded_s.n_slaves(),
+            task: 2,
+        };
+        let mut sink = teleop_files::trace::TraceWriter::new(std::io::sink(), &layout)
+            .map_err(|e| io_failed(out, e))?;
+        let protocol = teleop_common::sim::build_protocol(recorded_s);
+        let change = counterfactual::Change::default();
+        counterfactual::run(recorded_s, records, decisions, &change, protocol, &mut sink)
+            .map_err(|e| io_failed(out, e))?
+            .0
+    };
     std::fs::create_dir_all(out).map_err(|e| io_failed(out, e))?;
     let layout = TraceLayout {
         dof: s.dof,
@@ -668,7 +702,7 @@ fn counterfactual_run(
         source: a.run_dir.clone(),
         changed: changed.clone(),
         explained: report.explained,
-        recorded: CostFigures::of(&recorded.run.summary),
+        recorded: CostFigures::of(&recorded),
         counterfactual: CostFigures::of(&summary),
     };
     #[derive(Serialize)]
@@ -722,7 +756,8 @@ fn io_failed(path: &Path, e: impl std::fmt::Display) -> CliError {
 pub(crate) struct CostOfRealTime {
     /// Whether the run's records explain it bit for bit.
     pub explained: bool,
-    /// The recorded run's cost and settling time.
+    /// The run's cost and settling time as its records replay it (the run itself
+    /// when they explain it; computed at every step).
     pub recorded: (f64, Option<f64>),
     /// (what was removed, cost, settling time) per replay.
     pub removed: Vec<(&'static str, f64, Option<f64>)>,
@@ -742,9 +777,6 @@ pub(crate) fn cost_of_real_time(dir: &Path) -> Result<Option<CostOfRealTime>, St
     if !is_realtime_run(&run) {
         return Ok(None);
     }
-    let Ok(recorded) = run.summary() else {
-        return Ok(None);
-    };
     let loaded = load(dir).map_err(|e| e.to_string())?;
     let d = loaded.decisions();
     let s = &loaded.s;
@@ -762,6 +794,8 @@ pub(crate) fn cost_of_real_time(dir: &Path) -> Result<Option<CostOfRealTime>, St
                 .map_err(|e| e.to_string())?;
         Ok((summary.cost, summary.settling_time))
     };
+    // The run as its records replay it (the run itself when they explain it).
+    let recorded = replayed(s, counterfactual::Change::default())?;
     let mut removed = Vec::new();
     let mut counterfactuals = Vec::new();
     for (what, change) in [
@@ -790,6 +824,18 @@ pub(crate) fn cost_of_real_time(dir: &Path) -> Result<Option<CostOfRealTime>, St
         let (cost, settling) = replayed(s, change)?;
         removed.push((what, cost, settling));
     }
+    let (cost, settling) = replayed(
+        s,
+        counterfactual::Change {
+            no_deaths: true,
+            ..Default::default()
+        },
+    )?;
+    removed.push((
+        "process deaths (every robot's first process lives the whole run)",
+        cost,
+        settling,
+    ));
     // Safe holds removed: a link that never times out (the robots chase their last
     // command through every silence).
     let mut no_holds = s.clone();
@@ -835,10 +881,7 @@ pub(crate) fn cost_of_real_time(dir: &Path) -> Result<Option<CostOfRealTime>, St
     ));
     Ok(Some(CostOfRealTime {
         explained: loaded.report.explained,
-        recorded: (
-            recorded.run.summary.cost,
-            recorded.run.summary.settling_time,
-        ),
+        recorded,
         removed,
         counterfactuals,
         ideal_trace,
