@@ -8,6 +8,13 @@ cd "$(dirname "$0")/.."
 # As root (CI), also what the --netns tests need: iproute2 and iceoryx2's Zenoh
 # tunnel (cargo install, about 8 minutes on 2 cores the first time).
 if [ "$(id -u)" -eq 0 ]; then scripts/deps.sh --netns; else scripts/deps.sh; fi
+# The Python `mcap` package reads `teleop export mcap`'s file back in the export
+# test (skipped with a line when it cannot be installed).
+if command -v python3 >/dev/null && ! python3 -c "import mcap" 2>/dev/null; then
+  python3 -m pip install -q mcap 2>/dev/null \
+    || python3 -m pip install -q --break-system-packages mcap 2>/dev/null \
+    || echo "test.sh: the Python package mcap could not be installed (pip); its read-back is skipped" >&2
+fi
 cargo build --workspace --release --locked
 # The --netns and --hosts tests run apart, one at a time: five hosts with a tunnel
 # each per run, beside the rest of the suite, would starve the tunnels on 2 cores.

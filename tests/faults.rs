@@ -687,7 +687,7 @@ fn check_catches_unaccounted_reordered_and_lost_grants() {
         &["sim", "--out", "run", "--duration", "2", "--quiet"],
     )
     .expect_code(0);
-    // teleop sim writes no scenario.toml; the process testbed's scheduler does.
+    // teleop sim writes its scenario.toml too; written again here, whole.
     let shown = run_in(dir, "teleop", &["scenarios", "show", "free-motion"]).expect_code(0);
     let toml = shown.stdout().replace("duration = 20.0", "duration = 2.0");
     std::fs::write(dir.join("run/scenario.toml"), toml).expect("scenario.toml");

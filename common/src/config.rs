@@ -450,6 +450,22 @@ impl Scenario {
         })
     }
 
+    /// The scenario as a run directory's `scenario.toml`: [`Scenario::to_toml`] with a
+    /// relative CSV delay list made absolute.
+    pub fn standalone_toml(&self) -> String {
+        // A run directory's copy must stand on its own: a relative CSV delay list is
+        // made absolute (the processes' own copies, and so the fingerprint, keep it
+        // as given).
+        let mut standalone = self.clone();
+        if let crate::delay::DelayModel::Csv { path } = &mut standalone.delay
+            && path.is_relative()
+        {
+            let joined = self.base_dir.join(&*path);
+            *path = std::fs::canonicalize(&joined).unwrap_or(joined);
+        }
+        standalone.to_toml()
+    }
+
     /// The scenario as TOML that [`Scenario::from_toml`] reads back unchanged.
     pub fn to_toml(&self) -> String {
         // Serialising plain data to TOML cannot fail: no maps with non-string keys.

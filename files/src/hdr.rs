@@ -217,26 +217,50 @@ pub fn read_hgrm(text: &str) -> Vec<(f64, f64)> {
         .unwrap_or_default()
 }
 
-/// Reads a `.hlog` back: the sum of the intervals tagged `tag`.
-pub fn read_hlog(bytes: &[u8], tag: &str) -> Result<Histogram<u64>, String> {
+/// One interval of a `.hlog`: its tag (the metric), its start (s after the run's
+/// epoch) and its histogram.
+pub struct HlogInterval {
+    /// The metric.
+    pub tag: String,
+    /// Start of the interval (s).
+    pub start_s: f64,
+    /// Its histogram (ns).
+    pub histogram: Histogram<u64>,
+}
+
+/// Reads every interval of a `.hlog`, in file order.
+pub fn read_hlog_intervals(bytes: &[u8]) -> Result<Vec<HlogInterval>, String> {
     use hdrhistogram::serialization::Deserializer;
     use hdrhistogram::serialization::interval_log::{IntervalLogIterator, LogEntry};
-    let mut total = histogram();
+    let mut out = Vec::new();
     let mut de = Deserializer::new();
     for entry in IntervalLogIterator::new(bytes) {
-        match entry.map_err(|e| format!("{e:?}"))? {
-            LogEntry::Interval(i) if i.tag().map(|t| t.as_str()) == Some(tag) => {
-                use base64::Engine as _;
-                let raw = base64::engine::general_purpose::STANDARD
-                    .decode(i.encoded_histogram())
-                    .map_err(|e| format!("{e}"))?;
-                let h: Histogram<u64> = de
-                    .deserialize(&mut std::io::Cursor::new(raw))
-                    .map_err(|e| format!("{e:?}"))?;
-                total.add(&h).map_err(|e| format!("{e:?}"))?;
-            }
-            _ => {}
+        if let LogEntry::Interval(i) = entry.map_err(|e| format!("{e:?}"))? {
+            let Some(tag) = i.tag().map(|t| t.as_str().to_string()) else {
+                continue;
+            };
+            use base64::Engine as _;
+            let raw = base64::engine::general_purpose::STANDARD
+                .decode(i.encoded_histogram())
+                .map_err(|e| format!("{e}"))?;
+            let histogram: Histogram<u64> = de
+                .deserialize(&mut std::io::Cursor::new(raw))
+                .map_err(|e| format!("{e:?}"))?;
+            out.push(HlogInterval {
+                tag,
+                start_s: i.start_timestamp().as_secs_f64(),
+                histogram,
+            });
         }
+    }
+    Ok(out)
+}
+
+/// Reads a `.hlog` back: the sum of the intervals tagged `tag`.
+pub fn read_hlog(bytes: &[u8], tag: &str) -> Result<Histogram<u64>, String> {
+    let mut total = histogram();
+    for i in read_hlog_intervals(bytes)?.iter().filter(|i| i.tag == tag) {
+        total.add(&i.histogram).map_err(|e| format!("{e:?}"))?;
     }
     Ok(total)
 }

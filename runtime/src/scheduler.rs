@@ -651,17 +651,7 @@ pub fn run(a: &ProcessArgs) -> Result<(), ProcessError> {
     std::fs::create_dir_all(&a.out)
         .map_err(|e| ProcessError::io(format!("cannot create {}", a.out.display()), e))?;
     let scenario_path = a.out.join("scenario.toml");
-    // The run directory's copy must stand on its own: a relative CSV delay list is
-    // made absolute (the processes' own copies, and so the fingerprint, keep it as
-    // given).
-    let mut standalone = s.clone();
-    if let teleop_common::delay::DelayModel::Csv { path } = &mut standalone.delay
-        && path.is_relative()
-    {
-        let joined = s.base_dir.join(&*path);
-        *path = std::fs::canonicalize(&joined).unwrap_or(joined);
-    }
-    std::fs::write(&scenario_path, standalone.to_toml())
+    std::fs::write(&scenario_path, s.standalone_toml())
         .map_err(|e| ProcessError::io(format!("cannot write {}", scenario_path.display()), e))?;
     let grants_path = a.out.join("grants.csv");
     let grants = GrantWriter::create(&grants_path)

@@ -6,7 +6,9 @@
 use clap::{Parser, Subcommand};
 use std::ffi::OsString;
 use std::process::ExitCode;
-use teleop::{baseline_cmd, bench_cmd, check_cmd, merge_cmd, replay_cmd, report_cmd, sim_cmd};
+use teleop::{
+    baseline_cmd, bench_cmd, check_cmd, export_cmd, merge_cmd, replay_cmd, report_cmd, sim_cmd,
+};
 use teleop_cli::CliError;
 
 /// Networked teleoperation of one master and N slaves under RR/TOD scheduling.
@@ -33,6 +35,8 @@ enum Command {
     },
     /// Merge a testbed run directory's per-process outputs into trace.csv and summary.json.
     Merge(merge_cmd::MergeArgs),
+    /// Export a run for the tools users open: `teleop export mcap RUN_DIR` (Foxglove, Lichtblick, PlotJuggler).
+    Export(export_cmd::ExportArgs),
     /// Replay a real-time run through its recorded decisions and compare every row bit for bit.
     Replay(replay_cmd::ReplayArgs),
     /// Convert cyclictest's -h histogram output to an HdrHistogram .hgrm baseline.
@@ -53,6 +57,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
         Command::Certify { args } => certify(args),
         Command::Merge(a) => merge_cmd::run(a),
         Command::Replay(a) => replay_cmd::run(a),
+        Command::Export(a) => export_cmd::run(a),
         Command::CyclictestHgrm(a) => baseline_cmd::run(a),
         Command::Report(a) => report_cmd::run(a),
         Command::Check(a) => check_cmd::run(a),

@@ -127,6 +127,10 @@ pub fn run_sim(a: SimArgs) -> Result<(), CliError> {
     let summary_path = out.join("summary.json");
     run.write(&summary_path)
         .map_err(|e| io_failed(&summary_path, e))?;
+    // The effective scenario, as the testbed's run directories hold it: what
+    // `teleop export`, `check` and `certify check --run` read.
+    let scenario_path = out.join("scenario.toml");
+    fs::write(&scenario_path, s.standalone_toml()).map_err(|e| io_failed(&scenario_path, e))?;
     if !a.quiet {
         print_summary(&s, &run, wall);
         teleop_cli::outln!("wrote {}", out.display());
@@ -160,6 +164,8 @@ fn timed(a: &SimArgs, s: &Scenario, run: &Path, out: &Path) -> Result<(), CliErr
     let summary_path = out.join("summary.json");
     r.write(&summary_path)
         .map_err(|e| io_failed(&summary_path, e))?;
+    let scenario_path = out.join("scenario.toml");
+    fs::write(&scenario_path, s.standalone_toml()).map_err(|e| io_failed(&scenario_path, e))?;
     if !a.quiet {
         print_summary(s, &r, wall);
         teleop_cli::outln!("wrote {} (timing of {})", out.display(), run.display());
