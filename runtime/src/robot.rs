@@ -30,7 +30,7 @@ use teleop_common::config::Scenario;
 use teleop_common::node::{Applied, MasterNode, Node, SlaveNode};
 use teleop_common::time::step_time;
 use teleop_common::trace::TraceLayout;
-use teleop_files::deliveries::DeliveryRecord;
+use teleop_files::deliveries::{self, DeliveryRecord};
 use teleop_files::hdr::LatencyFiles;
 use teleop_files::stats::RobotStats;
 use teleop_files::trace::RowSink;
@@ -177,6 +177,7 @@ impl<N: RobotNode> RobotProcess<N> {
             slaves: n,
             task: 2,
         };
+        let mad_ns = teleop_common::time::secs_to_ns(scenario.mad);
         Ok(RobotProcess {
             node,
             id,
@@ -193,12 +194,9 @@ impl<N: RobotNode> RobotProcess<N> {
             trace: None,
             delivery_log: None,
             held_log: None,
-            pending: Pending::new(
-                teleop_common::time::secs_to_ns(scenario.mad),
-                scenario.sampling_ns(),
-            ),
+            pending: Pending::new(mad_ns, scenario.sampling_ns()),
             session_epoch_ns: 0,
-            mad_ns: teleop_common::time::secs_to_ns(scenario.mad),
+            mad_ns,
             stem: String::new(),
             out: args.out.clone(),
             stop: stop_flag(),
@@ -383,6 +381,15 @@ impl<N: RobotNode> RobotProcess<N> {
         Ok(())
     }
 
+    /// `<stem>.<name>.csv` of a real-time run's records, each line handed over at
+    /// once (they are rare: one per sampling interval or catch-up), so that a killed
+    /// robot loses none its trace already shows, which `teleop replay` needs.
+    fn record_file(&self, name: &str, header: &[String]) -> Result<RowSink, ProcessError> {
+        let path = self.out.join(format!("{}.{name}.csv", self.stem));
+        RowSink::create_with_blocks(&path, header, 1)
+            .map_err(|e| ProcessError::io(format!("cannot write {}", path.display()), e))
+    }
+
     /// Joins the session: in real time, first [`CLOCK_ROUNDS`] rounds of the clock
     /// exchange (a request every 10 ms), then says hello until the scheduler's Start
     /// arrives (clock answers still count meanwhile).
@@ -511,17 +518,8 @@ impl<N: RobotNode> RobotProcess<N> {
                 .map_err(|e| ProcessError::io(format!("{}: latency log", self.stem), e))?;
             self.jitter = Some(recorder);
             self.session_epoch_ns = start.epoch_ns;
-            let path = self.out.join(format!("{}.deliveries.csv", self.stem));
-            // Each line handed over at once (one per sampling interval): a killed
-            // robot loses none its trace already shows, which `teleop replay` needs.
-            let log = RowSink::create_with_blocks(&path, &teleop_files::deliveries::header(), 1)
-                .map_err(|e| ProcessError::io(format!("cannot write {}", path.display()), e))?;
-            self.delivery_log = Some(log);
-            let path = self.out.join(format!("{}.held.csv", self.stem));
-            let log =
-                RowSink::create_with_blocks(&path, &teleop_files::replay::held_header(), 1)
-                    .map_err(|e| ProcessError::io(format!("cannot write {}", path.display()), e))?;
-            self.held_log = Some(log);
+            self.delivery_log = Some(self.record_file("deliveries", &deliveries::header())?);
+            self.held_log = Some(self.record_file("held", &teleop_files::replay::held_header())?);
         }
         let rejoins = start.incarnation > 0;
         let first = clock.first_step(rejoins);

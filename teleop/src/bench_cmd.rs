@@ -61,9 +61,18 @@ impl Case {
 
     /// The scheduler's send lateness percentile `pick` (send − s_k), in µs.
     fn send(&self, pick: fn(&teleop_files::hdr::LatencySummary) -> u64) -> f64 {
+        self.scheduler_latency("lateness", pick)
+    }
+
+    /// The scheduler's `metric` percentile `pick`, in µs.
+    fn scheduler_latency(
+        &self,
+        metric: &str,
+        pick: fn(&teleop_files::hdr::LatencySummary) -> u64,
+    ) -> f64 {
         self.scheduler
             .as_ref()
-            .and_then(|s| s.latency.get("lateness"))
+            .and_then(|s| s.latency.get(metric))
             .map_or(f64::NAN, |t| pick(t) as f64 / 1000.0)
     }
 
@@ -152,10 +161,7 @@ impl Case {
 
     /// The scheduler's transport latency percentile `pick`, in µs.
     fn transport(&self, pick: fn(&teleop_files::hdr::LatencySummary) -> u64) -> f64 {
-        self.scheduler
-            .as_ref()
-            .and_then(|s| s.latency.get("transport"))
-            .map_or(f64::NAN, |t| pick(t) as f64 / 1000.0)
+        self.scheduler_latency("transport", pick)
     }
 
     /// Missed steps over every robot process.

@@ -421,9 +421,11 @@ fn grant(
         slave,
         master_fresh: master_k == k,
         cut: d.faults.cut_at(s_k_ns),
-        members: (0..n)
-            .map(|i| !lost.get(i + 1).copied().unwrap_or(false))
-            .collect(),
+        members: {
+            let mut m = vec![false; n];
+            d.members(k, &mut m);
+            m
+        },
         qm,
         qs,
         at,

@@ -164,6 +164,15 @@ struct Decisions<'a> {
 }
 
 impl Decisions<'_> {
+    /// The slaves in the master's average at instant k (not lost at s_k), into
+    /// `members`: what the delivery of k carries.
+    fn members(&self, k: u64, members: &mut [bool]) {
+        let lost = self.grants.lost_at(k);
+        for (i, m) in members.iter_mut().enumerate() {
+            *m = !lost.get(i + 1).copied().unwrap_or(false);
+        }
+    }
+
     /// The delivery of instant k to `to`, with the members' flags in `members`.
     fn delivery<'b>(
         &'b self,
@@ -184,10 +193,7 @@ impl Decisions<'_> {
             .samples
             .get(&k)
             .ok_or_else(|| format!("samples.csv has no line for k = {k}"))?;
-        let lost = self.grants.lost_at(k);
-        for (i, m) in members.iter_mut().enumerate() {
-            *m = !lost.get(i + 1).copied().unwrap_or(false);
-        }
+        self.members(k, members);
         let q = match to {
             RobotId::Master => match (&sample.qs, r.grant.slave) {
                 (Some(q), Some(_)) => q.as_slice(),
@@ -333,7 +339,12 @@ fn bad(e: RunDirError) -> CliError {
 }
 
 /// Reads a robot process's record: its trace, its deliveries and its held steps.
-fn read_record(dir: &RunDir, process: Process, header: Vec<String>) -> Result<Record, CliError> {
+fn read_record(
+    dir: &RunDir,
+    dt_ns: i64,
+    process: Process,
+    header: Vec<String>,
+) -> Result<Record, CliError> {
     let stem = process.stem();
     // A process killed before its trace's first block left it empty: nothing of it
     // to replay.
@@ -346,7 +357,6 @@ fn read_record(dir: &RunDir, process: Process, header: Vec<String>) -> Result<Re
         r => r.map_err(bad)?,
     };
     let held = dir.held(&stem).map_err(bad)?;
-    let dt_ns = dir.scenario().map_err(bad)?.dt_ns();
     let step_of = |t: f64| (t * 1e9 / dt_ns as f64).round() as i64;
     let first = match dir.start(&stem) {
         Some(s) => s.first_step,
@@ -445,7 +455,7 @@ fn load(run_dir: &Path) -> Result<Loaded, CliError> {
                 continue;
             }
             let header = layout.robot_header(&robot.tag());
-            let rec = read_record(&loaded.dir, part.process, header)?;
+            let rec = read_record(&loaded.dir, s.dt_ns(), part.process, header)?;
             let replayed = match robot {
                 RobotId::Master => {
                     replay(MasterNode::new(s), &rec, &decisions, &layout, &mut sampled)
@@ -614,7 +624,6 @@ impl CostFigures {
 
 /// The counterfactual: the run's scenario with the change, its timing replayed;
 /// trace.csv, grants.csv and summary.json (with `replay`) in `out`.
-#[allow(clippy::too_many_arguments)]
 fn counterfactual_run(
     a: &ReplayArgs,
     loaded: &Loaded,
