@@ -138,7 +138,8 @@ fn lockstep_across_hosts_equals_sim() {
 /// scheduler's clock is within its uncertainty of the true offset (−i·1000 s for
 /// slave i, 0 for the master); the run ends with exit 0, passes `teleop check`,
 /// converges and stays within 0.1 rad of `teleop sim` (the one-host real-time
-/// test's tolerance); summary.json names each process's host and each robot's
+/// test's tolerance) while it stays inside the simulator's assumptions (no safe
+/// hold, no delivery stalled past h + MAD: see [`departure`]); summary.json names each process's host and each robot's
 /// clock offset; nothing of the hosts is left.
 #[test]
 fn realtime_across_hosts_is_isolated_checked_and_tracks_the_simulator() {
@@ -220,7 +221,7 @@ fn realtime_across_hosts_is_isolated_checked_and_tracks_the_simulator() {
         &["sim", "--duration", "8", "--out", "sim", "--quiet"],
     )
     .expect_code(0);
-    let worst = departure(&out.join("trace.csv"), &dir.join("sim/trace.csv"));
+    let worst = departure(&out, &dir.join("sim/trace.csv"));
     assert!(worst < 0.1, "across hosts, {worst} rad from the simulator");
     assert!(left_by(launcher).is_empty(), "{:?}", left_by(launcher));
     assert_no_leftovers(&prefix);
@@ -269,15 +270,50 @@ fn realtime_time_base_needs_no_offset_across_skewed_hosts() {
         &["sim", "--duration", "6", "--out", "sim", "--quiet"],
     )
     .expect_code(0);
-    let worst = departure(&out.join("trace.csv"), &dir.join("sim/trace.csv"));
+    let worst = departure(&out, &dir.join("sim/trace.csv"));
     assert!(worst < 0.1, "across hosts, {worst} rad from the simulator");
     assert!(left_by(launcher).is_empty(), "{:?}", left_by(launcher));
     assert_no_leftovers(&prefix);
 }
 
-/// The largest |q| difference between two merged traces, over every joint column.
-fn departure(run: &Path, sim: &Path) -> f64 {
-    let (h, rows) = read_csv(run);
+/// The largest |q| difference between a merged run (in `out`) and `teleop sim`'s
+/// trace, over every joint column, while the run stayed inside the assumptions the
+/// simulator shares: before its first safe hold and its first delivery applied
+/// more than h + MAD after its s_k, a stall of a sampling interval or more (the
+/// tunnel, a prototype, can stall under load on 2 cores; a loop's overrun delays a
+/// delivery by a step or two, not by h). Such a stall is printed, not hidden; the
+/// span compared must be at least 2 s.
+fn departure(out: &Path, sim: &Path) -> f64 {
+    let summary = teleop_tests::read_json(&out.join("summary.json"));
+    let stall = summary["mad"].as_f64().expect("mad") + summary["sampling"].as_f64().expect("h");
+    let holds = summary["faults"]["safe_holds"]
+        .as_array()
+        .cloned()
+        .unwrap_or_default();
+    let first_hold = holds
+        .iter()
+        .flat_map(|h| h["spans"].as_array().cloned().unwrap_or_default())
+        .filter_map(|span| span["from"].as_f64())
+        .fold(f64::INFINITY, f64::min);
+    let (dh, deliveries) = read_csv(&out.join("deliveries.csv"));
+    let col = |name: &str| dh.iter().position(|h| h == name).expect(name);
+    let first_over = deliveries
+        .iter()
+        .filter(|d| d[col("delay_ns")] * 1e-9 > stall)
+        .map(|d| d[col("applied_ns")] * 1e-9)
+        .fold(f64::INFINITY, f64::min);
+    let until = first_hold.min(first_over);
+    if until.is_finite() {
+        teleop_cli::say!(
+            "netns: compared with teleop sim up to t = {until} s (first safe hold {first_hold} s, first delivery past h + MAD {first_over} s; outages {})",
+            summary["faults"]["outages"]
+        );
+    }
+    assert!(
+        until >= 2.0,
+        "the run left its assumptions at t = {until} s"
+    );
+    let (h, rows) = read_csv(&out.join("trace.csv"));
     let (hs, sim_rows) = read_csv(sim);
     assert_eq!(rows.len(), sim_rows.len(), "one row per step");
     let cols: Vec<(usize, usize)> = h
@@ -289,6 +325,7 @@ fn departure(run: &Path, sim: &Path) -> f64 {
     assert!(!cols.is_empty());
     rows.iter()
         .zip(&sim_rows)
+        .filter(|(a, _)| a[0] < until)
         .flat_map(|(a, b)| cols.iter().map(move |&(i, j)| (a[i] - b[j]).abs()))
         .fold(0.0, f64::max)
 }
