@@ -556,6 +556,28 @@ fn cases() -> Vec<Case> {
             &["run", "--netns", "--transport", "udp"],
             "run.sh: --transport udp with --netns: the hosts reach each other through the Zenoh tunnel, which carries iceoryx2 (allowed: --transport iceoryx2)",
         ),
+        // The process flags are parsed by the processes' own parser before any starts.
+        launcher(
+            "run-rt-profile",
+            &["run", "--rt-profile", "hard"],
+            "run.sh: invalid value 'hard' for '--rt-profile <PROFILE>' [possible values: none, soft, strict]",
+        ),
+        launcher(
+            "run-fifo-0",
+            &["run", "--fifo", "0"],
+            "run.sh: invalid value '0' for '--fifo <PRIO>': 0 is not in 1..=99",
+        ),
+        launcher(
+            "run-transport-tcp",
+            &["run", "--transport", "tcp"],
+            "run.sh: invalid value 'tcp' for '--transport <TRANSPORT>' [possible values: iceoryx2, udp, iceoryx2+zenoh]",
+        ),
+        process(
+            "process-rt-profile",
+            "master",
+            &["--rt-profile", "hard"],
+            "error: invalid value 'hard' for '--rt-profile <PROFILE>'",
+        ),
         launcher(
             "run-slaves-65",
             &["run", "--slaves", "65"],

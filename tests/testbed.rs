@@ -271,6 +271,64 @@ fn deliveries_sent_ahead_take_effect_at_their_step() {
     let flags = ["--clock", "realtime", "--duration", "3", "--slaves", "2"];
     expect_all_ok(&run_testbed(dir, &prefix, 2, &flags));
     assert_no_leftovers(&prefix);
+    assert_applied_at_their_step(dir);
+}
+
+/// `--rt-profile strict` lays the processes out as documented (robot r of R on CPU
+/// r mod C at phase r·dt/R, SCHED_FIFO 2 over the scheduler's 1, mlockall,
+/// dma-latency; as root, else each refusal is recorded), the file writers are not
+/// the loop, and the staggered deadlines keep the step semantics: every delivery
+/// takes effect at its t_k's step, one trace row per step. The robots record
+/// `pickup`, only the scheduler `transport`.
+#[test]
+fn strict_profile_lays_out_the_processes_and_keeps_step_semantics() {
+    let tmp = TempDir::new("strict");
+    let dir = tmp.path();
+    let prefix = format!("t{}-strict", std::process::id());
+    let flags = [
+        "--clock",
+        "realtime",
+        "--duration",
+        "3",
+        "--slaves",
+        "2",
+        "--rt-profile",
+        "strict",
+    ];
+    expect_all_ok(&run_testbed(dir, &prefix, 2, &flags));
+    assert_no_leftovers(&prefix);
+    let cpus = teleop_runtime::rt::allowed_cpus();
+    // SAFETY: geteuid has no preconditions.
+    let root = unsafe { libc::geteuid() } == 0;
+    for (r, role) in ["master", "slave1", "slave2"].iter().enumerate() {
+        let stats = teleop_tests::read_json(&dir.join(format!("run/{role}.stats.json")));
+        let rt = &stats["rt"];
+        assert_eq!(rt["profile"], "strict", "{role}: {rt}");
+        assert_eq!(rt["phase_ns"], r as i64 * 1_000_000 / 3, "{role}: {rt}");
+        assert_eq!(rt["cpu"], cpus[r % cpus.len()], "{role}: {rt}");
+        match root {
+            true => {
+                assert_eq!(rt["policy"], "SCHED_FIFO 2", "{role}: {rt}");
+                assert_eq!(rt["mlockall"], true, "{role}: {rt}");
+            }
+            false => assert!(!rt["failures"].as_array().expect("failures").is_empty()),
+        }
+        assert_eq!(stats["steps"], 3001, "{role}: one row per step");
+        assert!(dir.join(format!("run/{role}.pickup.hgrm")).exists());
+        assert!(!dir.join(format!("run/{role}.transport.hgrm")).exists());
+    }
+    let sch = teleop_tests::read_json(&dir.join("run/scheduler.stats.json"));
+    assert_eq!(sch["rt"]["cpu"], cpus[cpus.len() - 1], "{sch}");
+    if root {
+        assert_eq!(sch["rt"]["policy"], "SCHED_FIFO 1", "{sch}");
+    }
+    assert!(dir.join("run/scheduler.transport.hgrm").exists());
+    assert_applied_at_their_step(dir);
+}
+
+/// Every delivery of `dir/run` not marked late took effect at its t_k's step, a
+/// late one after it, and the robots' stats count the late ones.
+fn assert_applied_at_their_step(dir: &Path) {
     let dt = 1_000_000_i64;
     for role in ["master", "slave1", "slave2"] {
         let (h, rows) = read_csv(&dir.join(format!("run/{role}.deliveries.csv")));

@@ -241,6 +241,7 @@ impl GrantWriter {
         let thread = std::thread::Builder::new()
             .name("grants-writer".into())
             .spawn(move || -> std::io::Result<()> {
+                crate::writer_started();
                 use std::sync::mpsc::RecvTimeoutError;
                 let second = std::time::Duration::from_secs(1);
                 let mut flushed = std::time::Instant::now();

@@ -283,9 +283,48 @@ pub fn read_cyclictest(text: &str) -> (Vec<(u64, u64)>, u64) {
     (rows, overflows)
 }
 
+/// cyclictest's `-h` output of one or more threads (`-t N`): per thread its
+/// `(bucket µs, count)` rows, and the overflows of all threads together.
+pub fn read_cyclictest_threads(text: &str) -> (Vec<Vec<(u64, u64)>>, u64) {
+    let mut threads: Vec<Vec<(u64, u64)>> = Vec::new();
+    let mut overflows = 0;
+    for l in text.lines() {
+        if let Some(v) = l.strip_prefix("# Histogram Overflows:") {
+            overflows = v
+                .split_whitespace()
+                .filter_map(|c| c.parse::<u64>().ok())
+                .sum();
+        } else if !l.starts_with('#') {
+            let mut f = l.split_whitespace().map(str::parse::<u64>);
+            let Some(Ok(bucket)) = f.next() else {
+                continue;
+            };
+            for (i, c) in f.enumerate() {
+                let Ok(c) = c else { break };
+                if threads.len() <= i {
+                    threads.push(Vec::new());
+                }
+                threads[i].push((bucket, c));
+            }
+        }
+    }
+    (threads, overflows)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Every thread's column is its own histogram; the overflows add up.
+    #[test]
+    fn cyclictest_threads_are_read_column_by_column() {
+        let text = "# comment\n000000 000001\t000002\n000001 000003\t000004\n\
+                    # Histogram Overflows: 00005 00002\n";
+        let (threads, overflows) = read_cyclictest_threads(text);
+        assert_eq!(threads, vec![vec![(0, 1), (1, 3)], vec![(0, 2), (1, 4)]]);
+        assert_eq!(overflows, 7);
+        assert_eq!(read_cyclictest(text).0, threads[0]);
+    }
 
     /// What is not a percentile distribution is refused, naming the line and field.
     #[test]

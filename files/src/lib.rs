@@ -27,6 +27,25 @@ pub mod trace;
 
 use serde::Serialize;
 use std::path::Path;
+use std::sync::OnceLock;
+
+/// What every writer thread of this crate runs first, set once per process by the
+/// runtime (`teleop_runtime::rt`): the writers of a real-time process leave its
+/// SCHED_FIFO priority and its CPU, so that they neither preempt its loop nor wait
+/// behind it. Unset (the offline tools), writers run as spawned.
+static WRITER_SETUP: OnceLock<fn()> = OnceLock::new();
+
+/// Sets [`WRITER_SETUP`]; a second call is ignored.
+pub fn set_writer_setup(setup: fn()) {
+    let _ = WRITER_SETUP.set(setup);
+}
+
+/// Runs [`WRITER_SETUP`] on the calling (writer) thread.
+pub fn writer_started() {
+    if let Some(setup) = WRITER_SETUP.get() {
+        setup();
+    }
+}
 
 /// Writes `value` as pretty JSON with a final newline: every JSON file of a run.
 /// The file appears whole or not at all: it is written beside as `<path>.tmp` and

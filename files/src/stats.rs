@@ -81,8 +81,9 @@ pub struct RobotStats {
     /// Real-time set-up in effect.
     pub rt: RtReport,
     /// Latency percentiles (ns), real time only: `wake` (wake-up minus deadline),
-    /// `exec` (cycle work), `period` (wake to wake), `transport` (scheduler's send
-    /// to our receive of a delivery), `delay` (a delivery's effective delay, applied
+    /// `exec` (cycle work), `period` (wake to wake), `pickup` (the scheduler's
+    /// send of a delivery to our taking it at our next step: transport plus the wait
+    /// for the step; `transport` in runs before it), `delay` (a delivery's effective delay, applied
     /// − s_k).
     pub latency: BTreeMap<String, LatencySummary>,
 }
@@ -112,7 +113,8 @@ pub struct SchedulerStats {
     /// Real-time set-up in effect.
     pub rt: RtReport,
     /// Latency percentiles (ns), real time only: `lateness` (the send of s_k's
-    /// deliveries minus s_k) and `transport` (a robot's send to our receive of a sample).
+    /// deliveries minus s_k) and `transport` (a robot's publish of a sample to our take: the scheduler takes at once,
+    /// so this is the transport's latency).
     pub latency: BTreeMap<String, LatencySummary>,
 }
 
@@ -136,6 +138,9 @@ pub struct Refused {
 /// What was in effect, recorded in `<role>.stats.json`.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct RtReport {
+    /// The `--rt-profile` (`none`, `soft`, `strict`); empty in runs before it.
+    #[serde(default)]
+    pub profile: String,
     /// `SCHED_FIFO <prio>` or `SCHED_OTHER`.
     pub policy: String,
     /// Pinned CPU, if any.
@@ -146,6 +151,10 @@ pub struct RtReport {
     pub dma_latency_zero: bool,
     /// Timer slack of the loop's thread (ns).
     pub timer_slack_ns: u64,
+    /// The phase of the loop's deadlines within the period (ns; staggered
+    /// deadlines), 0 when every robot wakes at the same instant.
+    #[serde(default)]
+    pub phase_ns: i64,
     /// One line per request that could not be met.
     pub failures: Vec<String>,
 }

@@ -154,6 +154,7 @@ impl RowSink {
         let writer = std::thread::Builder::new()
             .name("trace-writer".into())
             .spawn(move || -> std::io::Result<()> {
+                crate::writer_started();
                 for mut block in full_rx {
                     for row in block.chunks(width) {
                         w.row(row)?;

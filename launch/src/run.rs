@@ -97,6 +97,13 @@ pub struct RunArgs {
         allow_hyphen_values = true
     )]
     pub time_base: Option<String>,
+    /// Process flag: the real-time profile, none, soft or strict (see README,
+    /// "Real-time notes").
+    #[arg(long, value_name = "none|soft|strict", allow_hyphen_values = true)]
+    pub rt_profile: Option<String>,
+    /// Process flag: staggered deadlines (part of soft and strict).
+    #[arg(long)]
+    pub stagger: bool,
     /// Process flag: SCHED_FIFO priority.
     #[arg(long, value_name = "PRIO", allow_hyphen_values = true)]
     pub fifo: Option<String>,
@@ -298,6 +305,7 @@ impl RunArgs {
         };
         push(&mut f, "--transport", &transport);
         push(&mut f, "--time-base", &self.time_base);
+        push(&mut f, "--rt-profile", &self.rt_profile);
         push(&mut f, "--fifo", &self.fifo);
         push(&mut f, "--cpu", &self.cpu);
         // Real hosts are started by hand, one after the other: a longer wait.
@@ -310,6 +318,7 @@ impl RunArgs {
         for (on, name) in [
             (self.mlockall, "--mlockall"),
             (self.dma_latency, "--dma-latency"),
+            (self.stagger, "--stagger"),
             (self.quiet, "--quiet"),
         ] {
             if on {
@@ -341,7 +350,34 @@ impl RunArgs {
             teleop_runtime::args::join_timeout(t)
                 .map_err(|e| RunError::BadOption(format!("--join-timeout '{t}': {e}")))?;
         }
+        self.validate_process_flags()?;
         self.validate_hosts()
+    }
+
+    /// The process flags, parsed here by the processes' own parser, so that a bad
+    /// `--rt-profile`, `--fifo`, `--cpu`, `--transport` or `--time-base` is refused
+    /// before anything starts, with the processes' own words.
+    fn validate_process_flags(&self) -> Result<(), RunError> {
+        #[derive(clap::Parser)]
+        struct Process {
+            #[command(flatten)]
+            args: teleop_runtime::args::ProcessArgs,
+        }
+        let argv = std::iter::once("process".to_string()).chain(self.passthrough());
+        match <Process as clap::Parser>::try_parse_from(argv) {
+            Ok(_) => Ok(()),
+            Err(e) => {
+                let text = e.render().to_string();
+                let what: Vec<&str> = text
+                    .lines()
+                    .map(str::trim)
+                    .filter(|l| !l.is_empty() && !l.starts_with("For more information"))
+                    .collect();
+                Err(RunError::BadOption(
+                    what.join(" ").trim_start_matches("error: ").to_string(),
+                ))
+            }
+        }
     }
 
     /// `--hosts` and `--host` come together, and without `--netns` or another
@@ -963,6 +999,15 @@ mod tests {
             "--clock 'wall': allowed are realtime, lockstep"
         );
         assert_eq!(e.exit_code(), 2);
+        let e = args(&["--rt-profile", "hard"])
+            .validate()
+            .expect_err("profile");
+        assert!(
+            e.to_string().contains("'hard'") && e.to_string().contains("none, soft, strict"),
+            "{e}"
+        );
+        let e = args(&["--fifo", "100"]).validate().expect_err("fifo");
+        assert!(e.to_string().contains("--fifo"), "{e}");
         let e = args(&["--slaves", "3x"]).validate().expect_err("slaves");
         assert_eq!(
             e.to_string(),

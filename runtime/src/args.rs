@@ -1,7 +1,7 @@
 //! The flags every process of the testbed takes besides the scenario's, resolved
 //! once into what the runtimes use.
 
-use crate::rt::RtRequest;
+use crate::rt::{Place, RtFlags, RtProfile, RtRequest};
 use crate::transport::Transport;
 use crate::wire::{ClockMode, TimeBase};
 use std::path::PathBuf;
@@ -51,6 +51,16 @@ pub struct ProcessArgs {
     #[arg(long, default_value_t = 30.0, value_name = "S", allow_negative_numbers = true,
           value_parser = join_timeout)]
     pub join_timeout: f64,
+    /// Real-time set-up: none (timer slack only), soft (also CPU affinity and
+    /// staggered deadlines: no privilege needed) or strict (also SCHED_FIFO, robots
+    /// above the scheduler, mlockall, /dev/cpu_dma_latency 0). Each process lays
+    /// itself out from its place in the run; the flags below win over it.
+    #[arg(long, value_enum, default_value = "none", value_name = "PROFILE")]
+    pub rt_profile: RtProfile,
+    /// Robots: each loop's deadlines at its own phase within the period (robot r of
+    /// R at r·dt/R) instead of all at once; part of soft and strict.
+    #[arg(long)]
+    pub stagger: bool,
     /// Run the loop under SCHED_FIFO at this priority (1–99; needs privilege).
     #[arg(long, value_name = "PRIO", value_parser = clap::value_parser!(i32).range(1..=99))]
     pub fifo: Option<i32>,
@@ -76,14 +86,23 @@ pub struct ProcessArgs {
 }
 
 impl ProcessArgs {
-    /// The real-time set-up these flags ask for.
-    pub fn rt_request(&self) -> RtRequest {
-        RtRequest {
+    /// The real-time set-up these flags ask for, for the process at `place` with
+    /// integration step `dt_ns` (see [`crate::rt::plan`]).
+    pub fn rt_request(&self, place: Place, dt_ns: i64) -> RtRequest {
+        let flags = RtFlags {
             fifo: self.fifo,
             cpu: self.cpu,
             mlockall: self.mlockall,
             dma_latency: self.dma_latency,
-        }
+            stagger: self.stagger,
+        };
+        crate::rt::plan(
+            self.rt_profile,
+            flags,
+            place,
+            &crate::rt::allowed_cpus(),
+            dt_ns,
+        )
     }
 
     /// `--join-timeout` in ns.

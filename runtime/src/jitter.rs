@@ -83,7 +83,10 @@ impl JitterRecorder {
         let metric_names: Vec<&'static str> = names.to_vec();
         let writer = std::thread::Builder::new()
             .name("jitter-writer".into())
-            .spawn(move || write_loop(metric_names, files, log, start_ns, full_rx, empty_tx))?;
+            .spawn(move || {
+                teleop_files::writer_started();
+                write_loop(metric_names, files, log, start_ns, full_rx, empty_tx)
+            })?;
         Ok(JitterRecorder {
             names: names.to_vec(),
             current: set(),

@@ -17,7 +17,7 @@ use crate::clock::{Drain, Lockstep, Realtime, RobotClock, RobotMetric, StepHost,
 use crate::error::ProcessError;
 use crate::jitter::JitterRecorder;
 use crate::pending::Pending;
-use crate::rt::RtRequest;
+use crate::rt::{Place, RtRequest};
 use crate::timing::{now_ns, sleep_for};
 use crate::transport::{RobotPorts, ServiceNames, cleanup_dead_nodes};
 use crate::wire::{ClockMode, Command, ControlMsg, MAX_DOF, MAX_SLAVES, PAYLOAD_LAYOUT};
@@ -215,7 +215,13 @@ impl<N: RobotNode> RobotProcess<N> {
             pid: std::process::id(),
             fingerprint: scenario.fingerprint(),
             jitter: None,
-            rt_request: args.rt_request(),
+            rt_request: args.rt_request(
+                Place::Robot {
+                    index: id.slave_index().map_or(0, |i| i + 1),
+                    robots: n + 1,
+                },
+                scenario.dt_ns(),
+            ),
             trace_every: args.trace_every,
             dt_ns: scenario.dt_ns(),
             steps_per_sample: scenario.steps_per_sample(),
@@ -244,7 +250,7 @@ impl<N: RobotNode> RobotProcess<N> {
                     Some(j) => {
                         // On the scheduler's clock, where send_ns was taken.
                         let now = now_ns() + self.applied.offset_ns;
-                        j.record(RobotMetric::Transport as usize, now - d.header.send_ns);
+                        j.record(RobotMetric::Pickup as usize, now - d.header.send_ns);
                         now - self.session_epoch_ns
                     }
                     None => d.intended_ns,
@@ -485,6 +491,9 @@ impl<N: RobotNode> RobotProcess<N> {
                 self.stats.clock_offset_ns = self.offset.offset_ns();
                 self.stats.clock_uncertainty_ns = self.offset.uncertainty_ns();
                 self.stats.clock_rounds = self.offset.rounds();
+                // Staggered deadlines: the wall-clock instant of every step moves by
+                // the phase; its step number, and so the physics, do not.
+                let epoch = epoch + self.rt_request.phase_ns;
                 let clock = Realtime::new(epoch, self.dt_ns, self.total_steps);
                 self.session(clock, &start)
             }
@@ -628,7 +637,10 @@ impl<N: RobotNode> StepHost for RobotProcess<N> {
         }
         let k = (j / self.steps_per_sample) as u64;
         let q = self.node.robot().plant.state.q.as_slice();
-        let msg = SampleMsg::new(self.id, k, j, self.dt_ns, q, now_ns());
+        // On the scheduler's clock (our estimate of it), so that its `transport`
+        // latency (its take minus this) is the transport's across hosts too.
+        let sent = now_ns() + self.applied.offset_ns;
+        let msg = SampleMsg::new(self.id, k, j, self.dt_ns, q, sent);
         self.ports.samples.send(msg)?;
         self.stats.samples += 1;
         Ok(())

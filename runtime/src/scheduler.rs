@@ -645,7 +645,10 @@ pub fn run(a: &ProcessArgs) -> Result<(), ProcessError> {
     // A bad prefix is bad input: refuse it before touching shared memory.
     ServiceNames::new(&a.prefix)?;
     cleanup_dead_nodes();
-    let (rt, _rt_guard) = crate::rt::apply("scheduler", a.rt_request());
+    let place = crate::rt::Place::Scheduler {
+        robots: s.n_slaves() + 1,
+    };
+    let (rt, _rt_guard) = crate::rt::apply("scheduler", a.rt_request(place, s.dt_ns()));
     // Another run's live prefix is refused here, before any port exists (exit 2).
     let ports = SchedulerPorts::open(&a.prefix, s.n_slaves(), a.transport)?;
     std::fs::create_dir_all(&a.out)

@@ -1,17 +1,29 @@
-//! `teleop bench-table WORK --duration S --policy P`: the Markdown of
-//! `BENCHMARKS.md` from the run directories `scripts/bench.sh` leaves in `WORK`:
-//! `ct-<load>/cyclictest.hgrm` (cyclictest's wake-up floor), `iox-<load>` and
-//! `udp-<load>` (N = 3 over iceoryx2 and UDP), `iox-n<N>-<load>` (N = 2, 8, 16, 32),
-//! for `<load>` `idle` and `loaded`, and `netns` (N = 3 across five hosts through
-//! the Zenoh tunnel, `--netns-skew 1000`, when bench.sh could run it). Every figure
-//! is read through [`RunDir`]: the robots' and the scheduler's stats, typed, the
-//! receivers' `<role>.deliveries.csv`, and the baseline's `.hgrm`.
+//! `teleop bench-table WORK --duration S [--json FILE] [--quick]`: the Markdown of
+//! `BENCHMARKS.md` and its `bench.json` from the run directories `scripts/bench.sh`
+//! leaves in `WORK`:
+//!
+//! | path | what |
+//! |---|---|
+//! | `s<i>/<profile>/ct1-<load>/cyclictest.hgrm` | sitting i: single-thread cyclictest with the profile's set-up |
+//! | `s<i>/<profile>/ct4-<load>/cyclictest-thread<t>.hgrm` | cyclictest with a thread per robot at the robots' phases and CPUs |
+//! | `s<i>/<profile>/iox-<load>`, `udp-<load>` | the testbed, N = 3, over iceoryx2 and UDP |
+//! | `n/<profile>/iox-n<N>-<load>` | N = 2, 8, 16, 32 over iceoryx2 (once) |
+//! | `netns` | N = 3 across five hosts through the Zenoh tunnel, when bench.sh could run it |
+//! | `doctor.md` | `teleop doctor --markdown`: the machine, for the header |
+//!
+//! for `<load>` `idle` and `loaded`. Every figure is read through [`RunDir`]: the
+//! robots' and the scheduler's stats, typed, the receivers' `<role>.deliveries.csv`,
+//! and the baselines' `.hgrm`. A figure of the N = 3 tables is the median over the
+//! sittings of that sitting's figure; a ratio is the median of the sittings' ratios
+//! (each against its own sitting's baselines, measured minutes apart at most).
 //!
 //! A case whose run has no `summary.json` (its merge never ran) is a row saying the
-//! run failed. Values print as Python's `{:.1f}` does, `nan` for a figure with no data.
+//! run failed. Values print as Python's `{:.1f}` does, `nan` for a figure with no data
+//! (`null` in bench.json).
 //!
-//! Exit codes: 0 printed; 2 bad arguments.
+//! Exit codes: 0 printed; 2 bad arguments; 1 bench.json could not be written.
 
+use serde_json::{Value, json};
 use std::path::{Path, PathBuf};
 use teleop_cli::CliError;
 use teleop_files::run_dir::RunDir;
@@ -26,9 +38,12 @@ pub struct BenchTableArgs {
     /// Seconds per case, as given to bench.sh (quoted in the text).
     #[arg(long, value_name = "S")]
     duration: String,
-    /// Scheduling policy of the processes (quoted in the text).
-    #[arg(long, value_name = "POLICY")]
-    policy: String,
+    /// Also write the figures as JSON to this file (`bench.json`).
+    #[arg(long, value_name = "FILE")]
+    json: Option<PathBuf>,
+    /// bench.sh ran `--quick` (quoted in the text).
+    #[arg(long)]
+    quick: bool,
 }
 
 /// What a case's run left: its robot processes' and scheduler's stats.
@@ -206,93 +221,439 @@ fn f1(v: f64) -> String {
     fixed(v, 1)
 }
 
-/// The lines of `BENCHMARKS.md`.
-pub fn table(work: &Path, duration: &str, policy: &str) -> Vec<String> {
+/// The cases' names for a load: `idle` or `loaded`.
+const LOADS: [&str; 2] = ["idle", "loaded"];
+/// The profiles in the order the tables list them.
+const PROFILES: [&str; 3] = ["none", "soft", "strict"];
+/// The transports of the N = 3 cases: (directory prefix, name in bench.json).
+const TRANSPORTS: [(&str, &str); 2] = [("iox", "iceoryx2"), ("udp", "udp")];
+
+/// cyclictest's p50 and p99 (µs) in `dir`: single-thread from `cyclictest.hgrm`;
+/// with `threads`, the median over `cyclictest-thread<i>.hgrm` of each thread's
+/// percentile, as the robots' figures are the median over their processes.
+fn cyclictest(dir: &Path, threads: bool) -> (f64, f64) {
+    let per_thread: Vec<String> = match threads {
+        true => (0..)
+            .map(|i| format!("cyclictest-thread{i}.hgrm"))
+            .take_while(|n| dir.join(n).exists())
+            .collect(),
+        false => Vec::new(),
+    };
+    if per_thread.is_empty() {
+        return (
+            hgrm_q(dir, "cyclictest.hgrm", 0.5),
+            hgrm_q(dir, "cyclictest.hgrm", 0.99),
+        );
+    }
+    let pick = |q: f64| median(per_thread.iter().map(|n| hgrm_q(dir, n, q)).collect());
+    (pick(0.5), pick(0.99))
+}
+
+/// The median of the finite values of `v` (the upper one of an even count), `NaN`
+/// for none.
+fn median(mut v: Vec<f64>) -> f64 {
+    v.retain(|x| x.is_finite());
+    v.sort_by(f64::total_cmp);
+    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+}
+
+/// One testbed case's figures in one sitting, in µs (`NaN` for none).
+#[derive(Debug, Clone, Copy)]
+struct Figures {
+    wake_p50: f64,
+    wake_p99: f64,
+    /// Single-thread cyclictest of the same sitting, profile and load.
+    cyclictest_p50: f64,
+    cyclictest_p99: f64,
+    /// cyclictest with a thread per robot at the robots' phases (`NaN` without).
+    threads_p50: f64,
+    threads_p99: f64,
+    transport_p50: f64,
+    transport_p99: f64,
+    pickup_p50: f64,
+    pickup_p99: f64,
+    overruns_pct: f64,
+    missed_steps: f64,
+}
+
+impl Figures {
+    /// The case in `run` against the baselines in `ct1` and `ct4` (if any);
+    /// `None` when the run failed.
+    fn read(run: &Path, ct1: &Path, ct4: Option<&Path>) -> Option<Figures> {
+        let name = run.file_name()?.to_str()?;
+        let c = Case::read(run.parent()?, name)?;
+        let (c50, c99) = cyclictest(ct1, false);
+        let (t50, t99) = ct4.map_or((f64::NAN, f64::NAN), |d| cyclictest(d, true));
+        Some(Figures {
+            wake_p50: c.pooled("wake", p50),
+            wake_p99: c.pooled("wake", p99),
+            cyclictest_p50: c50,
+            cyclictest_p99: c99,
+            threads_p50: t50,
+            threads_p99: t99,
+            transport_p50: c.transport(p50),
+            transport_p99: c.transport(p99),
+            pickup_p50: c.pooled("pickup", p50),
+            pickup_p99: c.pooled("pickup", p99),
+            overruns_pct: c.overrun_pct(),
+            missed_steps: c.missed() as f64,
+        })
+    }
+
+    /// The ratios against the baselines: p50, p99 single-thread; p50, p99 threads.
+    fn ratios(&self) -> [f64; 4] {
+        [
+            self.wake_p50 / self.cyclictest_p50,
+            self.wake_p99 / self.cyclictest_p99,
+            self.wake_p50 / self.threads_p50,
+            self.wake_p99 / self.threads_p99,
+        ]
+    }
+
+    /// The figures as bench.json writes them.
+    fn json(&self) -> Value {
+        let [r50, r99, t50, t99] = self.ratios();
+        json!({
+            "wake_p50_us": num(self.wake_p50),
+            "wake_p99_us": num(self.wake_p99),
+            "cyclictest_p50_us": num(self.cyclictest_p50),
+            "cyclictest_p99_us": num(self.cyclictest_p99),
+            "cyclictest_threads_p50_us": num(self.threads_p50),
+            "cyclictest_threads_p99_us": num(self.threads_p99),
+            "wake_p50_ratio": num(r50),
+            "wake_p99_ratio": num(r99),
+            "wake_p50_ratio_threads": num(t50),
+            "wake_p99_ratio_threads": num(t99),
+            "transport_p50_us": num(self.transport_p50),
+            "transport_p99_us": num(self.transport_p99),
+            "pickup_p50_us": num(self.pickup_p50),
+            "pickup_p99_us": num(self.pickup_p99),
+            "overruns_pct": num(self.overruns_pct),
+            "missed_steps": num(self.missed_steps),
+        })
+    }
+}
+
+/// A finite value rounded to 3 decimals (no float noise in the file), else `null`.
+fn num(v: f64) -> Value {
+    match v.is_finite() {
+        true => json!((v * 1000.0).round() / 1000.0),
+        false => Value::Null,
+    }
+}
+
+/// A case over its sittings: the median of each figure and of each ratio.
+#[derive(Debug, Clone)]
+struct Sittings(Vec<Figures>);
+
+impl Sittings {
+    fn median_of(&self, f: impl Fn(&Figures) -> f64) -> f64 {
+        median(self.0.iter().map(f).collect())
+    }
+
+    /// The median figures; the ratios are the medians of the sittings' ratios.
+    fn figures(&self) -> (Figures, [f64; 4]) {
+        let m = Figures {
+            wake_p50: self.median_of(|f| f.wake_p50),
+            wake_p99: self.median_of(|f| f.wake_p99),
+            cyclictest_p50: self.median_of(|f| f.cyclictest_p50),
+            cyclictest_p99: self.median_of(|f| f.cyclictest_p99),
+            threads_p50: self.median_of(|f| f.threads_p50),
+            threads_p99: self.median_of(|f| f.threads_p99),
+            transport_p50: self.median_of(|f| f.transport_p50),
+            transport_p99: self.median_of(|f| f.transport_p99),
+            pickup_p50: self.median_of(|f| f.pickup_p50),
+            pickup_p99: self.median_of(|f| f.pickup_p99),
+            overruns_pct: self.median_of(|f| f.overruns_pct),
+            missed_steps: self.median_of(|f| f.missed_steps),
+        };
+        let r = |i: usize| self.median_of(|f| f.ratios()[i]);
+        (m, [r(0), r(1), r(2), r(3)])
+    }
+}
+
+/// The sitting directories `s1`, `s2`, … of `work`, in order.
+fn sitting_dirs(work: &Path) -> Vec<PathBuf> {
+    (1..)
+        .map(|i| work.join(format!("s{i}")))
+        .take_while(|d| d.is_dir())
+        .collect()
+}
+
+/// The profiles bench.sh ran (directories of the first sitting or of `n/`), in
+/// table order.
+fn profiles_run(work: &Path) -> Vec<&'static str> {
+    let first = sitting_dirs(work).into_iter().next();
+    PROFILES
+        .into_iter()
+        .filter(|p| {
+            first.as_ref().is_some_and(|s| s.join(p).is_dir()) || work.join("n").join(p).is_dir()
+        })
+        .collect()
+}
+
+/// The N = 3 case of `profile`, `load` and transport directory prefix `tp` in every
+/// sitting that has it.
+fn n3_case(work: &Path, profile: &str, load: &str, tp: &str) -> Sittings {
+    Sittings(
+        sitting_dirs(work)
+            .iter()
+            .filter_map(|s| {
+                let d = s.join(profile);
+                Figures::read(
+                    &d.join(format!("{tp}-{load}")),
+                    &d.join(format!("ct1-{load}")),
+                    Some(&d.join(format!("ct4-{load}"))),
+                )
+            })
+            .collect(),
+    )
+}
+
+/// A ratio cell: `1.23×`, or `nan`.
+fn ratio(v: f64) -> String {
+    format!("{}{}", fixed(v, 2), if v.is_finite() { "×" } else { "" })
+}
+
+/// The lines of `BENCHMARKS.md`, and bench.json.
+pub fn table(work: &Path, duration: &str, quick: bool) -> (Vec<String>, Value) {
+    let sittings = sitting_dirs(work).len();
+    let profiles = profiles_run(work);
+    let command = format!(
+        "scripts/bench.sh --duration {duration}{}",
+        match quick {
+            true => " --quick".to_string(),
+            false => format!(" --sittings {sittings}"),
+        }
+    );
+    let machine = std::fs::read_to_string(work.join("doctor.md"))
+        .unwrap_or_else(|_| "(no `teleop doctor` output in this run)\n".into());
     let mut lines: Vec<String> = vec![
         "# Benchmarks".into(),
         String::new(),
         format!(
-            "`scripts/bench.sh --duration {duration}`, policy {policy}, on this machine \
-             (a 2-core VM whose host pauses it: tails past p99 belong to the VM). \
-             Latencies in µs. Wake-up: the median over the robot processes of each one's \
-             percentile; transport: robot → scheduler sample latency (send timestamp to \
-             receive), the scheduler spinning from s_k while it waits for the samples."
+            "`{command}`: {sittings} sitting(s), each idle and then under one SCHED_OTHER \
+             busy loop per CPU, the real-time profiles {} interleaved; every figure is the \
+             median over the sittings (ratios: the median of each sitting's ratio against \
+             its own baselines). Latencies in µs. A 2-core VM whose host pauses it: tails \
+             past p99 belong to the VM.",
+            profiles.join(", ")
         ),
         String::new(),
-        "## N = 3, idle and loaded".into(),
+        "## The machine (`teleop doctor`)".into(),
         String::new(),
-        "| case | wake p50 | wake p99 | cyclictest p50 | cyclictest p99 | wake p50 ratio | wake p99 ratio | transport p50 | transport p99 | UDP p50 | UDP p99 | UDP/iox p50 | overruns % |".into(),
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|".into(),
+        machine.trim_end().to_string(),
+        String::new(),
+        "## What the figures are".into(),
+        String::new(),
+        "- **wake**: a robot's wake-up minus its deadline, the median over the N + 1 robot \
+         processes of each one's percentile; what cyclictest measures."
+            .into(),
+        "- **cyclictest ×1**: one cyclictest thread at 1 kHz, with the profile's set-up \
+         (policy and priority, affinity, mlockall, `/dev/cpu_dma_latency`): the OS's floor \
+         for one loop. **cyclictest ×4**: a thread per robot (`-t 4`) at the robots' \
+         phases (`--aligned`, 0 without staggering) and CPUs (`-a`): the floor for N + 1 \
+         loops on these cores; the median over its threads."
+            .into(),
+        "- **transport**: a sample's publish by a robot to the scheduler's take; the \
+         scheduler spins from just before s_k, so it takes at once."
+            .into(),
+        "- **pickup**: a delivery's send by the scheduler to the robot's taking it at its \
+         next step: the transport plus the wait for that step (up to dt = 1 ms, by design; \
+         the delivery applies at its t_k anyway)."
+            .into(),
+        "- **overruns**: wake-ups after a later deadline, per cycle.".into(),
+        String::new(),
+        "## N = 3 against cyclictest".into(),
+        String::new(),
+        "| profile | load | transport | wake p50 | wake p99 | cyclictest ×1 p50 | ×1 p99 | ratio p50 | ratio p99 | cyclictest ×4 p50 | ×4 p99 | ratio ×4 p50 | ratio ×4 p99 | overruns % |".into(),
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|".into(),
     ];
-    for load in ["idle", "loaded"] {
-        let iox = Case::read(work, &format!("iox-{load}"));
-        let udp = Case::read(work, &format!("udp-{load}"));
-        let ct = work.join(format!("ct-{load}"));
-        let (Some(iox), true) = (iox, ct.join("cyclictest.hgrm").exists()) else {
-            lines.push(format!(
-                "| {load} | run failed, see logs | | | | | | | | | | | |"
-            ));
-            continue;
-        };
-        let (c50, c99) = (
-            hgrm_q(&ct, "cyclictest.hgrm", 0.5),
-            hgrm_q(&ct, "cyclictest.hgrm", 0.99),
-        );
-        let (w50, w99) = (iox.pooled("wake", p50), iox.pooled("wake", p99));
-        let (t50, t99) = (iox.transport(p50), iox.transport(p99));
-        let (u50, u99) = udp.as_ref().map_or((f64::NAN, f64::NAN), |u| {
-            (u.transport(p50), u.transport(p99))
-        });
-        lines.push(format!(
-            "| {load} | {} | {} | {} | {} | {}× | {}× | {} | {} | {} | {} | {}× | {} |",
-            f1(w50),
-            f1(w99),
-            f1(c50),
-            f1(c99),
-            fixed(w50 / c50, 2),
-            fixed(w99 / c99, 2),
-            f1(t50),
-            f1(t99),
-            f1(u50),
-            f1(u99),
-            fixed(u50 / t50, 2),
-            fixed(iox.overrun_pct(), 2)
-        ));
-    }
-    lines.extend([
-        String::new(),
-        "## Scaling with N (iceoryx2)".into(),
-        String::new(),
-        "| load | N | wake p50 | wake p99 | transport p50 | transport p99 | overruns % | missed steps |".into(),
-        "|---|---|---|---|---|---|---|---|".into(),
-    ]);
-    for load in ["idle", "loaded"] {
-        for n in [2, 3, 8, 16, 32] {
-            let name = match n {
-                3 => format!("iox-{load}"),
-                _ => format!("iox-n{n}-{load}"),
-            };
-            let Some(s) = Case::read(work, &name) else {
-                lines.push(format!("| {load} | {n} | run failed | | | | | |"));
-                continue;
-            };
-            lines.push(format!(
-                "| {load} | {n} | {} | {} | {} | {} | {} | {} |",
-                f1(s.pooled("wake", p50)),
-                f1(s.pooled("wake", p99)),
-                f1(s.transport(p50)),
-                f1(s.transport(p99)),
-                fixed(s.overrun_pct(), 2),
-                s.missed()
+    let mut cases: Vec<Value> = Vec::new();
+    let mut transport_rows = Vec::new();
+    let mut sitting_rows = Vec::new();
+    for profile in &profiles {
+        for load in LOADS {
+            let mut transport = Vec::new();
+            for (tp, tname) in TRANSPORTS {
+                let sit = n3_case(work, profile, load, tp);
+                if sit.0.is_empty() {
+                    lines.push(format!(
+                        "| {profile} | {load} | {tname} | run failed, see logs | | | | | | | | | | |"
+                    ));
+                    transport.push(None);
+                    continue;
+                }
+                let (m, [r50, r99, t50, t99]) = sit.figures();
+                lines.push(format!(
+                    "| {profile} | {load} | {tname} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+                    f1(m.wake_p50),
+                    f1(m.wake_p99),
+                    f1(m.cyclictest_p50),
+                    f1(m.cyclictest_p99),
+                    ratio(r50),
+                    ratio(r99),
+                    f1(m.threads_p50),
+                    f1(m.threads_p99),
+                    ratio(t50),
+                    ratio(t99),
+                    fixed(m.overruns_pct, 2)
+                ));
+                if tp == "iox" {
+                    for (i, f) in sit.0.iter().enumerate() {
+                        let [a, b, c, d] = f.ratios();
+                        sitting_rows.push(format!(
+                            "| {profile} | {load} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+                            i + 1,
+                            f1(f.wake_p50),
+                            f1(f.cyclictest_p50),
+                            ratio(a),
+                            f1(f.wake_p99),
+                            f1(f.cyclictest_p99),
+                            ratio(b),
+                            ratio(c),
+                            ratio(d)
+                        ));
+                    }
+                }
+                let mut case = json!({
+                    "name": load,
+                    "slaves": 3,
+                    "profile": profile,
+                    "transport": tname,
+                    "sittings": sit.0.iter().map(Figures::json).collect::<Vec<_>>(),
+                });
+                if let (Some(obj), Value::Object(fig)) = (case.as_object_mut(), m.json()) {
+                    obj.extend(fig);
+                    for (k, v) in [
+                        ("wake_p50_ratio", r50),
+                        ("wake_p99_ratio", r99),
+                        ("wake_p50_ratio_threads", t50),
+                        ("wake_p99_ratio_threads", t99),
+                    ] {
+                        obj.insert(k.into(), num(v));
+                    }
+                }
+                cases.push(case);
+                transport.push(Some(m));
+            }
+            let (iox, udp) = (transport[0], transport[1]);
+            let cell =
+                |f: Option<Figures>, g: fn(&Figures) -> f64| f1(f.as_ref().map_or(f64::NAN, g));
+            transport_rows.push(format!(
+                "| {profile} | {load} | {} | {} | {} | {} | {} | {} | {} |",
+                cell(iox, |f| f.transport_p50),
+                cell(iox, |f| f.transport_p99),
+                cell(udp, |f| f.transport_p50),
+                cell(udp, |f| f.transport_p99),
+                ratio(
+                    iox.map_or(f64::NAN, |f| f.transport_p50)
+                        / udp.map_or(f64::NAN, |f| f.transport_p50)
+                ),
+                cell(iox, |f| f.pickup_p50),
+                cell(iox, |f| f.pickup_p99),
             ));
         }
     }
     lines.extend([
         String::new(),
+        "## Transport in the testbed: iceoryx2 against UDP (N = 3)".into(),
+        String::new(),
+        "| profile | load | iceoryx2 transport p50 | p99 | UDP transport p50 | p99 | iceoryx2 / UDP p50 | pickup p50 (iceoryx2) | pickup p99 |".into(),
+        "|---|---|---|---|---|---|---|---|---|".into(),
+    ]);
+    lines.extend(transport_rows);
+    lines.extend([
+        String::new(),
+        "## Sitting by sitting (N = 3, iceoryx2): how much a figure moves".into(),
+        String::new(),
+        "| profile | load | sitting | wake p50 | cyclictest ×1 p50 | ratio | wake p99 | cyclictest ×1 p99 | ratio | ratio ×4 p50 | ratio ×4 p99 |".into(),
+        "|---|---|---|---|---|---|---|---|---|---|---|".into(),
+    ]);
+    lines.extend(sitting_rows);
+    let scaling: Vec<(&str, &str, usize)> = profiles
+        .iter()
+        .flat_map(|p| LOADS.into_iter().map(move |l| (*p, l)))
+        .flat_map(|(p, l)| [2, 3, 8, 16, 32].into_iter().map(move |n| (p, l, n)))
+        .collect();
+    if work.join("n").is_dir() {
+        lines.extend([
+            String::new(),
+            "## Scaling with N (iceoryx2; N = 3 from the first sitting)".into(),
+            String::new(),
+            "| profile | load | N | wake p50 | wake p99 | ratio p50 | ratio p99 | transport p50 | transport p99 | overruns % | missed steps |".into(),
+            "|---|---|---|---|---|---|---|---|---|---|---|".into(),
+        ]);
+        for (profile, load, n) in scaling {
+            let s1 = work.join("s1").join(profile);
+            let run = match n {
+                3 => s1.join(format!("iox-{load}")),
+                _ => work
+                    .join("n")
+                    .join(profile)
+                    .join(format!("iox-n{n}-{load}")),
+            };
+            let Some(f) = Figures::read(&run, &s1.join(format!("ct1-{load}")), None) else {
+                lines.push(format!(
+                    "| {profile} | {load} | {n} | run failed | | | | | | | |"
+                ));
+                continue;
+            };
+            let [r50, r99, ..] = f.ratios();
+            lines.push(format!(
+                "| {profile} | {load} | {n} | {} | {} | {} | {} | {} | {} | {} | {} |",
+                f1(f.wake_p50),
+                f1(f.wake_p99),
+                ratio(r50),
+                ratio(r99),
+                f1(f.transport_p50),
+                f1(f.transport_p99),
+                fixed(f.overruns_pct, 2),
+                f.missed_steps
+            ));
+            if n != 3 {
+                let mut case = json!({
+                    "name": load, "slaves": n, "profile": profile, "transport": "iceoryx2",
+                });
+                if let (Some(obj), Value::Object(fig)) = (case.as_object_mut(), f.json()) {
+                    obj.extend(fig);
+                }
+                cases.push(case);
+            }
+        }
+    }
+    if !quick {
+        let one_host = work
+            .join("s1")
+            .join(profiles.first().copied().unwrap_or("none"));
+        lines.extend(across_hosts(work, &one_host));
+    }
+    lines.extend([
+        String::new(),
+        "Targets (#13; benchmarks, never tests): under `strict`, wake p50 ≤ 1.1× and p99 \
+         ≤ 1.5× cyclictest ×1, and ≤ 1.05× cyclictest ×4, idle and loaded; transport over \
+         iceoryx2 ≤ 0.5× UDP's at p50; N = 32 with overruns below 0.5 %."
+            .into(),
+    ]);
+    let json = json!({
+        "command": command,
+        "duration_s": duration.parse::<f64>().ok(),
+        "sittings": sittings,
+        "cases": cases,
+    });
+    (lines, json)
+}
+
+/// The across-hosts table: `netns` against the one-host runs in `one_host`.
+fn across_hosts(work: &Path, one_host: &Path) -> Vec<String> {
+    let mut lines: Vec<String> = Vec::new();
+    lines.extend([
+        String::new(),
         "## Across hosts (N = 3, idle)".into(),
         String::new(),
-        "One-way: a delivery's receive minus its send, on the scheduler's clock through \
-         each robot's offset estimate (median over the robots). Send: the scheduler's send \
+        "One-way: the scheduler's take of a sample minus its robot's publish, the publish \
+         on the scheduler's clock through the robot's offset estimate (the scheduler \
+         takes at once: this is the transport's latency, p50 and p99 over every sample). Send: the scheduler's send \
          minus s_k (it sends at the grant, ahead of t_k, after waiting for the samples). \
          Received: receive minus s_k over every delivery; after t_k: deliveries that \
          arrived after their t_k; late: that took effect after their step (arrived late, or \
@@ -304,16 +665,17 @@ pub fn table(work: &Path, duration: &str, policy: &str) -> Vec<String> {
         "| case | one-way p50 | one-way p99 | send p50 | send p99 | received p50 | received p99 | after t_k | late | offset error max | uncertainty median |".into(),
         "|---|---|---|---|---|---|---|---|---|---|---|".into(),
     ]);
-    for (name, label) in [
-        ("iox-idle", "iceoryx2, one host"),
-        ("udp-idle", "UDP loopback, one host"),
+    for (dir, name, label) in [
+        (one_host, "iox-idle", "iceoryx2, one host"),
+        (one_host, "udp-idle", "UDP loopback, one host"),
         (
+            work,
             "netns",
             "iceoryx2 + Zenoh tunnel, 5 hosts (`--netns --netns-skew 1000`)",
         ),
     ] {
-        let Some(c) = Case::read(work, name) else {
-            let why = match work.join(format!("{name}.skipped")).exists() {
+        let Some(c) = Case::read(dir, name) else {
+            let why = match dir.join(format!("{name}.skipped")).exists() {
                 true => "skipped: needs root and the tunnel (`scripts/deps.sh --netns`)",
                 false => "run failed, see logs",
             };
@@ -324,8 +686,8 @@ pub fn table(work: &Path, duration: &str, policy: &str) -> Vec<String> {
         let (error, u) = c.offset_error();
         lines.push(format!(
             "| {label} | {} | {} | {} | {} | {} | {} | {after} of {count} | {late} | {} | {} |",
-            f1(c.pooled("transport", p50)),
-            f1(c.pooled("transport", p99)),
+            f1(c.transport(p50)),
+            f1(c.transport(p99)),
             f1(c.send(p50)),
             f1(c.send(p99)),
             f1(r50),
@@ -334,12 +696,7 @@ pub fn table(work: &Path, duration: &str, policy: &str) -> Vec<String> {
             f1(u)
         ));
     }
-    lines.extend([
-        String::new(),
-        "Targets (benchmark, never a test): wake p50 and p99 within 1.2× of cyclictest's; \
-         iceoryx2 transport p50 at least 2× lower than UDP's; N = 32 with overruns below 1 %."
-            .into(),
-    ]);
+
     lines
 }
 
@@ -351,7 +708,12 @@ pub fn run(a: BenchTableArgs) -> Result<(), CliError> {
             a.work.display()
         )));
     }
-    teleop_cli::outln!("{}", table(&a.work, &a.duration, &a.policy).join("\n"));
+    let (lines, json) = table(&a.work, &a.duration, a.quick);
+    if let Some(path) = &a.json {
+        teleop_files::write_json(path, &json)
+            .map_err(|e| CliError::Failed(format!("cannot write {}: {e}", path.display())))?;
+    }
+    teleop_cli::outln!("{}", lines.join("\n"));
     Ok(())
 }
 
@@ -409,7 +771,7 @@ mod tests {
             serde_json::json!({ "hosts": hosts }).to_string(),
         )
         .expect("hosts");
-        let lines = table(&work, "10", "SCHED_OTHER");
+        let (lines, _) = table(&work, "10", false);
         let row = lines
             .iter()
             .find(|l| l.starts_with("| iceoryx2 + Zenoh tunnel"))

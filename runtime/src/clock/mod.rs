@@ -35,8 +35,11 @@ pub enum RobotMetric {
     Exec,
     /// Period: wake to wake.
     Period,
-    /// Transport: the scheduler's send to our receive of a delivery.
-    Transport,
+    /// Pickup: the scheduler's send of a delivery to this robot's taking it, which
+    /// happens at its first step after the delivery arrived: the transport (µs) plus
+    /// the wait for that step (up to dt). Not the transport: the scheduler, which
+    /// takes samples at once, measures that (its `transport`).
+    Pickup,
     /// Effective delay: the step a delivery took effect at minus its s_k.
     Delay,
 }
@@ -47,7 +50,7 @@ impl RobotMetric {
         RobotMetric::Wake,
         RobotMetric::Exec,
         RobotMetric::Period,
-        RobotMetric::Transport,
+        RobotMetric::Pickup,
         RobotMetric::Delay,
     ];
 
@@ -57,7 +60,7 @@ impl RobotMetric {
             RobotMetric::Wake => "wake",
             RobotMetric::Exec => "exec",
             RobotMetric::Period => "period",
-            RobotMetric::Transport => "transport",
+            RobotMetric::Pickup => "pickup",
             RobotMetric::Delay => "delay",
         }
     }

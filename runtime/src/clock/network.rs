@@ -91,6 +91,10 @@ pub trait NetworkClock {
     fn gives_up_on_lost_link(&self) -> bool;
 }
 
+/// How long before s_k the scheduler starts spinning for the samples of k (ns):
+/// more than its own wake-up latency on a loaded VM at p99.
+const SPIN_LEAD_NS: i64 = 200_000;
+
 /// Events at their times on CLOCK_MONOTONIC (`--clock realtime`).
 #[derive(Debug)]
 pub struct Realtime {
@@ -102,11 +106,14 @@ pub struct Realtime {
 impl Realtime {
     /// Events after `epoch_ns` for sampling interval `sampling_ns`.
     pub fn new(epoch_ns: i64, sampling_ns: i64) -> Self {
-        // Robots publish at s_k plus their wake-up latency. We start looking at s_k,
-        // spinning (with sched_yield, so a robot of equal SCHED_FIFO priority on our
-        // core still runs) for the first `spin` ns so that a sample's measured
-        // transport latency is the transport's, not our polling period's; after that
-        // we poll every 20 µs, at most half a sampling interval (or 20 ms) in all.
+        // Robots publish at s_k plus their phase (staggered deadlines, below dt)
+        // plus their wake-up latency. We start looking just before s_k, spinning
+        // (with sched_yield, so a robot of equal SCHED_FIFO priority on our core
+        // still runs; under `--rt-profile strict` the robots are above us and
+        // preempt the spin anyway) for the first `spin` ns so that a sample's
+        // measured transport latency is the transport's, not our polling period's;
+        // after that we poll every 20 µs, at most half a sampling interval (or 20
+        // ms) in all.
         Realtime {
             epoch_ns,
             spin_ns: 2_000_000.min(sampling_ns / 4),
@@ -145,10 +152,13 @@ impl NetworkClock for Realtime {
         host: &mut dyn NetworkHost,
     ) -> Result<Waited, ProcessError> {
         let at = self.epoch_ns + ev.at_ns;
-        sleep_until(at);
         let Some(k) = ev.sample else {
+            sleep_until(at);
             return Ok(Waited::Ready);
         };
+        // Awake and spinning before the first sample can be published, so that its
+        // `transport` is the transport's and not our own wake-up latency.
+        sleep_until(at - SPIN_LEAD_NS);
         let give_up = at + self.patience_ns;
         loop {
             host.drain_samples()?;

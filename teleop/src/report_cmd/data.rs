@@ -419,13 +419,14 @@ pub fn role_key(role: &str) -> (u8, u64, String) {
 /// Order of metrics: the loop's own timing first (wake-up latency is what cyclictest
 /// measures too), then the network's; unknown metrics last, by name.
 fn metric_key(metric: &str) -> (usize, String) {
-    const KNOWN: [&str; 6] = [
+    const KNOWN: [&str; 7] = [
         "wake",
         "period",
         "exec",
         "lateness",
         "delivery",
         "transport",
+        "pickup",
     ];
     let rank = KNOWN
         .iter()

@@ -348,7 +348,8 @@ pub fn metric_title(metric: &str) -> String {
         "exec" => "cycle execution time".into(),
         "period" => "period (wake to wake)".into(),
         "lateness" | "delivery" => "delivery lateness (actual − intended t_k)".into(),
-        "transport" => "transport latency (send to receive)".into(),
+        "transport" => "transport latency (publish → taken at once)".into(),
+        "pickup" => "pickup latency (send → taken at the robot's next step)".into(),
         m => m.replace('_', " "),
     }
 }
