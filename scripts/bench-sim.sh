@@ -1,12 +1,25 @@
 #!/usr/bin/env bash
-# Benchmark (not a test) of the reference simulator: the 20 s free-motion scenario
-# at dt = 1 ms for N = 2, 3, 8, 32, 128, without writing the trace (every step still
-# feeds the summary). Prints simulated seconds per wall second, best of 5 runs of the
-# whole command (process start included).
-#   scripts/bench-sim.sh [--protocol rr|tod]
+# Benchmark (not a test) of the reference simulator. `scripts/bench-sim.sh --help`.
 set -euo pipefail
+usage() {
+  cat <<'HELP'
+scripts/bench-sim.sh: simulated seconds per wall second of `teleop sim`.
+
+  scripts/bench-sim.sh [--protocol rr|tod] [--help]
+
+The 20 s free-motion scenario at dt = 1 ms for N = 2, 3, 8, 32, 128, without writing
+the trace (every step still feeds the summary); best of 5 runs of the whole command
+(process start included). Other flags go to `teleop sim` as they are.
+HELP
+}
+for a in "$@"; do
+  case $a in --help | -h) usage; exit 0 ;; esac
+done
 cd "$(dirname "$0")/.."
-cargo build --release --locked -q -p teleop
+# The same package set as scripts/run.sh: another set unifies other features of the
+# shared dependencies and rebuilds an already-built tree (~80 s).
+cargo build --release --locked -q -p master -p slave -p scheduler -p teleop \
+  -p teleop-certify -p teleop-launch
 out=$(mktemp -d)
 trap 'rm -rf "$out"' EXIT
 printf '%6s %12s %14s\n' N wall_s x_real_time

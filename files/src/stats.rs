@@ -80,6 +80,10 @@ pub struct RobotStats {
     pub over_mad_deliveries: u64,
     /// Real-time set-up in effect.
     pub rt: RtReport,
+    /// The kernel's counters of the loop's thread over the session (real time;
+    /// absent where /proc does not have them, and in runs before them).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sched: Option<SchedCounters>,
     /// Latency percentiles (ns), real time only: `wake` (wake-up minus deadline),
     /// `exec` (cycle work), `period` (wake to wake), `pickup` (the scheduler's
     /// send of a delivery to our taking it at our next step: transport plus the wait
@@ -133,6 +137,28 @@ pub struct Rejoin {
 pub struct Refused {
     pub pid: u32,
     pub reason: String,
+}
+
+/// What the kernel counted for a loop's thread over the session
+/// (`/proc/thread-self/schedstat` and `/proc/thread-self/sched`): where its
+/// wake-up latency went. A wake-up's latency is the timer's delivery (the host, on
+/// a VM) plus leaving idle plus the wait on the run queue behind another task;
+/// the kernel counts the last one, `runqueue_wait_ns`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct SchedCounters {
+    /// Time on a CPU (ns).
+    pub run_ns: u64,
+    /// Time runnable but waiting for a CPU (ns): behind another of our processes,
+    /// the load, or a kernel thread.
+    pub runqueue_wait_ns: u64,
+    /// Times it was put on a CPU.
+    pub timeslices: u64,
+    /// Switches away because it slept (one per cycle).
+    pub voluntary_switches: u64,
+    /// Switches away because something preempted it mid-cycle.
+    pub involuntary_switches: u64,
+    /// Wake-ups on another CPU than the last (cross-CPU wake-ups).
+    pub migrations: u64,
 }
 
 /// What was in effect, recorded in `<role>.stats.json`.

@@ -550,8 +550,19 @@ impl<N: RobotNode> RobotProcess<N> {
     }
 
     /// The loop, from step `first` to the end, a stop, or a link lost for the grace
-    /// period.
+    /// period; in real time with the kernel's counters of the loop's thread.
     fn run_loop<C: RobotClock>(&mut self, clock: &mut C, first: i64) -> Result<(), ProcessError> {
+        let realtime = clock.mode() == ClockMode::Realtime;
+        let before = realtime.then(crate::rt::thread_counters).flatten();
+        let result = self.run_steps(clock, first);
+        if let (Some(b), Some(a)) = (before, before.and(crate::rt::thread_counters())) {
+            self.stats.sched = Some(crate::rt::counters_since(a, b));
+        }
+        result
+    }
+
+    /// The steps of [`Self::run_loop`].
+    fn run_steps<C: RobotClock>(&mut self, clock: &mut C, first: i64) -> Result<(), ProcessError> {
         self.stats.first_step = first;
         self.in_session = true;
         let grace_steps = (self.scenario.link.grace * 1e9) as i64 / self.dt_ns;

@@ -31,7 +31,7 @@
 //! not delay the grant). The file writers of both run at SCHED_OTHER on any CPU
 //! ([`demote_current_thread`]), off the real-time loop.
 
-use teleop_files::stats::RtReport;
+use teleop_files::stats::{RtReport, SchedCounters};
 
 /// SCHED_FIFO priority of the robots' loops under `strict`.
 pub const ROBOT_PRIORITY: i32 = 2;
@@ -193,6 +193,43 @@ pub fn demote_current_thread(cpus: &[usize]) {
     }
 }
 
+/// The calling thread's [`SchedCounters`] now, `None` where /proc lacks them.
+pub fn thread_counters() -> Option<SchedCounters> {
+    let stat = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
+    let mut f = stat.split_whitespace().map(|v| v.parse::<u64>().ok());
+    let (run_ns, runqueue_wait_ns, timeslices) = (f.next()??, f.next()??, f.next()??);
+    let sched = std::fs::read_to_string("/proc/thread-self/sched").unwrap_or_default();
+    let field = |name: &str| {
+        sched
+            .lines()
+            .find(|l| l.split(':').next().map(str::trim) == Some(name))
+            .and_then(|l| l.rsplit(':').next()?.trim().parse::<u64>().ok())
+            .unwrap_or(0)
+    };
+    Some(SchedCounters {
+        run_ns,
+        runqueue_wait_ns,
+        timeslices,
+        voluntary_switches: field("nr_voluntary_switches"),
+        involuntary_switches: field("nr_involuntary_switches"),
+        migrations: field("se.nr_migrations"),
+    })
+}
+
+/// `after` − `before`, counter by counter.
+pub fn counters_since(after: SchedCounters, before: SchedCounters) -> SchedCounters {
+    SchedCounters {
+        run_ns: after.run_ns.saturating_sub(before.run_ns),
+        runqueue_wait_ns: after.runqueue_wait_ns.saturating_sub(before.runqueue_wait_ns),
+        timeslices: after.timeslices.saturating_sub(before.timeslices),
+        voluntary_switches: after.voluntary_switches.saturating_sub(before.voluntary_switches),
+        involuntary_switches: after
+            .involuntary_switches
+            .saturating_sub(before.involuntary_switches),
+        migrations: after.migrations.saturating_sub(before.migrations),
+    }
+}
+
 /// Keeps `/dev/cpu_dma_latency` open (the kernel honours the value while it is).
 #[derive(Debug)]
 pub struct RtGuard {
@@ -350,6 +387,20 @@ mod tests {
         assert_eq!((q.fifo, q.cpu, q.phase_ns), (Some(7), Some(0), 750_000));
         let q = plan(RtProfile::Strict, flags, robot(3, 4), &[0, 1], DT);
         assert_eq!((q.fifo, q.cpu), (Some(7), Some(0)));
+    }
+
+    /// The counters read from /proc grow with the thread's sleeps.
+    #[test]
+    fn thread_counters_count_sleeps() {
+        let Some(before) = thread_counters() else {
+            return; // a kernel without schedstat: nothing to count
+        };
+        for _ in 0..5 {
+            std::thread::sleep(std::time::Duration::from_millis(1));
+        }
+        let d = counters_since(thread_counters().expect("again"), before);
+        assert!(d.voluntary_switches >= 5, "{d:?}");
+        assert!(d.timeslices >= 5, "{d:?}");
     }
 
     /// Every robot's phase lies within the period, in robot order, also at N = 32 on

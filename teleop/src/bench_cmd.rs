@@ -179,6 +179,33 @@ impl Case {
         self.scheduler_latency("transport", pick)
     }
 
+    /// Over every robot process's loop thread (µs, %): the mean wake-up latency,
+    /// the mean wait on the run queue per time on a CPU, the share of wake-ups on
+    /// another CPU than the last, and of cycles preempted before they slept.
+    fn breakdown(&self) -> [f64; 4] {
+        let (mut wake_sum, mut wakes) = (0.0, 0u64);
+        let (mut wait, mut slices, mut migrations, mut preempted) = (0u64, 0u64, 0u64, 0u64);
+        for r in &self.robots {
+            if let Some(w) = r.latency.get("wake") {
+                wake_sum += w.mean * w.count as f64;
+                wakes += w.count;
+            }
+            if let Some(s) = r.sched {
+                wait += s.runqueue_wait_ns;
+                slices += s.timeslices;
+                migrations += s.migrations;
+                preempted += s.involuntary_switches;
+            }
+        }
+        let per = |x: f64, n: u64| if n == 0 { f64::NAN } else { x / n as f64 };
+        [
+            per(wake_sum / 1000.0, wakes),
+            per(wait as f64 / 1000.0, slices),
+            100.0 * per(migrations as f64, slices),
+            100.0 * per(preempted as f64, slices),
+        ]
+    }
+
     /// Missed steps over every robot process.
     fn missed(&self) -> u64 {
         self.robots.iter().map(|r| r.missed_steps).sum()
@@ -274,6 +301,8 @@ struct Figures {
     pickup_p99: f64,
     overruns_pct: f64,
     missed_steps: f64,
+    /// [`Case::breakdown`]: wake mean, run-queue wait mean, cross-CPU %, preempted %.
+    breakdown: [f64; 4],
 }
 
 impl Figures {
@@ -297,6 +326,7 @@ impl Figures {
             pickup_p99: c.pooled("pickup", p99),
             overruns_pct: c.overrun_pct(),
             missed_steps: c.missed() as f64,
+            breakdown: c.breakdown(),
         })
     }
 
@@ -330,6 +360,10 @@ impl Figures {
             "pickup_p99_us": num(self.pickup_p99),
             "overruns_pct": num(self.overruns_pct),
             "missed_steps": num(self.missed_steps),
+            "wake_mean_us": num(self.breakdown[0]),
+            "runqueue_wait_mean_us": num(self.breakdown[1]),
+            "cross_cpu_wakeups_pct": num(self.breakdown[2]),
+            "preempted_cycles_pct": num(self.breakdown[3]),
         })
     }
 }
@@ -366,6 +400,7 @@ impl Sittings {
             pickup_p99: self.median_of(|f| f.pickup_p99),
             overruns_pct: self.median_of(|f| f.overruns_pct),
             missed_steps: self.median_of(|f| f.missed_steps),
+            breakdown: [0, 1, 2, 3].map(|i| self.median_of(|f| f.breakdown[i])),
         };
         let r = |i: usize| self.median_of(|f| f.ratios()[i]);
         (m, [r(0), r(1), r(2), r(3)])
@@ -407,6 +442,19 @@ fn n3_case(work: &Path, profile: &str, load: &str, tp: &str) -> Sittings {
                 )
             })
             .collect(),
+    )
+}
+
+/// A row of the breakdown table.
+fn breakdown_row(profile: &str, load: &str, n: usize, f: &Figures) -> String {
+    let [wake, wait, cross, preempted] = f.breakdown;
+    format!(
+        "| {profile} | {load} | {n:>2} | {} | {} | {} | {} | {} |",
+        f1(wake),
+        f1(wait),
+        f1(wake - wait),
+        f1(cross),
+        fixed(preempted, 2)
     )
 }
 
@@ -472,6 +520,7 @@ pub fn table(work: &Path, duration: &str, quick: bool) -> (Vec<String>, Value) {
     let mut cases: Vec<Value> = Vec::new();
     let mut transport_rows = Vec::new();
     let mut sitting_rows = Vec::new();
+    let mut breakdown_rows = Vec::new();
     for profile in &profiles {
         for load in LOADS {
             let mut transport = Vec::new();
@@ -500,6 +549,7 @@ pub fn table(work: &Path, duration: &str, quick: bool) -> (Vec<String>, Value) {
                     fixed(m.overruns_pct, 2)
                 ));
                 if tp == "iox" {
+                    breakdown_rows.push(breakdown_row(profile, load, 3, &m));
                     for (i, f) in sit.0.iter().enumerate() {
                         let [a, b, c, d] = f.ratios();
                         sitting_rows.push(format!(
@@ -612,6 +662,7 @@ pub fn table(work: &Path, duration: &str, quick: bool) -> (Vec<String>, Value) {
                 f.missed_steps
             ));
             if n != 3 {
+                breakdown_rows.push(breakdown_row(profile, load, n, &f));
                 let mut case = json!({
                     "name": load, "slaves": n, "profile": profile, "transport": "iceoryx2",
                 });
@@ -622,6 +673,25 @@ pub fn table(work: &Path, duration: &str, quick: bool) -> (Vec<String>, Value) {
             }
         }
     }
+    lines.extend([
+        String::new(),
+        "## Where a wake-up's latency goes (iceoryx2)".into(),
+        String::new(),
+        "From the kernel's counters of each robot's loop thread over the run \
+         (`/proc/thread-self/schedstat` and `sched`, in `<role>.stats.json` `sched`), \
+         over every robot: **run queue** is the mean time a woken loop waited for a CPU \
+         (behind another of our processes, the load, or a kernel thread); **rest** is the \
+         mean wake-up latency less that: the timer's delivery by the host and the CPU \
+         leaving idle, which no set-up of ours changes; **cross-CPU** the wake-ups on \
+         another CPU than the last; **preempted** the cycles switched away before they \
+         slept. Means, not percentiles: the tails are in the tables above."
+            .into(),
+        String::new(),
+        "| profile | load | N | wake mean | run queue | rest | cross-CPU % | preempted % |".into(),
+        "|---|---|---|---|---|---|---|---|".into(),
+    ]);
+    breakdown_rows.sort();
+    lines.extend(breakdown_rows);
     if !quick {
         let one_host = work
             .join("s1")
