@@ -156,6 +156,67 @@ pub fn read_json(path: &Path) -> serde_json::Value {
     serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
 }
 
+/// The keys every `machine` report has (`teleop doctor --json`, `machine` in
+/// `scheduler.stats.json`), as JSON pointers.
+pub const MACHINE_KEYS: [&str; 18] = [
+    "/kernel/release",
+    "/kernel/version",
+    "/kernel/preempt",
+    "/kernel/hz",
+    "/kernel/timer_resolution_ns",
+    "/clocksource/current",
+    "/cpus/online",
+    "/cpus/isolated",
+    "/cpuidle/driver",
+    "/cpuidle/states",
+    "/cpufreq/policies",
+    "/rt_throttling/runtime_us",
+    "/rt_throttling/period_us",
+    "/permissions/sched_fifo/permitted",
+    "/permissions/mlockall/permitted",
+    "/permissions/dma_latency/permitted",
+    "/timer_slack/current_ns",
+    "/virtualization/vm",
+];
+
+/// Panics unless `v` is a machine report (`what` names it in the message): every
+/// key of [`MACHINE_KEYS`], a non-empty kernel release, a count of online CPUs, and
+/// a verdict (`ok`, `warn` or `unknown`) for each of its checks; returns it typed.
+pub fn assert_machine_report(
+    v: &serde_json::Value,
+    what: &str,
+) -> teleop_files::machine::MachineReport {
+    for key in MACHINE_KEYS {
+        assert!(v.pointer(key).is_some(), "{what}: no {key} in {v:#}");
+    }
+    assert!(
+        v["kernel"]["release"]
+            .as_str()
+            .is_some_and(|r| !r.is_empty()),
+        "{what}: kernel.release {}",
+        v["kernel"]["release"]
+    );
+    assert!(
+        v["cpus"]["online"].as_u64().is_some_and(|n| n >= 1),
+        "{what}: cpus.online"
+    );
+    let checks = v["checks"]
+        .as_array()
+        .unwrap_or_else(|| panic!("{what}: no checks"));
+    assert!(!checks.is_empty(), "{what}: no checks");
+    for c in checks {
+        assert!(
+            ["ok", "warn", "unknown"].contains(&c["verdict"].as_str().unwrap_or("")),
+            "{what}: {c}"
+        );
+        assert!(
+            c["item"].is_string() && c["value"].is_string() && c["why"].is_string(),
+            "{what}: {c}"
+        );
+    }
+    serde_json::from_value(v.clone()).unwrap_or_else(|e| panic!("{what}: {e}"))
+}
+
 /// The launcher's process table (`tb.procs`), how a process ended, and the roles and
 /// signals the tests name.
 pub use teleop_launch::testbed::Proc;

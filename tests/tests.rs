@@ -4,6 +4,7 @@
 
 mod bad_input;
 mod check;
+mod doctor;
 mod export;
 mod faults;
 mod hosts;

@@ -10,6 +10,7 @@
 //! | `samples.csv`, `<role>.held.csv` | [`replay`] |
 //! | `summary.json` | [`summary`] |
 //! | `<role>.stats.json`, `scheduler.stats.json` | [`stats`] |
+//! | `machine` of `scheduler.stats.json`, `teleop doctor --json` | [`machine`] |
 //! | `<role>.<metric>.hgrm`, `<role>.hlog`, `<role>.cyclictest` | [`hdr`] |
 //! | `scenario.toml` | [`teleop_common::config::Scenario`] |
 //!
@@ -19,6 +20,7 @@ pub mod deliveries;
 pub mod grants;
 pub mod handoff;
 pub mod hdr;
+pub mod machine;
 pub mod replay;
 pub mod run_dir;
 pub mod stats;

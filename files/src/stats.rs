@@ -2,6 +2,7 @@
 //! by the process runtimes and read back, typed, by every reader of a run directory.
 
 use crate::hdr::LatencySummary;
+use crate::machine::MachineReport;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use teleop_common::link::SafeHoldSpan;
@@ -114,6 +115,11 @@ pub struct SchedulerStats {
     /// Latency percentiles (ns), real time only: `lateness` (the send of s_k's
     /// deliveries minus s_k) and `transport` (a robot's send to our receive of a sample).
     pub latency: BTreeMap<String, LatencySummary>,
+    /// What the machine offered a real-time loop (`teleop doctor`), probed once at
+    /// start-up, before the real-time set-up; `None` in the files of older builds.
+    /// Boxed: the report is ten times the size of the rest.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub machine: Option<Box<MachineReport>>,
 }
 
 /// A robot process that joined the running session.
@@ -148,4 +154,31 @@ pub struct RtReport {
     pub timer_slack_ns: u64,
     /// One line per request that could not be met.
     pub failures: Vec<String>,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A `scheduler.stats.json` of a build before `machine` reads with `machine`
+    /// `None`, and one without a report is written without the key, as before.
+    #[test]
+    fn scheduler_stats_without_machine_read_and_write_as_before() {
+        let old = SchedulerStats {
+            role: "scheduler".into(),
+            ..SchedulerStats::default()
+        };
+        let v = serde_json::to_value(&old).expect("json");
+        assert!(v.get("machine").is_none(), "{v}");
+        let back: SchedulerStats = serde_json::from_value(v).expect("reads");
+        assert_eq!(back, old);
+
+        let new = SchedulerStats {
+            machine: Some(Box::new(MachineReport::template())),
+            ..old
+        };
+        let v = serde_json::to_value(&new).expect("json");
+        let back: SchedulerStats = serde_json::from_value(v).expect("reads");
+        assert_eq!(back, new);
+    }
 }

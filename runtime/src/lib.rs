@@ -8,6 +8,7 @@
 //! | [`transport`] | iceoryx2 and UDP behind one publisher/subscriber type; QoS; ports; clean-up |
 //! | [`timing`] | CLOCK_MONOTONIC, absolute-deadline sleeps, timer slack |
 //! | [`rt`] | real-time set-up (SCHED_FIFO, affinity, mlockall, dma-latency) |
+//! | [`doctor`] | what the machine offers a real-time loop (`teleop doctor`, `machine` in the scheduler's stats) |
 //! | [`jitter`] | the latency recorder of the loops |
 //! | [`args`], [`error`] | the process flags; why a process stops, and its exit code |
 //! | [`clock`] | the clock seam: real time or lockstep, one robot loop for both |
@@ -15,6 +16,7 @@
 
 pub mod args;
 pub mod clock;
+pub mod doctor;
 pub mod error;
 pub mod jitter;
 pub mod pending;

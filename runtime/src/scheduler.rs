@@ -645,6 +645,9 @@ pub fn run(a: &ProcessArgs) -> Result<(), ProcessError> {
     // A bad prefix is bad input: refuse it before touching shared memory.
     ServiceNames::new(&a.prefix)?;
     cleanup_dead_nodes();
+    // What the machine offers a real-time loop, once, before the loop and before the
+    // real-time set-up (whose mlockall the probe's munlockall would undo).
+    let machine = crate::doctor::probe();
     let (rt, _rt_guard) = crate::rt::apply("scheduler", a.rt_request());
     // Another run's live prefix is refused here, before any port exists (exit 2).
     let ports = SchedulerPorts::open(&a.prefix, s.n_slaves(), a.transport)?;
@@ -668,6 +671,7 @@ pub fn run(a: &ProcessArgs) -> Result<(), ProcessError> {
             role: "scheduler".into(),
             clock: a.clock.name().into(),
             rt,
+            machine: Some(Box::new(machine)),
             ..SchedulerStats::default()
         },
         jitter: None,

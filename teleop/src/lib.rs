@@ -9,6 +9,7 @@
 pub mod baseline_cmd;
 pub mod bench_cmd;
 pub mod check_cmd;
+pub mod doctor_cmd;
 pub mod export_cmd;
 pub mod merge_cmd;
 pub mod replay_cmd;

@@ -7,7 +7,8 @@ use clap::{Parser, Subcommand};
 use std::ffi::OsString;
 use std::process::ExitCode;
 use teleop::{
-    baseline_cmd, bench_cmd, check_cmd, export_cmd, merge_cmd, replay_cmd, report_cmd, sim_cmd,
+    baseline_cmd, bench_cmd, check_cmd, doctor_cmd, export_cmd, merge_cmd, replay_cmd, report_cmd,
+    sim_cmd,
 };
 use teleop_cli::CliError;
 
@@ -48,6 +49,9 @@ enum Command {
     Check(check_cmd::CheckArgs),
     /// Print BENCHMARKS.md from the run directories scripts/bench.sh leaves.
     BenchTable(bench_cmd::BenchTableArgs),
+    /// What this machine offers a real-time loop (preemption, clocksource, C-states,
+    /// isolated CPUs, RT throttling, SCHED_FIFO, mlockall, ...), each with a verdict.
+    Doctor(doctor_cmd::DoctorArgs),
 }
 
 fn run(cli: Cli) -> Result<(), CliError> {
@@ -62,6 +66,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
         Command::Report(a) => report_cmd::run(a),
         Command::Check(a) => check_cmd::run(a),
         Command::BenchTable(a) => bench_cmd::run(a),
+        Command::Doctor(a) => doctor_cmd::run(a),
     }
 }
 

@@ -8,6 +8,7 @@
 
 use crate::grants::OutageSpan;
 use crate::hdr::LatencySummary;
+use crate::machine::MachineReport;
 use crate::stats::{Refused, Rejoin, RobotStats, SchedulerStats};
 use crate::summary::{FaultReport, GrantStats, ProcessStats, Processes, RunSummary, SummaryFile};
 use serde::de::DeserializeOwned;
@@ -110,6 +111,7 @@ pub(super) fn summary_template() -> Value {
             reason: String::new(),
         }],
         latency,
+        machine: Some(Box::new(MachineReport::template())),
         ..SchedulerStats::default()
     };
     let file = SummaryFile {
@@ -274,6 +276,11 @@ mod tests {
                 "/processes/scheduler/rejoins/0/k",
                 Value::from(0.5),
                 "processes.scheduler.rejoins[0].k",
+            ),
+            (
+                "/processes/scheduler/machine/cpuidle/states/0/states/0/latency_us",
+                Value::from("deep"),
+                "processes.scheduler.machine.cpuidle.states[0].states[0].latency_us",
             ),
             (
                 "/processes/master/latency/wake/p50",
