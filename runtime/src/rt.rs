@@ -220,9 +220,13 @@ pub fn thread_counters() -> Option<SchedCounters> {
 pub fn counters_since(after: SchedCounters, before: SchedCounters) -> SchedCounters {
     SchedCounters {
         run_ns: after.run_ns.saturating_sub(before.run_ns),
-        runqueue_wait_ns: after.runqueue_wait_ns.saturating_sub(before.runqueue_wait_ns),
+        runqueue_wait_ns: after
+            .runqueue_wait_ns
+            .saturating_sub(before.runqueue_wait_ns),
         timeslices: after.timeslices.saturating_sub(before.timeslices),
-        voluntary_switches: after.voluntary_switches.saturating_sub(before.voluntary_switches),
+        voluntary_switches: after
+            .voluntary_switches
+            .saturating_sub(before.voluntary_switches),
         involuntary_switches: after
             .involuntary_switches
             .saturating_sub(before.involuntary_switches),

@@ -645,6 +645,9 @@ pub fn run(a: &ProcessArgs) -> Result<(), ProcessError> {
     // A bad prefix is bad input: refuse it before touching shared memory.
     ServiceNames::new(&a.prefix)?;
     cleanup_dead_nodes();
+    // What the machine offers a real-time loop, once, before the loop and before the
+    // real-time set-up (whose mlockall the probe's munlockall would undo).
+    let machine = crate::doctor::probe();
     let place = crate::rt::Place::Scheduler {
         robots: s.n_slaves() + 1,
     };
@@ -671,6 +674,7 @@ pub fn run(a: &ProcessArgs) -> Result<(), ProcessError> {
             role: "scheduler".into(),
             clock: a.clock.name().into(),
             rt,
+            machine: Some(Box::new(machine)),
             ..SchedulerStats::default()
         },
         jitter: None,
