@@ -1,6 +1,6 @@
 //! The testbed's offline front-end: the reference simulator, the scenario
-//! catalogue, merging and checking testbed runs, and reports; the `teleop` binary uses
-//! it. `teleop certify` runs the sibling binary `teleop-certify` of the package
+//! catalogue, merging and checking testbed runs, reports, and the transport
+//! benchmark (`teleop bench transport`); the `teleop` binary uses it. `teleop certify` runs the sibling binary `teleop-certify` of the package
 //! `teleop-certify`: the certification links OpenBLAS, whose loading alone costs a
 //! `teleop sim` run a few milliseconds of its ~20, so nothing here links it.
 //!
@@ -8,6 +8,7 @@
 
 pub mod baseline_cmd;
 pub mod bench_cmd;
+pub mod bench_transport;
 pub mod check_cmd;
 pub mod export_cmd;
 pub mod merge_cmd;

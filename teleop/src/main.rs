@@ -7,7 +7,8 @@ use clap::{Parser, Subcommand};
 use std::ffi::OsString;
 use std::process::ExitCode;
 use teleop::{
-    baseline_cmd, bench_cmd, check_cmd, export_cmd, merge_cmd, replay_cmd, report_cmd, sim_cmd,
+    baseline_cmd, bench_cmd, bench_transport, check_cmd, export_cmd, merge_cmd, replay_cmd,
+    report_cmd, sim_cmd,
 };
 use teleop_cli::CliError;
 
@@ -48,6 +49,9 @@ enum Command {
     Check(check_cmd::CheckArgs),
     /// Print BENCHMARKS.md from the run directories scripts/bench.sh leaves.
     BenchTable(bench_cmd::BenchTableArgs),
+    /// Benchmarks: `teleop bench transport` (iceoryx2, UDP and Unix-socket latency
+    /// between two processes).
+    Bench(bench_transport::BenchArgs),
 }
 
 fn run(cli: Cli) -> Result<(), CliError> {
@@ -62,6 +66,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
         Command::Report(a) => report_cmd::run(a),
         Command::Check(a) => check_cmd::run(a),
         Command::BenchTable(a) => bench_cmd::run(a),
+        Command::Bench(a) => bench_transport::run(a),
     }
 }
 
