@@ -7,8 +7,8 @@ use clap::{Parser, Subcommand};
 use std::ffi::OsString;
 use std::process::ExitCode;
 use teleop::{
-    baseline_cmd, bench_cmd, check_cmd, doctor_cmd, export_cmd, merge_cmd, replay_cmd, report_cmd,
-    sim_cmd,
+    baseline_cmd, bench_cmd, bench_transport, check_cmd, doctor_cmd, export_cmd, merge_cmd,
+    replay_cmd, report_cmd, sim_cmd,
 };
 use teleop_cli::CliError;
 
@@ -52,6 +52,9 @@ enum Command {
     /// What this machine offers a real-time loop (preemption, clocksource, C-states,
     /// isolated CPUs, RT throttling, SCHED_FIFO, mlockall, ...), each with a verdict.
     Doctor(doctor_cmd::DoctorArgs),
+    /// Benchmarks: `teleop bench transport` (iceoryx2, UDP and Unix-socket latency
+    /// between two processes).
+    Bench(bench_transport::BenchArgs),
 }
 
 fn run(cli: Cli) -> Result<(), CliError> {
@@ -67,6 +70,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
         Command::Check(a) => check_cmd::run(a),
         Command::BenchTable(a) => bench_cmd::run(a),
         Command::Doctor(a) => doctor_cmd::run(a),
+        Command::Bench(a) => bench_transport::run(a),
     }
 }
 
