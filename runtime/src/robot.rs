@@ -599,6 +599,10 @@ impl<N: RobotNode> RobotProcess<N> {
             }
             j += 1;
             clock.ran(j, self);
+            if j % self.steps_per_sample == 0 {
+                // Off the sampling step's path: its sample's loan, now.
+                self.ports.samples.prepare();
+            }
             if let Some(rec) = self.jitter.as_mut() {
                 rec.tick(now_ns());
             }

@@ -20,6 +20,30 @@ pub struct IoxPub<T: std::fmt::Debug + ZeroCopySend + 'static> {
     /// a notifier is 1.4 kB, which would sit inline in every port of the 1 kHz loop
     /// on one host, where it is `None`.
     wake: Option<Box<Notifier<ipc::Service>>>,
+    /// A sample loaned ahead of its send ([`IoxPub::prepare`]).
+    loaned: std::cell::RefCell<Option<Loaned<T>>>,
+}
+
+/// A loaned, not yet written sample of `T`.
+type Loaned<T> = iceoryx2::sample_mut_uninit::SampleMutUninit<
+    ipc::Service,
+    std::mem::MaybeUninit<T>,
+    (),
+>;
+
+impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> IoxPub<T> {
+    /// Loans the next send's sample now. A loan is the costly part of a send after
+    /// the loop slept (4–9 µs of cache and TLB misses in the shared memory's
+    /// allocator, measured on this VM, against 1–3 µs for the send itself): a robot
+    /// loans in the step before a sampling step, so that at s_k only the write and
+    /// the send remain. Zero-copy's own pattern (loan, write in place, send); a
+    /// failed loan is left to the send, which loans again and reports it.
+    pub fn prepare(&self) {
+        let mut loaned = self.loaned.borrow_mut();
+        if loaned.is_none() {
+            *loaned = self.port.loan_uninit().ok();
+        }
+    }
 }
 
 impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Publish<T> for IoxPub<T> {
@@ -28,10 +52,14 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Publish<T> for IoxPub<T
             name: self.name.clone(),
             source,
         };
-        let sample = self
-            .port
-            .loan_uninit()
-            .map_err(|e| failed(SendFailure::Loan(e)))?;
+        let ahead = self.loaned.borrow_mut().take();
+        let sample = match ahead {
+            Some(s) => s,
+            None => self
+                .port
+                .loan_uninit()
+                .map_err(|e| failed(SendFailure::Loan(e)))?,
+        };
         let sent = sample
             .write_payload(msg)
             .send()
@@ -279,7 +307,12 @@ pub(crate) fn publisher<T: std::fmt::Debug + ZeroCopySend + Copy + 'static>(
             name: name.clone(),
             source: PortError::Publisher(e),
         })?;
-    Ok(Pub::Iox(IoxPub { port, name, wake }))
+    Ok(Pub::Iox(IoxPub {
+        port,
+        name,
+        wake,
+        loaned: std::cell::RefCell::new(None),
+    }))
 }
 
 pub(crate) fn subscriber<T: std::fmt::Debug + ZeroCopySend + Copy + 'static>(

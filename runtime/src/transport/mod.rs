@@ -266,6 +266,14 @@ impl<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + Copy + 'static> Pub<
             Pub::Udp(p) => Publish::<T>::send(p, msg),
         }
     }
+
+    /// Readies the next send where the transport can (iceoryx2 loans its sample
+    /// ahead: [`iox::IoxPub::prepare`]; a socket has nothing to ready).
+    pub fn prepare(&self) {
+        if let Pub::Iox(p) = self {
+            p.prepare();
+        }
+    }
 }
 
 /// A subscriber of `T` over whichever transport the run uses (see [`Pub`]).
