@@ -251,6 +251,10 @@ pub trait Subscribe<T> {
 /// An enum rather than a boxed trait object: the port sits inline in the ports
 /// struct, so the 1 kHz loop, which runs cache-cold after every sleep, does not
 /// chase a pointer and a vtable per port.
+// The iceoryx2 variant is the larger (it holds a sample loaned ahead): a port is
+// made once at start-up, never moved in the loop, so the size costs nothing there,
+// and boxing it would put the pointer chase back.
+#[allow(clippy::large_enum_variant)]
 pub enum Pub<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + 'static> {
     /// Over iceoryx2.
     Iox(iox::IoxPub<T>),
