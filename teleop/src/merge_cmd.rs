@@ -9,9 +9,11 @@
 //! function) and `summary.json` (as `teleop sim` does, plus `complete`, `incomplete`
 //! and `processes`).
 //!
-//! Values are never reformatted through another precision: a field is parsed with
-//! `str::parse::<f64>`, which inverts Rust's shortest round-trip `{}` formatting
-//! exactly, and written back with the same [`TraceWriter`]. That is what makes the
+//! Values are never reformatted through another precision: a robot's fields are
+//! copied into the row as its [`TraceWriter`] wrote them, Rust's shortest round-trip
+//! `{}` formatting, which the simulator's trace uses too; the fields the merge
+//! computes with are parsed with `str::parse::<f64>`, which inverts that formatting
+//! exactly, and `t` and e_i are formatted the same way. That is what makes the
 //! merged trace of a lockstep run byte-identical to `teleop sim`'s.
 //!
 //! Exit codes: 0 merged and fine; 1 merged, but the run diverged or a file is missing
@@ -21,8 +23,9 @@
 use serde::Serialize;
 use serde::ser::SerializeMap;
 use std::fs;
-use std::io::{BufRead, BufReader, BufWriter};
+use std::io::{BufRead, BufReader, BufWriter, Write as _};
 use std::path::{Path, PathBuf};
+use std::sync::mpsc;
 use teleop_cli::CliError;
 use teleop_common::RobotId;
 use teleop_common::config::Scenario;
@@ -35,7 +38,7 @@ use teleop_files::grants::GrantLog;
 use teleop_files::run_dir::{Grants, Process, RunDir, RunDirError, TracePart};
 use teleop_files::stats::RobotStats;
 use teleop_files::summary::{FaultReport, GrantStats, RunSummary};
-use teleop_files::trace::TraceWriter;
+use teleop_files::trace::{FieldText, TraceWriter};
 
 /// Arguments of `teleop merge`.
 #[derive(Debug, clap::Args)]
@@ -47,21 +50,71 @@ pub struct MergeArgs {
 }
 
 /// One robot process's trace, read line by line in step with the others so that a
-/// long run is merged without holding any trace in memory.
+/// long run is merged without holding any trace in memory. Its lines are read and
+/// parsed on a thread of its own ([`read_rows`]), a batch of rows ahead of the
+/// merge, which then only places and copies them: on 2 cores the parsing and the
+/// writing of the merged rows overlap.
 struct TraceSource {
     /// File name inside the run directory (for messages and `incomplete`).
     name: String,
-    /// `None` once the file is missing or has failed.
-    reader: Option<BufReader<fs::File>>,
+    /// `None` once the file is missing, has ended or has failed.
+    feed: Option<Feed>,
     /// Where the block's columns go in the full row (the `t` column excluded).
     offset: usize,
-    /// Fields per line, `t` included.
-    width: usize,
     /// Rows read successfully.
     rows: usize,
     /// Why the file ended before the merge needed it to, if it did.
     problem: Option<String>,
-    line: String,
+    /// Fields per line, `t` included.
+    width: usize,
+}
+
+/// The rows a trace's reader thread hands over.
+struct Feed {
+    rows: mpsc::Receiver<Batch>,
+    /// Batches taken, for the reader to fill again.
+    spent: mpsc::SyncSender<Batch>,
+    /// The batch being taken.
+    batch: Batch,
+    /// Its row after the current one.
+    next: usize,
+}
+
+/// Rows per batch: a reader thread is woken once per this many.
+const BATCH_ROWS: usize = 512;
+
+/// A run of parsed rows of one trace, and how the trace went on after them.
+#[derive(Default)]
+struct Batch {
+    /// Each row's fields (`t`, then the block), row after row. A field the merge
+    /// only needs to know finite (see [`Field::Finite`]) holds 0 when it is.
+    values: Vec<f64>,
+    /// Each row's block as the robot wrote it (everything after `t,`), one after
+    /// the other; `ends` says where each ends.
+    text: String,
+    ends: Vec<usize>,
+    /// After the last row: `Some(None)` the file ended there cleanly, `Some(Some(why))`
+    /// it failed there; `None` more rows follow.
+    end: Option<Option<String>>,
+}
+
+impl Batch {
+    fn clear(&mut self) {
+        self.values.clear();
+        self.text.clear();
+        self.ends.clear();
+        self.end = None;
+    }
+}
+
+/// What the merge needs of one field of a robot's row.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Field {
+    /// Its value: `t` (to place the row), q (for e_i), q̇ and f (for the summary).
+    Value,
+    /// Only whether it is a number and whether it is finite (the summary's bound on
+    /// non-finite states): τ and p.
+    Finite,
 }
 
 /// What reading the next row of a trace gave.
@@ -79,16 +132,24 @@ impl TraceSource {
         name: String,
         expected: &[String],
         offset: usize,
+        layout: &TraceLayout,
     ) -> Result<Self, CliError> {
         let path = dir.file(&name);
+        let dof = layout.dof;
+        // `t`, then the block: q, q̇, τ, f (dof each), p.
+        let fields: Vec<Field> = (0..expected.len())
+            .map(|i| match i.checked_sub(1) {
+                Some(b) if (2 * dof..3 * dof).contains(&b) || b >= 4 * dof => Field::Finite,
+                _ => Field::Value,
+            })
+            .collect();
         let mut src = TraceSource {
             name,
-            reader: None,
+            feed: None,
             offset,
-            width: expected.len(),
             rows: 0,
             problem: None,
-            line: String::new(),
+            width: expected.len(),
         };
         let file = match fs::File::open(&path) {
             Ok(f) => f,
@@ -98,11 +159,12 @@ impl TraceSource {
             }
         };
         let mut reader = BufReader::with_capacity(1 << 18, file);
-        match read_full_line(&mut reader, &mut src.line) {
+        let mut header = String::new();
+        match read_full_line(&mut reader, &mut header) {
             Err(e) => src.problem = Some(format!("cannot read: {e}")),
             Ok(false) => src.problem = Some("no header: the file is empty or cut off".into()),
             Ok(true) => {
-                let found: Vec<&str> = src.line.split(',').collect();
+                let found: Vec<&str> = header.split(',').collect();
                 if found != expected {
                     return Err(CliError::BadInput(format!(
                         "{}: {}",
@@ -110,60 +172,143 @@ impl TraceSource {
                         header_mismatch(expected, &found)
                     )));
                 }
-                src.reader = Some(reader);
+                let (tx, rows) = mpsc::sync_channel(2);
+                let (spent, back) = mpsc::sync_channel(3);
+                let reader = std::thread::Builder::new()
+                    .name("trace-reader".into())
+                    .spawn(move || read_rows(reader, &fields, &tx, &back));
+                match reader {
+                    Ok(_) => {
+                        src.feed = Some(Feed {
+                            rows,
+                            spent,
+                            batch: Batch::default(),
+                            next: 0,
+                        })
+                    }
+                    Err(e) => src.problem = Some(format!("cannot start its reader: {e}")),
+                }
             }
         }
         Ok(src)
     }
 
-    /// Reads the next row into `row` (its `t` into `t`), or records why it cannot.
-    fn next(&mut self, row: &mut [f64], t: &mut f64) -> Next {
-        let Some(reader) = self.reader.as_mut() else {
+    /// Moves on to the next row, or records why there is none.
+    fn next(&mut self) -> Next {
+        let Some(feed) = self.feed.as_mut() else {
             return Next::End;
         };
-        let line_no = self.rows + 2;
-        let failure = match read_full_line(reader, &mut self.line) {
-            Err(e) => Some(format!("cannot read line {line_no}: {e}")),
-            Ok(false) if self.line.is_empty() => None,
-            Ok(false) => Some(format!(
-                "line {line_no} is cut off (no end of line): the process stopped mid-write"
-            )),
-            Ok(true) => parse_fields(&self.line, self.width, line_no, |i, v| {
-                if i == 0 {
-                    *t = v;
-                } else {
-                    row[self.offset + i - 1] = v;
-                }
-            })
-            .err(),
-        };
-        match failure {
-            None if self.line.is_empty() => {
-                self.reader = None;
-                Next::End
-            }
-            None => {
+        loop {
+            if feed.next < feed.batch.ends.len() {
+                feed.next += 1;
                 self.rows += 1;
-                Next::Row
+                return Next::Row;
             }
-            Some(f) => {
-                self.fail(f);
-                Next::End
+            if let Some(end) = feed.batch.end.take() {
+                self.feed = None;
+                if let Some(why) = end {
+                    self.fail(why);
+                }
+                return Next::End;
             }
+            let Ok(batch) = feed.rows.recv() else {
+                self.fail("its reader stopped".into());
+                return Next::End;
+            };
+            let spent = std::mem::replace(&mut feed.batch, batch);
+            // Full: the reader has batches enough, this one is dropped.
+            let _ = feed.spent.try_send(spent);
+            feed.next = 0;
+        }
+    }
+
+    /// The current row's fields: `t`, then the block.
+    fn values(&self) -> &[f64] {
+        match &self.feed {
+            Some(f) if f.next > 0 => &f.batch.values[(f.next - 1) * self.width..][..self.width],
+            _ => &[],
+        }
+    }
+
+    /// The current row's `t`.
+    fn t(&self) -> f64 {
+        self.values().first().copied().unwrap_or(f64::NAN)
+    }
+
+    /// The current row's block as the robot wrote it (everything after `t,`).
+    fn block_text(&self) -> &str {
+        match &self.feed {
+            Some(f) if f.next > 0 => {
+                let from = match f.next {
+                    1 => 0,
+                    n => f.batch.ends[n - 2],
+                };
+                &f.batch.text[from..f.batch.ends[f.next - 1]]
+            }
+            _ => "",
         }
     }
 
     /// Stops reading this file and records why.
     fn fail(&mut self, why: String) {
-        self.reader = None;
+        // Dropping the feed ends its reader at its next hand-over.
+        self.feed = None;
         self.problem.get_or_insert(why);
     }
 
     /// Reads (and discards) what is left, so a short file reports how short it is
     /// even when another file ended first.
-    fn count_rest(&mut self, scratch: &mut [f64]) {
-        let mut t = 0.0;
-        while let Next::Row = self.next(scratch, &mut t) {}
+    fn count_rest(&mut self) {
+        while let Next::Row = self.next() {}
+    }
+}
+
+/// A trace's reader thread: reads and parses the lines after the header, hands them
+/// over [`BATCH_ROWS`] at a time, and ends after the batch that says how the file
+/// ended, or once the merge no longer takes its rows.
+fn read_rows(
+    mut reader: BufReader<fs::File>,
+    fields: &[Field],
+    rows: &mpsc::SyncSender<Batch>,
+    spent: &mpsc::Receiver<Batch>,
+) {
+    let width = fields.len();
+    let mut lines = Lines::default();
+    let mut values = vec![0.0; width];
+    let mut read = 0;
+    loop {
+        let mut batch = spent.try_recv().unwrap_or_else(|_| Batch {
+            values: Vec::with_capacity(width * BATCH_ROWS),
+            text: String::with_capacity(lines.line.len() * BATCH_ROWS),
+            ends: Vec::with_capacity(BATCH_ROWS),
+            end: None,
+        });
+        batch.clear();
+        while batch.ends.len() < BATCH_ROWS && batch.end.is_none() {
+            let line_no = read + 2;
+            lines.advance();
+            let row = match read_full_line(&mut reader, &mut lines.line) {
+                Err(e) => Err(Some(format!("cannot read line {line_no}: {e}"))),
+                Ok(false) if lines.line.is_empty() => Err(None),
+                Ok(false) => Err(Some(format!(
+                    "line {line_no} is cut off (no end of line): the process stopped mid-write"
+                ))),
+                Ok(true) => lines.parse(fields, line_no, &mut values).map_err(Some),
+            };
+            match row {
+                Ok(start) => {
+                    batch.values.extend_from_slice(&values);
+                    batch.text.push_str(&lines.line[start..]);
+                    batch.ends.push(batch.text.len());
+                    read += 1;
+                }
+                Err(end) => batch.end = Some(end),
+            }
+        }
+        let last = batch.end.is_some();
+        if rows.send(batch).is_err() || last {
+            return;
+        }
     }
 }
 
@@ -173,23 +318,20 @@ impl TraceSource {
 struct RobotTraces {
     parts: Vec<TraceSource>,
     current: usize,
-    /// A row read ahead of its step (the first row after a gap), held in `scratch`.
+    /// The `t` of a row read ahead of its step (the first row after a gap), held in
+    /// the current part.
     pending: Option<f64>,
-    scratch: Vec<f64>,
 }
 
 impl RobotTraces {
-    /// Copies this robot's block for time `t` into `row`; false when it has none (a
-    /// gap, or every part has ended).
-    fn take(&mut self, t: f64, row: &mut [f64]) -> bool {
+    /// This robot's row for time `t`, if it has one: `None` in a gap, or once every
+    /// part has ended.
+    fn take(&mut self, t: f64) -> Option<&TraceSource> {
         loop {
-            let Some(part) = self.parts.get_mut(self.current) else {
-                return false;
-            };
+            let part = self.parts.get_mut(self.current)?;
             if self.pending.is_none() {
-                let mut tt = 0.0;
-                match part.next(&mut self.scratch, &mut tt) {
-                    Next::Row => self.pending = Some(tt),
+                match part.next() {
+                    Next::Row => self.pending = Some(part.t()),
                     Next::End => {
                         self.current += 1;
                         continue;
@@ -200,13 +342,11 @@ impl RobotTraces {
                 continue;
             };
             if tt.to_bits() == t.to_bits() {
-                let (off, width) = (part.offset, part.width - 1);
-                row[off..off + width].copy_from_slice(&self.scratch[off..off + width]);
                 self.pending = None;
-                return true;
+                return self.parts.get(self.current);
             }
             if tt > t {
-                return false;
+                return None;
             }
             // Earlier than the step we are at: the row is out of place.
             part.rows -= 1;
@@ -235,31 +375,119 @@ fn read_full_line(r: &mut impl BufRead, line: &mut String) -> std::io::Result<bo
     teleop_files::run_dir::read_line(r, line)
 }
 
-/// Parses a CSV line of exactly `width` numbers, handing each to `put(index, value)`.
-fn parse_fields(
-    line: &str,
-    width: usize,
-    line_no: usize,
-    mut put: impl FnMut(usize, f64),
-) -> Result<(), String> {
-    let mut n = 0;
-    for (i, field) in line.split(',').enumerate() {
-        if i >= width {
-            break;
+/// A robot's line split into its fields, and the line before it: a field whose text
+/// is the same as the line before's keeps the value parsed then (most do, see
+/// [`FieldText`]).
+#[derive(Default)]
+struct Lines {
+    line: String,
+    /// Each field's byte range in `line`.
+    spans: Vec<(usize, usize)>,
+    prev: String,
+    prev_spans: Vec<(usize, usize)>,
+    /// The commas of `line`.
+    commas: Vec<usize>,
+}
+
+impl Lines {
+    /// Makes the current line the one before, for the next to be read into `line`.
+    fn advance(&mut self) {
+        std::mem::swap(&mut self.line, &mut self.prev);
+        std::mem::swap(&mut self.spans, &mut self.prev_spans);
+    }
+
+    /// Parses `line`, a CSV line of exactly `fields.len()` numbers, into `values`,
+    /// which hold the line before's: a [`Field::Finite`] field as 0 when it is a
+    /// plain finite decimal, else as its value. Returns where the second field
+    /// starts.
+    fn parse(
+        &mut self,
+        fields: &[Field],
+        line_no: usize,
+        values: &mut [f64],
+    ) -> Result<usize, String> {
+        let width = fields.len();
+        let line = self.line.as_str();
+        self.commas.clear();
+        comma_offsets(line.as_bytes(), &mut self.commas);
+        let total = self.commas.len() + 1;
+        self.spans.clear();
+        let mut from = 0;
+        for (i, &to) in self
+            .commas
+            .iter()
+            .chain([&line.len()])
+            .enumerate()
+            .take(width)
+        {
+            // A comma is ASCII: the pieces between commas are `str`s.
+            let field = &line[from..to];
+            self.spans.push((from, to));
+            from = to + 1;
+            let same = self
+                .prev_spans
+                .get(i)
+                .is_some_and(|&(a, b)| self.prev.as_bytes()[a..b] == *field.as_bytes());
+            if same {
+                continue;
+            }
+            let v = match fields[i] {
+                Field::Finite if plain_finite(field.as_bytes()) => Some(0.0),
+                _ => field.parse::<f64>().ok(),
+            };
+            values[i] = v.ok_or_else(|| {
+                format!("line {line_no}, field {}: `{field}` is not a number", i + 1)
+            })?;
         }
-        let v = field
-            .parse::<f64>()
-            .map_err(|_| format!("line {line_no}, field {}: `{field}` is not a number", i + 1))?;
-        put(i, v);
-        n = i + 1;
+        if total != width {
+            return Err(format!(
+                "line {line_no} has {total} fields, expected {width}"
+            ));
+        }
+        Ok(self.spans.get(1).map_or(line.len(), |&(a, _)| a))
     }
-    let total = line.split(',').count();
-    if n != width || total != width {
-        return Err(format!(
-            "line {line_no} has {total} fields, expected {width}"
-        ));
+}
+
+/// Pushes the byte offset of every comma of `s` onto `out`, eight bytes at a time:
+/// a robot's trace is mostly short fields, and finding their ends byte by byte was
+/// a fifth of the merge's time.
+fn comma_offsets(s: &[u8], out: &mut Vec<usize>) {
+    const ONES: u64 = 0x0101_0101_0101_0101;
+    const LOW7: u64 = 0x7f7f_7f7f_7f7f_7f7f;
+    let (words, rest) = s.as_chunks::<8>();
+    for (w, word) in words.iter().enumerate() {
+        let v = u64::from_le_bytes(*word) ^ (ONES * u64::from(b','));
+        // The high bit of every byte of v that is zero, and only of those: the low
+        // seven bits are added without a carry out of their byte.
+        let mut zeros = !(((v & LOW7) + LOW7) | v | LOW7);
+        while zeros != 0 {
+            out.push(8 * w + (zeros.trailing_zeros() / 8) as usize);
+            zeros &= zeros - 1;
+        }
     }
-    Ok(())
+    let base = 8 * words.len();
+    out.extend(
+        rest.iter()
+            .enumerate()
+            .filter(|(_, b)| **b == b',')
+            .map(|(i, _)| base + i),
+    );
+}
+
+/// Whether `s` is a plain decimal, `-?d+(.d+)?` with at most 308 integer digits: a
+/// number that `str::parse::<f64>` reads as finite (under 10^308), known without
+/// computing it. `{}` writes every finite f64 so.
+fn plain_finite(s: &[u8]) -> bool {
+    let s = s.strip_prefix(b"-").unwrap_or(s);
+    let int = s.iter().take_while(|b| b.is_ascii_digit()).count();
+    if int == 0 || int > 308 {
+        return false;
+    }
+    match &s[int..] {
+        [] => true,
+        [b'.', frac @ ..] => !frac.is_empty() && frac.iter().all(u8::is_ascii_digit),
+        _ => false,
+    }
 }
 
 /// Says where a header departs from the expected one.
@@ -514,17 +742,29 @@ struct Merged {
 /// there). A step at which some robot has no row (its process was dead, or had not
 /// rejoined yet) is written with that robot's columns NaN and left out of the
 /// summary; the merge stops early only once every trace has ended.
+///
+/// A robot's block is copied into the row as the robot wrote it: its
+/// [`teleop_files::trace::RowSink`] formats with [`TraceWriter`], so the text is
+/// what formatting the value again would give, and only `t` and e_i, which the merge
+/// computes, are formatted here. The summary is fed the values it reads (t, q̇, f,
+/// e_i) and, for τ and p, whether they are finite (see [`Field`]).
 fn merge_rows<W: std::io::Write>(
     s: &Scenario,
     layout: &TraceLayout,
     robots: &mut [RobotTraces],
-    trace: &mut TraceWriter<W>,
+    out: &mut W,
     summary: &mut SummaryBuilder,
 ) -> std::io::Result<Merged> {
+    use std::fmt::Write as _;
     let (dt_ns, total_steps) = (s.dt_ns(), s.total_steps());
     let gammas: Vec<&[f64]> = s.slaves.iter().map(|c| c.gamma.as_slice()).collect();
+    let block = layout.robot_row_width() - 1;
+    let missing = vec!["NaN"; block].join(",");
     let mut row = vec![0.0; layout.width()];
     let mut q_master = vec![0.0; layout.dof];
+    let mut text = String::with_capacity(32 * layout.width());
+    // e_i's columns, slave by slave: most of their values repeat from step to step.
+    let mut errors = vec![FieldText::default(); layout.slaves * layout.dof];
     let mut merged = Merged {
         steps: 0,
         diverged: false,
@@ -533,11 +773,34 @@ fn merge_rows<W: std::io::Write>(
     for step in 0..=total_steps {
         let t = step_time(step, dt_ns);
         let mut all = true;
-        for r in robots.iter_mut() {
-            if !r.take(t, &mut row) {
-                all = false;
-                let (off, width) = (r.parts[0].offset, r.parts[0].width - 1);
-                row[off..off + width].fill(f64::NAN);
+        text.clear();
+        // Writing to a String cannot fail.
+        let _ = write!(text, "{t}");
+        row[0] = t;
+        for (r, robot) in robots.iter_mut().enumerate() {
+            let off = robot.parts[0].offset;
+            text.push(',');
+            match robot.take(t) {
+                Some(part) => {
+                    row[off..off + block].copy_from_slice(&part.values()[1..]);
+                    text.push_str(part.block_text());
+                }
+                None => {
+                    all = false;
+                    row[off..off + block].fill(f64::NAN);
+                    text.push_str(&missing);
+                }
+            }
+            // The master comes first; each slave's block is followed by its e_i.
+            let Some(i) = r.checked_sub(1) else {
+                q_master.copy_from_slice(&row[layout.master()..][..layout.dof]);
+                continue;
+            };
+            write_error(layout, i, &q_master, gammas[i], &mut row);
+            let values = &row[layout.slave(i) + layout.error()..][..layout.dof];
+            for (e, column) in values.iter().zip(&mut errors[i * layout.dof..]) {
+                text.push(',');
+                text.push_str(column.text(*e));
             }
         }
         if !all {
@@ -546,12 +809,8 @@ fn merge_rows<W: std::io::Write>(
                 break;
             }
         }
-        row[0] = t;
-        q_master.copy_from_slice(&row[layout.master()..][..layout.dof]);
-        for (i, gamma) in gammas.iter().enumerate() {
-            write_error(layout, i, &q_master, gamma, &mut row);
-        }
-        trace.row(&row)?;
+        text.push('\n');
+        out.write_all(text.as_bytes())?;
         merged.steps = step + 1;
         if all && summary.push(&row) {
             merged.diverged = true;
@@ -591,21 +850,23 @@ pub fn run(a: MergeArgs) -> Result<(), CliError> {
             .trace_parts(robot)
             .into_iter()
             .map(|TracePart { name, .. }| {
-                TraceSource::open(&run_dir, name, &expected(offset), offset)
+                TraceSource::open(&run_dir, name, &expected(offset), offset, &layout)
             })
             .collect::<Result<Vec<_>, _>>()?;
         robots.push(RobotTraces {
             parts,
             current: 0,
             pending: None,
-            scratch: vec![0.0; layout.width()],
         });
     }
     let grants = read_grants(&run_dir, n)?;
 
     let trace_path = dir.join("trace.csv");
     let file = fs::File::create(&trace_path).map_err(|e| io_failed(&trace_path, e))?;
+    // The header by the simulator's writer; the rows, spliced, straight into the
+    // buffer (see [`merge_rows`]).
     let mut trace = TraceWriter::new(BufWriter::with_capacity(1 << 20, file), &layout)
+        .and_then(TraceWriter::finish)
         .map_err(|e| io_failed(&trace_path, e))?;
     let mut summary = SummaryBuilder::new(layout, s.duration, s.dt);
     let (dt_ns, total_steps) = (s.dt_ns(), s.total_steps());
@@ -614,7 +875,7 @@ pub fn run(a: MergeArgs) -> Result<(), CliError> {
         diverged,
         short,
     } = merge_rows(&s, &layout, &mut robots, &mut trace, &mut summary)
-        .and_then(|m| trace.finish().map(|_| m))
+        .and_then(|m| trace.flush().map(|()| m))
         .map_err(|e| {
             io_failed(
                 &trace_path,
@@ -630,11 +891,10 @@ pub fn run(a: MergeArgs) -> Result<(), CliError> {
     })
     .unwrap_or(0);
     let mut incomplete: Vec<(String, String)> = Vec::new();
-    let mut scratch = vec![0.0; layout.width()];
     for robot in &mut robots {
         if short {
             for part in &mut robot.parts {
-                part.count_rest(&mut scratch);
+                part.count_rest();
             }
         }
         let rows = robot.rows();
@@ -653,15 +913,16 @@ pub fn run(a: MergeArgs) -> Result<(), CliError> {
                 first.name.clone(),
                 format!("{rows} of {needed_rows} rows (restarts included); {why}"),
             ));
-        } else if !short && !diverged && first.reader.is_some() {
-            let mut t = 0.0;
-            if let Next::Row = first.next(&mut scratch, &mut t) {
-                teleop_cli::say!(
-                    "teleop merge: warning: {} has rows after t = {} s (the scenario's end); ignored",
-                    first.name,
-                    s.duration
-                );
-            }
+        } else if !short
+            && !diverged
+            && first.feed.is_some()
+            && let Next::Row = first.next()
+        {
+            teleop_cli::say!(
+                "teleop merge: warning: {} has rows after t = {} s (the scenario's end); ignored",
+                first.name,
+                s.duration
+            );
         }
     }
 
@@ -793,22 +1054,88 @@ fn print_table(s: &Scenario, r: &RunSummary, p: &Processes, rows: i64) {
 mod tests {
     use super::*;
 
+    /// Parses `text` as the next line of `lines`.
+    fn parse(
+        lines: &mut Lines,
+        text: &str,
+        fields: &[Field],
+        values: &mut [f64],
+    ) -> Result<usize, String> {
+        lines.advance();
+        lines.line = text.to_string();
+        lines.parse(fields, 2, values)
+    }
+
     #[test]
     fn fields_round_trip_the_exact_bits() {
         for v in [0.1 + 0.2, -0.0, 1e-300, f64::MAX, 5e-324, -1.0 / 3.0] {
             let text = format!("{v}");
-            let mut got = 0.0;
-            parse_fields(&text, 1, 2, |_, x| got = x).expect("parses");
-            assert_eq!(got.to_bits(), v.to_bits(), "{text}");
+            let mut got = [0.0];
+            parse(&mut Lines::default(), &text, &[Field::Value], &mut got).expect("parses");
+            assert_eq!(got[0].to_bits(), v.to_bits(), "{text}");
         }
     }
 
     #[test]
     fn fields_count_is_checked() {
-        assert!(parse_fields("1,2,3", 2, 5, |_, _| {}).is_err());
-        assert!(parse_fields("1", 2, 5, |_, _| {}).is_err());
-        assert!(parse_fields("1,x", 2, 5, |_, _| {}).is_err());
-        assert!(parse_fields("1,2", 2, 5, |_, _| {}).is_ok());
+        let two = [Field::Value, Field::Finite];
+        let mut v = [0.0; 2];
+        let mut lines = Lines::default();
+        assert!(parse(&mut lines, "1,2,3", &two, &mut v).is_err());
+        assert!(parse(&mut lines, "1", &two, &mut v).is_err());
+        assert!(parse(&mut lines, "1,x", &two, &mut v).is_err());
+        assert_eq!(parse(&mut lines, "1,2", &two, &mut v), Ok(2));
+        assert_eq!(parse(&mut lines, "10,-2.5", &two, &mut v), Ok(3));
+    }
+
+    /// A field the merge only checks is 0 when finite and its value otherwise; a
+    /// field whose text repeats the line before's keeps that line's value; anything
+    /// else is parsed, or refused when it is no number.
+    #[test]
+    fn finite_fields_and_repeated_text() {
+        let fields = [Field::Value, Field::Finite, Field::Finite];
+        let mut v = [0.0; 3];
+        let mut lines = Lines::default();
+        parse(&mut lines, "0.5,-12.25,NaN", &fields, &mut v).expect("parses");
+        assert_eq!(v[..2], [0.5, 0.0]);
+        assert!(v[2].is_nan());
+        parse(&mut lines, "0.5,inf,1e400", &fields, &mut v).expect("parses");
+        assert_eq!(v, [0.5, f64::INFINITY, f64::INFINITY]);
+        // A plain decimal of 309 digits may be past f64::MAX: parsed, not assumed.
+        let big = "9".repeat(309);
+        parse(&mut lines, &format!("0.25,{big},7"), &fields, &mut v).expect("parses");
+        assert_eq!(v, [0.25, f64::INFINITY, 0.0]);
+        let e = parse(&mut lines, "0.25,1.5.1,7", &fields, &mut v).expect_err("no number");
+        assert_eq!(e, "line 2, field 2: `1.5.1` is not a number");
+        for bad in ["", "-", "1.", ".5", "--1"] {
+            assert!(!plain_finite(bad.as_bytes()), "{bad}");
+        }
+        for good in ["0", "-0", "12.5", "-0.000001", "100000000000000000000"] {
+            assert!(plain_finite(good.as_bytes()), "{good}");
+        }
+    }
+
+    /// Commas are found wherever they fall in the eight-byte words and the rest.
+    #[test]
+    fn commas_are_found_in_words_and_the_rest() {
+        for text in [
+            "",
+            ",",
+            "1,2",
+            ",,,,,,,,,,",
+            "0.123456,7,89,-1.5e3,,x,",
+            "abcdefgh,",
+        ] {
+            let want: Vec<usize> = text
+                .bytes()
+                .enumerate()
+                .filter(|(_, b)| *b == b',')
+                .map(|(i, _)| i)
+                .collect();
+            let mut got = Vec::new();
+            comma_offsets(text.as_bytes(), &mut got);
+            assert_eq!(got, want, "{text:?}");
+        }
     }
 
     #[test]
