@@ -27,8 +27,30 @@ done
 (
   cd "$root"
   scripts/deps.sh $netns
-  cargo build --release --locked -q -p master -p slave -p scheduler -p teleop \
-    -p teleop-certify -p teleop-launch
+  # A no-op `cargo build` takes 0.17–0.3 s here (measured), most of a fast run's
+  # start: it is skipped when every binary is there and no file of the
+  # workspace (outside target/, runs/ and .git) is newer than the stamp of the last
+  # build this script ran. The stamp is made before cargo starts (one per process:
+  # the tests run several of these at once), so that a file saved during the build
+  # is newer than it and the next run builds again. A change only cargo sees (the
+  # toolchain, RUSTFLAGS) needs the stamp removed: rm target/release/.run.sh-built.
+  stamp=target/release/.run.sh-built
+  bins=(master slave scheduler teleop teleop-certify teleop-launch)
+  fresh=0
+  if [ -e "$stamp" ]; then
+    fresh=1
+    for b in "${bins[@]}"; do [ -x "target/release/$b" ] || fresh=0; done
+    newer=$(find . \( -path ./target -o -path ./runs -o -path ./.git \) -prune -o \
+      -type f -newer "$stamp" -print -quit) || newer="(find failed)"
+    [ -z "$newer" ] || fresh=0
+  fi
+  if [ "$fresh" = 0 ]; then
+    mkdir -p target/release
+    touch "$stamp.$$"
+    cargo build --release --locked -q -p master -p slave -p scheduler -p teleop \
+      -p teleop-certify -p teleop-launch || { rm -f "$stamp.$$"; exit 1; }
+    mv -f "$stamp.$$" "$stamp"
+  fi
 )
 # From the caller's directory: relative paths on the command line mean it. The
 # launcher keeps this script's pid and name (`pgrep -f run.sh` still finds it).

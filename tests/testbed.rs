@@ -5,7 +5,8 @@
 
 use std::path::Path;
 use teleop_tests::{
-    ProcResult, TempDir, Testbed, assert_no_leftovers, expect_all_ok, read_csv, read_grants, run_in,
+    ProcResult, Role, Signal, TempDir, Testbed, assert_no_leftovers, expect_all_ok, read_csv,
+    read_grants, run_in,
 };
 
 /// Starts scheduler, master and slaves with the same flags; waits for all (a
@@ -149,6 +150,47 @@ fn lockstep_equals_sim_for_two_and_five_slaves() {
             std::fs::read_to_string(dir.path().join("run/report.md"))
                 .is_ok_and(|m| m.contains("errors.svg"))
         );
+    }
+}
+
+/// Lockstep's hand-off wakes a waiting process when the other side has answered,
+/// and a wake-up is only a hint: a robot that is slow at every event (slave 2 stopped
+/// for 10 ms, then let run for 1 ms, again and again until it ends), so that the
+/// scheduler and the other robots block on their listeners past their poll bound,
+/// still gives the simulator's run bit for bit, and so does lockstep over UDP,
+/// whose waits poll without wake-ups.
+#[test]
+fn lockstep_with_a_slow_robot_and_over_udp_equals_sim() {
+    for transport in ["iceoryx2", "udp"] {
+        let dir = TempDir::new(&format!("lockstep-slow-{transport}"));
+        let prefix = format!("t{}-ls-slow-{transport}", std::process::id());
+        let flags = [
+            "--clock",
+            "lockstep",
+            "--protocol",
+            "tod",
+            "--duration",
+            "6",
+            "--slaves",
+            "3",
+            "--transport",
+            transport,
+        ];
+        let mut tb = Testbed::start(dir.path(), &prefix, 3, &flags);
+        if transport == "iceoryx2" {
+            let mut stalls = 0;
+            // `Ok(false)`: slave 2 has ended and been reaped.
+            while tb.reap() > 0 && (*tb).signal(Role::Slave(2), Signal::Stop).expect("SIGSTOP") {
+                std::thread::sleep(std::time::Duration::from_millis(10));
+                let _ = (*tb).signal(Role::Slave(2), Signal::Cont);
+                std::thread::sleep(std::time::Duration::from_millis(1));
+                stalls += 1;
+            }
+            assert!(stalls > 10, "slave 2 was stalled only {stalls} times");
+        }
+        expect_all_ok(&tb.wait(std::time::Duration::from_secs(60)));
+        assert_no_leftovers(&prefix);
+        assert_lockstep_matches_sim(dir.path(), "free-motion", "tod", 3, "6");
     }
 }
 

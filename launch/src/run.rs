@@ -48,6 +48,10 @@ const STOP_GRACE: Duration = Duration::from_secs(15);
 const TERM_GRACE: Duration = Duration::from_secs(5);
 /// How often the supervision loop looks at its processes and signals.
 const POLL: Duration = Duration::from_millis(100);
+/// … in lockstep, where a whole run can take less than a second: the merge starts
+/// at most this long after the last process ended, not half of [`POLL`] on average.
+/// A real-time run keeps [`POLL`]: the launcher wakes its cores less.
+const LOCKSTEP_POLL: Duration = Duration::from_millis(5);
 
 /// `teleop-launch run`: the flags of `scripts/run.sh`. Values are passed to the
 /// processes exactly as given, so each process parses them itself.
@@ -683,6 +687,9 @@ fn run(args: RunArgs) -> Result<u8, RunError> {
     );
 
     let mut sup = Supervisor::new(limit);
+    if args.clock == "lockstep" {
+        sup.poll = LOCKSTEP_POLL;
+    }
     match zenoh.as_mut() {
         // A tunnel that ends during the run (its endpoint refused, say) cuts the
         // host off: stop rather than wait out the join timeout.
@@ -823,6 +830,8 @@ struct Supervisor {
     interrupted: Option<Signal>,
     /// A watchdog or the stop deadline had to intervene.
     failed: bool,
+    /// How often it looks.
+    poll: Duration,
 }
 
 fn roles(r: &[testbed::Role]) -> String {
@@ -841,6 +850,7 @@ impl Supervisor {
             stop: StopDeadline::None,
             interrupted: None,
             failed: false,
+            poll: POLL,
         }
     }
 
@@ -914,7 +924,7 @@ impl Supervisor {
                 }
                 _ => {}
             }
-            std::thread::sleep(POLL);
+            std::thread::sleep(self.poll);
         }
     }
 }

@@ -13,13 +13,15 @@ use crate::clock::offset::{
     CLOCK_REQUEST_EVERY_NS, CLOCK_ROUNDS, OffsetEstimate, OffsetTrack, Round, TRACK_EVERY_STEPS,
     TrackEstimate,
 };
-use crate::clock::{Drain, Lockstep, Realtime, RobotClock, RobotMetric, StepHost, Tick};
+use crate::clock::{
+    Drain, LOCKSTEP_POLL_NS, Lockstep, Realtime, RobotClock, RobotMetric, StepHost, Tick,
+};
 use crate::error::ProcessError;
 use crate::jitter::JitterRecorder;
 use crate::pending::Pending;
 use crate::rt::RtRequest;
 use crate::timing::{now_ns, sleep_for};
-use crate::transport::{RobotPorts, ServiceNames, cleanup_dead_nodes};
+use crate::transport::{Bell, RobotPorts, ServiceNames, cleanup_dead_nodes};
 use crate::wire::{ClockMode, Command, ControlMsg, MAX_DOF, MAX_SLAVES, PAYLOAD_LAYOUT};
 use crate::wire::{DeliveryMsg, SampleMsg, Status, StatusMsg};
 use std::path::{Path, PathBuf};
@@ -146,6 +148,8 @@ pub struct RobotProcess<N: RobotNode> {
     sync_clock: bool,
     /// Our pid, read once: a refusal names the one process it is for.
     pid: u32,
+    /// Lockstep's end of the hand-off (`--clock lockstep`), for its clock.
+    bell: Option<Bell>,
 }
 
 impl<N: RobotNode> RobotProcess<N> {
@@ -170,6 +174,18 @@ impl<N: RobotNode> RobotProcess<N> {
         ServiceNames::new(&args.prefix)?;
         cleanup_dead_nodes();
         let ports = RobotPorts::open(&args.prefix, n, id, args.transport)?;
+        // Lockstep's wake-ups, listened to before the first hello: the scheduler's
+        // first Advance then wakes us.
+        let bell = match args.clock {
+            ClockMode::Lockstep => Some(Bell::robot(
+                &ports.iox_node,
+                &args.prefix,
+                n,
+                args.transport,
+                LOCKSTEP_POLL_NS,
+            )?),
+            ClockMode::Realtime => None,
+        };
         std::fs::create_dir_all(&args.out)
             .map_err(|e| ProcessError::io(format!("cannot create {}", args.out.display()), e))?;
         let layout = TraceLayout {
@@ -222,6 +238,7 @@ impl<N: RobotNode> RobotProcess<N> {
             total_steps: scenario.total_steps(),
             join_timeout: args.join_timeout,
             received_through: None,
+            bell,
             scenario,
         })
     }
@@ -436,7 +453,13 @@ impl<N: RobotNode> RobotProcess<N> {
                 self.status(Status::Hello, 0)?;
                 next_hello = now + 50_000_000;
             }
-            sleep_for(200_000);
+            match self.bell.as_mut() {
+                // Lockstep over iceoryx2: woken by the scheduler's Start, instead of
+                // 33 robots of a run of 32 slaves polling every 0.2 ms while the
+                // others start.
+                Some(bell) if bell.wakes() => bell.pause(crate::transport::bell::BLOCK_NS),
+                _ => sleep_for(200_000),
+            }
         }
     }
 
@@ -466,11 +489,13 @@ impl<N: RobotNode> RobotProcess<N> {
                 ));
             }
             Some(ClockMode::Lockstep) => {
+                let bell = self.bell.take();
                 let clock = Lockstep::new(
                     &self.id.name(),
                     self.steps_per_sample,
                     self.total_steps,
                     self.join_timeout,
+                    bell.unwrap_or_else(|| Bell::polling(LOCKSTEP_POLL_NS)),
                 );
                 self.session(clock, &start)
             }

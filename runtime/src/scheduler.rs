@@ -4,14 +4,14 @@
 //! sample to every slave — the same [`Network`] the reference simulator drives.
 
 use crate::args::ProcessArgs;
-use crate::clock::network::{Lockstep, NetworkClock, NetworkHost, Realtime, Waited};
+use crate::clock::network::{self, Lockstep, NetworkClock, NetworkHost, Realtime, Waited};
 use crate::error::ProcessError;
 use crate::jitter::JitterRecorder;
 use crate::robot::{check_testbed_limits, stop_flag, write_json};
 use crate::timing::{now_ns, sleep_for};
 use crate::transport::{
-    SchedulerPorts, ServiceNames, alive_nodes, cleanup_dead_nodes, dead_nodes_among, node_name,
-    services_of_run,
+    Bell, SchedulerPorts, ServiceNames, alive_nodes, cleanup_dead_nodes, dead_nodes_among,
+    node_name, services_of_run,
 };
 use crate::wire::{
     ClockMode, ControlMsg, DeliveryMsg, MAX_DOF, PAYLOAD_LAYOUT, Receivers, Session, Status,
@@ -244,6 +244,15 @@ impl Scheduler {
 
     fn has_sample(&self, robot: usize, k: u64) -> bool {
         self.latest[robot].is_some_and(|(kk, _)| kk == k)
+    }
+
+    /// Lockstep: whether `robot` is at the event of `step`: it sent its sample of k
+    /// (`sample`), or its Ack of the step.
+    fn is_there(&self, robot: usize, sample: Option<u64>, step: i64) -> bool {
+        match sample {
+            Some(k) => self.has_sample(robot, k),
+            None => self.acks[robot] >= step,
+        }
     }
 
     /// Before the scheduler exits for a robot it refuses while the session forms:
@@ -551,12 +560,13 @@ impl NetworkHost for Scheduler {
 
     fn missing(&self, sample: Option<u64>, step: i64) -> Vec<String> {
         (0..self.robots())
-            .filter(|r| match sample {
-                Some(k) => !self.has_sample(*r, k),
-                None => self.acks[*r] < step,
-            })
+            .filter(|r| !self.is_there(*r, sample, step))
             .map(|r| role_name(r as u32))
             .collect()
+    }
+
+    fn all_there(&self, sample: Option<u64>, step: i64) -> bool {
+        (0..self.robots()).all(|r| self.is_there(r, sample, step))
     }
 
     fn advance(&mut self, to_step: i64, through: Option<u64>) -> Result<(), ProcessError> {
@@ -694,9 +704,17 @@ pub fn run(a: &ProcessArgs) -> Result<(), ProcessError> {
     let result = sch.join().and_then(|()| {
         let mut clock: Box<dyn NetworkClock> = match a.clock {
             ClockMode::Lockstep => {
+                let bell = Bell::scheduler(
+                    &sch.ports.iox_node,
+                    &a.prefix,
+                    n,
+                    a.transport,
+                    network::LOCKSTEP_POLL_NS,
+                )?;
                 sch.start(ClockMode::Lockstep, 0)?;
+                bell.ring();
                 let (dt, total) = (sch.s.dt_ns(), sch.s.total_steps());
-                Box::new(Lockstep::new(dt, total, sch.timeout_ns))
+                Box::new(Lockstep::new(dt, total, sch.timeout_ns, bell))
             }
             ClockMode::Realtime => {
                 // Leave the robots time to see Start before step 0.

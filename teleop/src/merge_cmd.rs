@@ -9,9 +9,11 @@
 //! function) and `summary.json` (as `teleop sim` does, plus `complete`, `incomplete`
 //! and `processes`).
 //!
-//! Values are never reformatted through another precision: a field is parsed with
-//! `str::parse::<f64>`, which inverts Rust's shortest round-trip `{}` formatting
-//! exactly, and written back with the same [`TraceWriter`]. That is what makes the
+//! Values are never reformatted through another precision: a robot's fields are
+//! copied into the row as its [`TraceWriter`] wrote them, Rust's shortest round-trip
+//! `{}` formatting, which the simulator's trace uses too; the fields the merge
+//! computes with are parsed with `str::parse::<f64>`, which inverts that formatting
+//! exactly, and `t` and e_i are formatted the same way. That is what makes the
 //! merged trace of a lockstep run byte-identical to `teleop sim`'s.
 //!
 //! Exit codes: 0 merged and fine; 1 merged, but the run diverged or a file is missing
@@ -21,7 +23,7 @@
 use serde::Serialize;
 use serde::ser::SerializeMap;
 use std::fs;
-use std::io::{BufRead, BufReader, BufWriter};
+use std::io::{BufWriter, Write as _};
 use std::path::{Path, PathBuf};
 use teleop_cli::CliError;
 use teleop_common::RobotId;
@@ -35,7 +37,11 @@ use teleop_files::grants::GrantLog;
 use teleop_files::run_dir::{Grants, Process, RunDir, RunDirError, TracePart};
 use teleop_files::stats::RobotStats;
 use teleop_files::summary::{FaultReport, GrantStats, RunSummary};
-use teleop_files::trace::TraceWriter;
+use teleop_files::trace::{FieldText, TraceWriter};
+
+mod traces;
+
+use traces::{Next, RobotTraces, TraceSource};
 
 /// Arguments of `teleop merge`.
 #[derive(Debug, clap::Args)]
@@ -44,240 +50,6 @@ pub struct MergeArgs {
     /// and summary.json are written into it.
     #[arg(value_name = "RUN_DIR")]
     run_dir: PathBuf,
-}
-
-/// One robot process's trace, read line by line in step with the others so that a
-/// long run is merged without holding any trace in memory.
-struct TraceSource {
-    /// File name inside the run directory (for messages and `incomplete`).
-    name: String,
-    /// `None` once the file is missing or has failed.
-    reader: Option<BufReader<fs::File>>,
-    /// Where the block's columns go in the full row (the `t` column excluded).
-    offset: usize,
-    /// Fields per line, `t` included.
-    width: usize,
-    /// Rows read successfully.
-    rows: usize,
-    /// Why the file ended before the merge needed it to, if it did.
-    problem: Option<String>,
-    line: String,
-}
-
-/// What reading the next row of a trace gave.
-enum Next {
-    Row,
-    End,
-}
-
-impl TraceSource {
-    /// Opens `name` and checks its header against `expected`. A missing or empty file
-    /// (a process that died before writing) is a short file, not an error; a complete
-    /// header naming other columns means the file belongs to another scenario.
-    fn open(
-        dir: &RunDir,
-        name: String,
-        expected: &[String],
-        offset: usize,
-    ) -> Result<Self, CliError> {
-        let path = dir.file(&name);
-        let mut src = TraceSource {
-            name,
-            reader: None,
-            offset,
-            width: expected.len(),
-            rows: 0,
-            problem: None,
-            line: String::new(),
-        };
-        let file = match fs::File::open(&path) {
-            Ok(f) => f,
-            Err(e) => {
-                src.problem = Some(format!("cannot open: {e}"));
-                return Ok(src);
-            }
-        };
-        let mut reader = BufReader::with_capacity(1 << 18, file);
-        match read_full_line(&mut reader, &mut src.line) {
-            Err(e) => src.problem = Some(format!("cannot read: {e}")),
-            Ok(false) => src.problem = Some("no header: the file is empty or cut off".into()),
-            Ok(true) => {
-                let found: Vec<&str> = src.line.split(',').collect();
-                if found != expected {
-                    return Err(CliError::BadInput(format!(
-                        "{}: {}",
-                        path.display(),
-                        header_mismatch(expected, &found)
-                    )));
-                }
-                src.reader = Some(reader);
-            }
-        }
-        Ok(src)
-    }
-
-    /// Reads the next row into `row` (its `t` into `t`), or records why it cannot.
-    fn next(&mut self, row: &mut [f64], t: &mut f64) -> Next {
-        let Some(reader) = self.reader.as_mut() else {
-            return Next::End;
-        };
-        let line_no = self.rows + 2;
-        let failure = match read_full_line(reader, &mut self.line) {
-            Err(e) => Some(format!("cannot read line {line_no}: {e}")),
-            Ok(false) if self.line.is_empty() => None,
-            Ok(false) => Some(format!(
-                "line {line_no} is cut off (no end of line): the process stopped mid-write"
-            )),
-            Ok(true) => parse_fields(&self.line, self.width, line_no, |i, v| {
-                if i == 0 {
-                    *t = v;
-                } else {
-                    row[self.offset + i - 1] = v;
-                }
-            })
-            .err(),
-        };
-        match failure {
-            None if self.line.is_empty() => {
-                self.reader = None;
-                Next::End
-            }
-            None => {
-                self.rows += 1;
-                Next::Row
-            }
-            Some(f) => {
-                self.fail(f);
-                Next::End
-            }
-        }
-    }
-
-    /// Stops reading this file and records why.
-    fn fail(&mut self, why: String) {
-        self.reader = None;
-        self.problem.get_or_insert(why);
-    }
-
-    /// Reads (and discards) what is left, so a short file reports how short it is
-    /// even when another file ended first.
-    fn count_rest(&mut self, scratch: &mut [f64]) {
-        let mut t = 0.0;
-        while let Next::Row = self.next(scratch, &mut t) {}
-    }
-}
-
-/// One robot's traces: its first process's, then each restart's (`<role>.r<n>`), in
-/// order. A restart begins at a later step than its predecessor ended, so between the
-/// two the robot has no row: a gap.
-struct RobotTraces {
-    parts: Vec<TraceSource>,
-    current: usize,
-    /// A row read ahead of its step (the first row after a gap), held in `scratch`.
-    pending: Option<f64>,
-    scratch: Vec<f64>,
-}
-
-impl RobotTraces {
-    /// Copies this robot's block for time `t` into `row`; false when it has none (a
-    /// gap, or every part has ended).
-    fn take(&mut self, t: f64, row: &mut [f64]) -> bool {
-        loop {
-            let Some(part) = self.parts.get_mut(self.current) else {
-                return false;
-            };
-            if self.pending.is_none() {
-                let mut tt = 0.0;
-                match part.next(&mut self.scratch, &mut tt) {
-                    Next::Row => self.pending = Some(tt),
-                    Next::End => {
-                        self.current += 1;
-                        continue;
-                    }
-                }
-            }
-            let Some(tt) = self.pending else {
-                continue;
-            };
-            if tt.to_bits() == t.to_bits() {
-                let (off, width) = (part.offset, part.width - 1);
-                row[off..off + width].copy_from_slice(&self.scratch[off..off + width]);
-                self.pending = None;
-                return true;
-            }
-            if tt > t {
-                return false;
-            }
-            // Earlier than the step we are at: the row is out of place.
-            part.rows -= 1;
-            let why = format!("line {}: t = {tt} where step is at t = {t}", part.rows + 2);
-            part.fail(why);
-            self.pending = None;
-            self.current += 1;
-        }
-    }
-
-    /// Whether every part has ended.
-    fn exhausted(&self) -> bool {
-        self.current >= self.parts.len()
-    }
-
-    /// Rows read from every part.
-    fn rows(&self) -> usize {
-        self.parts.iter().map(|p| p.rows).sum()
-    }
-}
-
-/// Reads one line without its end of line; true if it was complete. A crashed writer
-/// can leave a last line cut anywhere, even inside a number that still parses, so
-/// only a line ending in `\n` is trusted.
-fn read_full_line(r: &mut impl BufRead, line: &mut String) -> std::io::Result<bool> {
-    teleop_files::run_dir::read_line(r, line)
-}
-
-/// Parses a CSV line of exactly `width` numbers, handing each to `put(index, value)`.
-fn parse_fields(
-    line: &str,
-    width: usize,
-    line_no: usize,
-    mut put: impl FnMut(usize, f64),
-) -> Result<(), String> {
-    let mut n = 0;
-    for (i, field) in line.split(',').enumerate() {
-        if i >= width {
-            break;
-        }
-        let v = field
-            .parse::<f64>()
-            .map_err(|_| format!("line {line_no}, field {}: `{field}` is not a number", i + 1))?;
-        put(i, v);
-        n = i + 1;
-    }
-    let total = line.split(',').count();
-    if n != width || total != width {
-        return Err(format!(
-            "line {line_no} has {total} fields, expected {width}"
-        ));
-    }
-    Ok(())
-}
-
-/// Says where a header departs from the expected one.
-fn header_mismatch(expected: &[String], found: &[&str]) -> String {
-    let first = expected
-        .iter()
-        .zip(found)
-        .position(|(e, f)| e != f)
-        .unwrap_or(expected.len().min(found.len()));
-    let at = |v: Option<&str>| v.map_or("nothing".to_string(), |s| format!("`{s}`"));
-    format!(
-        "the header does not match the scenario ({} columns expected, {} found; column {} is {} where {} was expected)",
-        expected.len(),
-        found.len(),
-        first + 1,
-        at(found.get(first).copied()),
-        at(expected.get(first).map(String::as_str)),
-    )
 }
 
 /// Reads `grants.csv` as the run's (N slaves, k contiguous), whose times come back
@@ -514,17 +286,29 @@ struct Merged {
 /// there). A step at which some robot has no row (its process was dead, or had not
 /// rejoined yet) is written with that robot's columns NaN and left out of the
 /// summary; the merge stops early only once every trace has ended.
+///
+/// A robot's block is copied into the row as the robot wrote it: its
+/// [`teleop_files::trace::RowSink`] formats with [`TraceWriter`], so the text is
+/// what formatting the value again would give, and only `t` and e_i, which the merge
+/// computes, are formatted here. The summary is fed the values it reads (t, q̇, f,
+/// e_i) and, for τ and p, whether they are finite (see `traces::Field`).
 fn merge_rows<W: std::io::Write>(
     s: &Scenario,
     layout: &TraceLayout,
     robots: &mut [RobotTraces],
-    trace: &mut TraceWriter<W>,
+    out: &mut W,
     summary: &mut SummaryBuilder,
 ) -> std::io::Result<Merged> {
+    use std::fmt::Write as _;
     let (dt_ns, total_steps) = (s.dt_ns(), s.total_steps());
     let gammas: Vec<&[f64]> = s.slaves.iter().map(|c| c.gamma.as_slice()).collect();
+    let block = layout.robot_row_width() - 1;
+    let missing = vec!["NaN"; block].join(",");
     let mut row = vec![0.0; layout.width()];
     let mut q_master = vec![0.0; layout.dof];
+    let mut text = String::with_capacity(32 * layout.width());
+    // e_i's columns, slave by slave: most of their values repeat from step to step.
+    let mut errors = vec![FieldText::default(); layout.slaves * layout.dof];
     let mut merged = Merged {
         steps: 0,
         diverged: false,
@@ -533,11 +317,34 @@ fn merge_rows<W: std::io::Write>(
     for step in 0..=total_steps {
         let t = step_time(step, dt_ns);
         let mut all = true;
-        for r in robots.iter_mut() {
-            if !r.take(t, &mut row) {
-                all = false;
-                let (off, width) = (r.parts[0].offset, r.parts[0].width - 1);
-                row[off..off + width].fill(f64::NAN);
+        text.clear();
+        // Writing to a String cannot fail.
+        let _ = write!(text, "{t}");
+        row[0] = t;
+        for (r, robot) in robots.iter_mut().enumerate() {
+            let off = robot.parts[0].offset;
+            text.push(',');
+            match robot.take(t) {
+                Some(part) => {
+                    row[off..off + block].copy_from_slice(&part.values()[1..]);
+                    text.push_str(part.block_text());
+                }
+                None => {
+                    all = false;
+                    row[off..off + block].fill(f64::NAN);
+                    text.push_str(&missing);
+                }
+            }
+            // The master comes first; each slave's block is followed by its e_i.
+            let Some(i) = r.checked_sub(1) else {
+                q_master.copy_from_slice(&row[layout.master()..][..layout.dof]);
+                continue;
+            };
+            write_error(layout, i, &q_master, gammas[i], &mut row);
+            let values = &row[layout.slave(i) + layout.error()..][..layout.dof];
+            for (e, column) in values.iter().zip(&mut errors[i * layout.dof..]) {
+                text.push(',');
+                text.push_str(column.text(*e));
             }
         }
         if !all {
@@ -546,12 +353,8 @@ fn merge_rows<W: std::io::Write>(
                 break;
             }
         }
-        row[0] = t;
-        q_master.copy_from_slice(&row[layout.master()..][..layout.dof]);
-        for (i, gamma) in gammas.iter().enumerate() {
-            write_error(layout, i, &q_master, gamma, &mut row);
-        }
-        trace.row(&row)?;
+        text.push('\n');
+        out.write_all(text.as_bytes())?;
         merged.steps = step + 1;
         if all && summary.push(&row) {
             merged.diverged = true;
@@ -591,21 +394,23 @@ pub fn run(a: MergeArgs) -> Result<(), CliError> {
             .trace_parts(robot)
             .into_iter()
             .map(|TracePart { name, .. }| {
-                TraceSource::open(&run_dir, name, &expected(offset), offset)
+                TraceSource::open(&run_dir, name, &expected(offset), offset, &layout)
             })
             .collect::<Result<Vec<_>, _>>()?;
         robots.push(RobotTraces {
             parts,
             current: 0,
             pending: None,
-            scratch: vec![0.0; layout.width()],
         });
     }
     let grants = read_grants(&run_dir, n)?;
 
     let trace_path = dir.join("trace.csv");
     let file = fs::File::create(&trace_path).map_err(|e| io_failed(&trace_path, e))?;
+    // The header by the simulator's writer; the rows, spliced, straight into the
+    // buffer (see [`merge_rows`]).
     let mut trace = TraceWriter::new(BufWriter::with_capacity(1 << 20, file), &layout)
+        .and_then(TraceWriter::finish)
         .map_err(|e| io_failed(&trace_path, e))?;
     let mut summary = SummaryBuilder::new(layout, s.duration, s.dt);
     let (dt_ns, total_steps) = (s.dt_ns(), s.total_steps());
@@ -614,7 +419,7 @@ pub fn run(a: MergeArgs) -> Result<(), CliError> {
         diverged,
         short,
     } = merge_rows(&s, &layout, &mut robots, &mut trace, &mut summary)
-        .and_then(|m| trace.finish().map(|_| m))
+        .and_then(|m| trace.flush().map(|()| m))
         .map_err(|e| {
             io_failed(
                 &trace_path,
@@ -630,11 +435,10 @@ pub fn run(a: MergeArgs) -> Result<(), CliError> {
     })
     .unwrap_or(0);
     let mut incomplete: Vec<(String, String)> = Vec::new();
-    let mut scratch = vec![0.0; layout.width()];
     for robot in &mut robots {
         if short {
             for part in &mut robot.parts {
-                part.count_rest(&mut scratch);
+                part.count_rest();
             }
         }
         let rows = robot.rows();
@@ -653,15 +457,16 @@ pub fn run(a: MergeArgs) -> Result<(), CliError> {
                 first.name.clone(),
                 format!("{rows} of {needed_rows} rows (restarts included); {why}"),
             ));
-        } else if !short && !diverged && first.reader.is_some() {
-            let mut t = 0.0;
-            if let Next::Row = first.next(&mut scratch, &mut t) {
-                teleop_cli::say!(
-                    "teleop merge: warning: {} has rows after t = {} s (the scenario's end); ignored",
-                    first.name,
-                    s.duration
-                );
-            }
+        } else if !short
+            && !diverged
+            && first.feed.is_some()
+            && let Next::Row = first.next()
+        {
+            teleop_cli::say!(
+                "teleop merge: warning: {} has rows after t = {} s (the scenario's end); ignored",
+                first.name,
+                s.duration
+            );
         }
     }
 
@@ -786,38 +591,5 @@ fn print_table(s: &Scenario, r: &RunSummary, p: &Processes, rows: i64) {
             show(stats.map(|x| x.overruns)),
             show(stats.map(|x| x.missed_steps))
         );
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn fields_round_trip_the_exact_bits() {
-        for v in [0.1 + 0.2, -0.0, 1e-300, f64::MAX, 5e-324, -1.0 / 3.0] {
-            let text = format!("{v}");
-            let mut got = 0.0;
-            parse_fields(&text, 1, 2, |_, x| got = x).expect("parses");
-            assert_eq!(got.to_bits(), v.to_bits(), "{text}");
-        }
-    }
-
-    #[test]
-    fn fields_count_is_checked() {
-        assert!(parse_fields("1,2,3", 2, 5, |_, _| {}).is_err());
-        assert!(parse_fields("1", 2, 5, |_, _| {}).is_err());
-        assert!(parse_fields("1,x", 2, 5, |_, _| {}).is_err());
-        assert!(parse_fields("1,2", 2, 5, |_, _| {}).is_ok());
-    }
-
-    #[test]
-    fn cut_line_is_not_trusted() {
-        let mut r = std::io::Cursor::new(b"1,2\n3,4".to_vec());
-        let mut line = String::new();
-        assert!(read_full_line(&mut r, &mut line).expect("read"));
-        assert_eq!(line, "1,2");
-        assert!(!read_full_line(&mut r, &mut line).expect("read"));
-        assert_eq!(line, "3,4");
     }
 }

@@ -19,7 +19,8 @@
 //! the node and the files stay as they are.
 
 use crate::error::ProcessError;
-use crate::timing::{now_ns, sleep_for, sleep_until};
+use crate::timing::{now_ns, sleep_until};
+use crate::transport::Bell;
 use crate::wire::{ClockMode, Command, ControlMsg, Status};
 use teleop_common::time::step_at_or_after;
 
@@ -255,12 +256,25 @@ pub struct Lockstep {
     role: String,
     /// Steps below this may run without asking.
     bound: i64,
+    /// Rings the scheduler once we are at an event, and wakes us at its Advance.
+    bell: Bell,
 }
+
+/// How often a robot polls for the scheduler's word where its bell has no wake-ups
+/// (UDP, across hosts).
+pub const LOCKSTEP_POLL_NS: i64 = 20_000;
 
 impl Lockstep {
     /// A lockstep clock for `role`, whose watchdog gives up after `timeout_s` of
-    /// silence from the scheduler.
-    pub fn new(role: &str, steps_per_sample: i64, total_steps: i64, timeout_s: f64) -> Self {
+    /// silence from the scheduler; `bell` is its end of the hand-off
+    /// ([`Bell::robot`], or [`Bell::polling`] every [`LOCKSTEP_POLL_NS`]).
+    pub fn new(
+        role: &str,
+        steps_per_sample: i64,
+        total_steps: i64,
+        timeout_s: f64,
+        bell: Bell,
+    ) -> Self {
         Lockstep {
             steps_per_sample,
             total_steps,
@@ -268,6 +282,7 @@ impl Lockstep {
             timeout_s,
             role: role.into(),
             bound: 0,
+            bell,
         }
     }
 }
@@ -295,6 +310,7 @@ impl RobotClock for Lockstep {
         if j % self.steps_per_sample != 0 {
             host.report(Status::Ack, j)?;
         }
+        self.bell.ring();
         // Watch the clock only as a watchdog (nothing computed depends on it): any
         // word from the scheduler, even one for another robot, restarts it.
         let mut waited_from = now_ns();
@@ -313,6 +329,7 @@ impl RobotClock for Lockstep {
                     // The session's first Advance (to step 0) finds us there already.
                     Some(Command::Advance) if c.to_step > j => {
                         self.bound = c.to_step.min(self.total_steps + 1);
+                        self.bell.found();
                         return Ok(Tick::Run {
                             held: false,
                             drain: Drain::Through(c.deliveries_through()),
@@ -321,13 +338,14 @@ impl RobotClock for Lockstep {
                     _ => continue,
                 }
             }
-            if now_ns() - waited_from > self.timeout_ns {
+            let silent = now_ns() - waited_from;
+            if silent > self.timeout_ns {
                 return Err(ProcessError::Timeout(format!(
                     "{}: lockstep: no word from the scheduler for {} s at step {j}",
                     self.role, self.timeout_s
                 )));
             }
-            sleep_for(20_000);
+            self.bell.pause(self.timeout_ns - silent + 1);
         }
     }
 

@@ -14,6 +14,7 @@
 
 use crate::error::ProcessError;
 use crate::timing::{now_ns, sleep_for, sleep_until};
+use crate::transport::Bell;
 use crate::wire::ClockMode;
 use teleop_common::time::step_at_or_after;
 
@@ -40,6 +41,11 @@ pub trait NetworkHost {
     /// The robots not yet at the event: without their sample of k (`sample`), or
     /// without an Ack of `step`; empty when every robot is there.
     fn missing(&self, sample: Option<u64>, step: i64) -> Vec<String>;
+    /// Whether [`NetworkHost::missing`] is empty, asked at every poll of an event:
+    /// a host can answer it without naming anyone.
+    fn all_there(&self, sample: Option<u64>, step: i64) -> bool {
+        self.missing(sample, step).is_empty()
+    }
     /// Lockstep: tells the robots to apply the deliveries through k = `through`, then
     /// run up to `to_step`.
     fn advance(&mut self, to_step: i64, through: Option<u64>) -> Result<(), ProcessError>;
@@ -194,16 +200,24 @@ pub struct Lockstep {
     dt_ns: i64,
     total_steps: i64,
     timeout_ns: i64,
+    /// Rings the robots after each Advance, and wakes us at their answers.
+    bell: Bell,
 }
+
+/// How often the scheduler polls for the robots' answers where its bell has no
+/// wake-ups (UDP, across hosts).
+pub const LOCKSTEP_POLL_NS: i64 = 10_000;
 
 impl Lockstep {
     /// Steps of `dt_ns` through `total_steps`; a robot silent for `timeout_ns` at an
-    /// event ends the session.
-    pub fn new(dt_ns: i64, total_steps: i64, timeout_ns: i64) -> Self {
+    /// event ends the session. `bell` is the scheduler's end of the hand-off
+    /// ([`Bell::scheduler`], or [`Bell::polling`] every [`LOCKSTEP_POLL_NS`]).
+    pub fn new(dt_ns: i64, total_steps: i64, timeout_ns: i64, bell: Bell) -> Self {
         Lockstep {
             dt_ns,
             total_steps,
             timeout_ns,
+            bell,
         }
     }
 }
@@ -237,6 +251,7 @@ impl NetworkClock for Lockstep {
     ) -> Result<Waited, ProcessError> {
         let step = ev.at_ns / self.dt_ns;
         host.advance(step, through)?;
+        self.bell.ring();
         let started = now_ns();
         loop {
             if host.stop_requested() {
@@ -246,18 +261,19 @@ impl NetworkClock for Lockstep {
             if ev.sample.is_some() {
                 host.drain_samples()?;
             }
-            let missing = host.missing(ev.sample, step);
-            if missing.is_empty() {
+            if host.all_there(ev.sample, step) {
+                self.bell.found();
                 return Ok(Waited::Ready);
             }
-            if now_ns() - started > self.timeout_ns {
+            let waited = now_ns() - started;
+            if waited > self.timeout_ns {
                 return Err(ProcessError::Timeout(format!(
                     "lockstep: step {step}: no answer from {} within {:.1} s",
-                    missing.join(", "),
+                    host.missing(ev.sample, step).join(", "),
                     self.timeout_ns as f64 * 1e-9
                 )));
             }
-            sleep_for(10_000);
+            self.bell.pause(self.timeout_ns - waited + 1);
         }
     }
 
@@ -270,7 +286,9 @@ impl NetworkClock for Lockstep {
         through: Option<u64>,
         host: &mut dyn NetworkHost,
     ) -> Result<(), ProcessError> {
-        host.advance(self.total_steps + 1, through)
+        host.advance(self.total_steps + 1, through)?;
+        self.bell.ring();
+        Ok(())
     }
 
     fn measures_latency(&self) -> bool {
@@ -309,7 +327,7 @@ mod tests {
             Some(Some(3))
         );
         assert_eq!(rt.next_event(None, None), None);
-        let ls = Lockstep::new(1_000_000, 1000, 1);
+        let ls = Lockstep::new(1_000_000, 1000, 1, Bell::polling(LOCKSTEP_POLL_NS));
         assert_eq!(
             ls.next_event(s, Some(299_000_001)),
             Some(Event {

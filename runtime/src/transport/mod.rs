@@ -9,10 +9,12 @@
 //! configuration file (`Config::default()`, not `global_config()`), so a stray
 //! `$PWD/config/iceoryx2.toml` cannot change a run.
 
+pub mod bell;
 pub mod iox;
 pub mod ports;
 pub mod udp;
 
+pub use bell::Bell;
 pub use iox::{
     ServiceNames, alive_nodes, cleanup_dead_nodes, dead_nodes_among, live_node, node_name,
     services_of_run,
@@ -20,6 +22,7 @@ pub use iox::{
 pub use ports::{RobotPorts, SchedulerPorts};
 
 use iceoryx2::node::NodeCreationFailure;
+use iceoryx2::port::listener::ListenerCreateError;
 use iceoryx2::port::notifier::NotifierCreateError;
 use iceoryx2::port::publisher::PublisherCreateError;
 use iceoryx2::port::subscriber::SubscriberCreateError;
@@ -95,7 +98,8 @@ pub enum ServiceError {
     Name(ServiceNameError),
     /// iceoryx2 refused.
     OpenOrCreate(PublishSubscribeOpenOrCreateError),
-    /// iceoryx2 refused the wake-up event service (`iceoryx2+zenoh`).
+    /// iceoryx2 refused an event service: the tunnel's wake-up (`iceoryx2+zenoh`),
+    /// lockstep's hand-off.
     Event(EventOpenOrCreateError),
 }
 
@@ -106,8 +110,11 @@ pub enum PortError {
     Publisher(PublisherCreateError),
     /// A subscriber.
     Subscriber(SubscriberCreateError),
-    /// A notifier of the wake-up event (`iceoryx2+zenoh`).
+    /// A notifier of an event: the tunnel's wake-up (`iceoryx2+zenoh`), lockstep's
+    /// hand-off.
     Notifier(NotifierCreateError),
+    /// A listener of lockstep's hand-off.
+    Listener(ListenerCreateError),
     /// A UDP socket.
     Udp(std::io::Error),
 }
@@ -162,6 +169,7 @@ impl fmt::Display for TransportError {
                 PortError::Publisher(e) => write!(f, "cannot create a port on {name}: {e:?}"),
                 PortError::Subscriber(e) => write!(f, "cannot create a port on {name}: {e:?}"),
                 PortError::Notifier(e) => write!(f, "cannot create a port on {name}: {e:?}"),
+                PortError::Listener(e) => write!(f, "cannot create a port on {name}: {e:?}"),
                 PortError::Udp(e) => write!(f, "cannot create a port on {name}: {e}"),
             },
             TransportError::Send { name, source } => match source {
