@@ -25,11 +25,8 @@ pub struct IoxPub<T: std::fmt::Debug + ZeroCopySend + 'static> {
 }
 
 /// A loaned, not yet written sample of `T`.
-type Loaned<T> = iceoryx2::sample_mut_uninit::SampleMutUninit<
-    ipc::Service,
-    std::mem::MaybeUninit<T>,
-    (),
->;
+type Loaned<T> =
+    iceoryx2::sample_mut_uninit::SampleMutUninit<ipc::Service, std::mem::MaybeUninit<T>, ()>;
 
 impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> IoxPub<T> {
     /// Loans the next send's sample now. A loan is the costly part of a send after
