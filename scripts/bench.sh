@@ -134,7 +134,7 @@ testbed() { # dir profile transport slaves
   # --uncertified: large N at this h is not certified by Theorem 1 (the pre-flight
   # says so in the log); the benchmark measures timing, not stability.
   "$bin/teleop-launch" run --duration "$duration" --transport "$3" --slaves "$4" --no-report --quiet \
-    --uncertified --rt-profile "$2" --out "$1" --prefix "bench-$$-$done_cases" >"$1.log" 2>&1 || true
+    --uncertified --rt-profile "$2" --attribute-late --out "$1" --prefix "bench-$$-$done_cases" >"$1.log" 2>&1 || true
 }
 
 "$bin/teleop" doctor --markdown >"$work/doctor.md" 2>/dev/null || rm -f "$work/doctor.md"

@@ -321,7 +321,8 @@ fn deliveries_sent_ahead_take_effect_at_their_step() {
 /// dma-latency; as root, else each refusal is recorded), the file writers are not
 /// the loop, and the staggered deadlines keep the step semantics: every delivery
 /// takes effect at its t_k's step, one trace row per step. The robots record
-/// `pickup`, only the scheduler `transport`.
+/// `pickup`, only the scheduler `transport`; `--attribute-late` lists only the
+/// wake-ups later than 100 µs.
 #[test]
 fn strict_profile_lays_out_the_processes_and_keeps_step_semantics() {
     let tmp = TempDir::new("strict");
@@ -336,6 +337,7 @@ fn strict_profile_lays_out_the_processes_and_keeps_step_semantics() {
         "2",
         "--rt-profile",
         "strict",
+        "--attribute-late",
     ];
     expect_all_ok(&run_testbed(dir, &prefix, 2, &flags));
     assert_no_leftovers(&prefix);
@@ -357,6 +359,15 @@ fn strict_profile_lays_out_the_processes_and_keeps_step_semantics() {
         }
         assert_eq!(stats["steps"], 3001, "{role}: one row per step");
         assert!(dir.join(format!("run/{role}.pickup.hgrm")).exists());
+        // --attribute-late: only wake-ups later than 100 µs, each with a CPU.
+        let (h, late) = read_csv(&dir.join(format!("run/{role}.late.csv")));
+        assert_eq!(h, ["step", "wake_ns", "runqueue_ns", "cpu", "cpu_before"]);
+        for r in &late {
+            assert!(
+                r[1] > 100_000.0 && r[2] >= 0.0 && r[3] >= 0.0,
+                "{role}: {r:?}"
+            );
+        }
         assert!(!dir.join(format!("run/{role}.transport.hgrm")).exists());
     }
     let sch = teleop_tests::read_json(&dir.join("run/scheduler.stats.json"));

@@ -108,6 +108,9 @@ pub struct RunArgs {
     /// Process flag: staggered deadlines (part of soft and strict).
     #[arg(long)]
     pub stagger: bool,
+    /// Process flag: attribute each wake-up later than 100 µs (`<role>.late.csv`).
+    #[arg(long)]
+    pub attribute_late: bool,
     /// Process flag: SCHED_FIFO priority.
     #[arg(long, value_name = "PRIO", allow_hyphen_values = true)]
     pub fifo: Option<String>,
@@ -323,6 +326,7 @@ impl RunArgs {
             (self.mlockall, "--mlockall"),
             (self.dma_latency, "--dma-latency"),
             (self.stagger, "--stagger"),
+            (self.attribute_late, "--attribute-late"),
             (self.quiet, "--quiet"),
         ] {
             if on {

@@ -61,6 +61,10 @@ pub struct ProcessArgs {
     /// R at r·dt/R) instead of all at once; part of soft and strict.
     #[arg(long)]
     pub stagger: bool,
+    /// Robots: attribute every wake-up later than 100 µs (its run-queue wait, its
+    /// CPU before and after) in `<role>.late.csv`; one /proc read per cycle.
+    #[arg(long)]
+    pub attribute_late: bool,
     /// Run the loop under SCHED_FIFO at this priority (1–99; needs privilege).
     #[arg(long, value_name = "PRIO", value_parser = clap::value_parser!(i32).range(1..=99))]
     pub fifo: Option<i32>,

@@ -7,6 +7,7 @@
 //! | [`wire`] | the payloads and their encoding, beside their decoding |
 //! | [`transport`] | iceoryx2 and UDP behind one publisher/subscriber type; QoS; ports; clean-up |
 //! | [`timing`] | CLOCK_MONOTONIC, absolute-deadline sleeps, timer slack |
+//! | [`late`] | each late wake-up's run-queue wait (`--attribute-late`) |
 //! | [`rt`] | real-time set-up (SCHED_FIFO, affinity, mlockall, dma-latency) |
 //! | [`doctor`] | what the machine offers a real-time loop (`teleop doctor`, `machine` in the scheduler's stats) |
 //! | [`jitter`] | the latency recorder of the loops |
@@ -19,6 +20,7 @@ pub mod clock;
 pub mod doctor;
 pub mod error;
 pub mod jitter;
+pub mod late;
 pub mod pending;
 pub mod robot;
 pub mod rt;

@@ -105,6 +105,10 @@ pub struct RobotProcess<N: RobotNode> {
     delivery_log: Option<RowSink>,
     /// Real time: `<stem>.held.csv`, one line per catch-up.
     held_log: Option<RowSink>,
+    /// `--attribute-late`: `<stem>.late.csv` and the probe it is read with.
+    late: Option<(crate::late::LateProbe, RowSink)>,
+    /// Whether `--attribute-late` asked for it.
+    attribute_late: bool,
     /// Deliveries received ahead of their step.
     pending: Pending,
     /// The session epoch on the scheduler's clock (real time): the origin of the
@@ -210,6 +214,8 @@ impl<N: RobotNode> RobotProcess<N> {
             trace: None,
             delivery_log: None,
             held_log: None,
+            late: None,
+            attribute_late: args.attribute_late,
             pending: Pending::new(mad_ns, scenario.sampling_ns()),
             session_epoch_ns: 0,
             mad_ns,
@@ -554,6 +560,18 @@ impl<N: RobotNode> RobotProcess<N> {
             self.session_epoch_ns = start.epoch_ns;
             self.delivery_log = Some(self.record_file("deliveries", &deliveries::header())?);
             self.held_log = Some(self.record_file("held", &teleop_files::replay::held_header())?);
+            if self.attribute_late {
+                // On the loop's thread: the probe reads this thread's counters.
+                match crate::late::LateProbe::open() {
+                    Some(p) => {
+                        self.late = Some((p, self.record_file("late", &crate::late::header())?))
+                    }
+                    None => teleop_cli::say!(
+                        "{}: --attribute-late: no /proc/thread-self/schedstat; continuing without it",
+                        self.stem
+                    ),
+                }
+            }
         }
         let rejoins = start.incarnation > 0;
         let first = clock.first_step(rejoins);
@@ -641,6 +659,7 @@ impl<N: RobotNode> RobotProcess<N> {
         let trace = self.trace.take().map(RowSink::finish).transpose();
         let deliveries = self.delivery_log.take().map(RowSink::finish).transpose();
         let held = self.held_log.take().map(RowSink::finish).transpose();
+        let late = self.late.take().map(|(_, s)| s.finish()).transpose();
         let latency = match self.jitter.take().map(|rec| rec.finish(now_ns())) {
             Some(Ok(summaries)) => {
                 for (name, s) in summaries {
@@ -656,6 +675,7 @@ impl<N: RobotNode> RobotProcess<N> {
         trace.map_err(|e| ProcessError::io(format!("{}: trace", self.stem), e))?;
         deliveries.map_err(|e| ProcessError::io(format!("{}: deliveries", self.stem), e))?;
         held.map_err(|e| ProcessError::io(format!("{}: held steps", self.stem), e))?;
+        late.map_err(|e| ProcessError::io(format!("{}: late wake-ups", self.stem), e))?;
         latency?;
         stats
     }
@@ -727,6 +747,26 @@ impl<N: RobotNode> StepHost for RobotProcess<N> {
         }
         if let Some(rec) = self.jitter.as_mut() {
             rec.record(metric as usize, ns);
+        }
+    }
+
+    fn sleeping(&mut self) {
+        if let Some((p, _)) = self.late.as_mut() {
+            p.before_sleep();
+        }
+    }
+
+    fn woke(&mut self, j: i64, late_ns: i64) {
+        if let Some((p, log)) = self.late.as_mut()
+            && let Some(l) = p.after_wake(late_ns)
+        {
+            log.push(&[
+                j as f64,
+                late_ns as f64,
+                l.runqueue_ns as f64,
+                f64::from(l.cpu),
+                f64::from(l.cpu_before),
+            ]);
         }
     }
 

@@ -206,6 +206,45 @@ impl Case {
         ]
     }
 
+    /// The robots' late wake-ups (`<role>.late.csv`, `--attribute-late`): per 1000
+    /// cycles, their mean latency (µs), the share of it spent on the run queue (%),
+    /// and the share woken on another CPU than they slept on (%); `NaN` without.
+    fn late(&self) -> [f64; 4] {
+        let (mut n, mut wake, mut wait, mut moved) = (0u64, 0.0, 0.0, 0u64);
+        let mut found = false;
+        for r in &self.robots {
+            let Ok(text) = std::fs::read_to_string(self.dir.file(&format!("{}.late.csv", r.role)))
+            else {
+                continue;
+            };
+            found = true;
+            for line in text.lines().skip(1) {
+                let v: Vec<f64> = line.split(',').filter_map(|x| x.parse().ok()).collect();
+                if let [_, w, q, cpu, before] = v[..] {
+                    n += 1;
+                    wake += w;
+                    wait += q;
+                    moved += u64::from(cpu != before);
+                }
+            }
+        }
+        let steps: i64 = self.robots.iter().map(|r| r.steps).sum();
+        if !found || steps == 0 {
+            return [f64::NAN; 4];
+        }
+        let share = |x: f64, of: f64| if of > 0.0 { 100.0 * x / of } else { f64::NAN };
+        [
+            1000.0 * n as f64 / steps as f64,
+            if n > 0 {
+                wake / n as f64 / 1000.0
+            } else {
+                f64::NAN
+            },
+            share(wait, wake),
+            share(moved as f64, n as f64),
+        ]
+    }
+
     /// Missed steps over every robot process.
     fn missed(&self) -> u64 {
         self.robots.iter().map(|r| r.missed_steps).sum()
@@ -303,6 +342,8 @@ struct Figures {
     missed_steps: f64,
     /// [`Case::breakdown`]: wake mean, run-queue wait mean, cross-CPU %, preempted %.
     breakdown: [f64; 4],
+    /// [`Case::late`]: late per 1000, their mean, run-queue share %, moved %.
+    late: [f64; 4],
 }
 
 impl Figures {
@@ -327,6 +368,7 @@ impl Figures {
             overruns_pct: c.overrun_pct(),
             missed_steps: c.missed() as f64,
             breakdown: c.breakdown(),
+            late: c.late(),
         })
     }
 
@@ -364,6 +406,10 @@ impl Figures {
             "runqueue_wait_mean_us": num(self.breakdown[1]),
             "cross_cpu_wakeups_pct": num(self.breakdown[2]),
             "preempted_cycles_pct": num(self.breakdown[3]),
+            "late_per_1000": num(self.late[0]),
+            "late_mean_us": num(self.late[1]),
+            "late_runqueue_pct": num(self.late[2]),
+            "late_other_cpu_pct": num(self.late[3]),
         })
     }
 }
@@ -401,6 +447,7 @@ impl Sittings {
             overruns_pct: self.median_of(|f| f.overruns_pct),
             missed_steps: self.median_of(|f| f.missed_steps),
             breakdown: [0, 1, 2, 3].map(|i| self.median_of(|f| f.breakdown[i])),
+            late: [0, 1, 2, 3].map(|i| self.median_of(|f| f.late[i])),
         };
         let r = |i: usize| self.median_of(|f| f.ratios()[i]);
         (m, [r(0), r(1), r(2), r(3)])
@@ -448,13 +495,18 @@ fn n3_case(work: &Path, profile: &str, load: &str, tp: &str) -> Sittings {
 /// A row of the breakdown table.
 fn breakdown_row(profile: &str, load: &str, n: usize, f: &Figures) -> String {
     let [wake, wait, cross, preempted] = f.breakdown;
+    let [late, late_mean, late_wait, late_moved] = f.late;
     format!(
-        "| {profile} | {load} | {n:>2} | {} | {} | {} | {} | {} |",
+        "| {profile} | {load} | {n:>2} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
         f1(wake),
         f1(wait),
         f1(wake - wait),
         f1(cross),
-        fixed(preempted, 2)
+        fixed(preempted, 2),
+        f1(late),
+        f1(late_mean),
+        f1(late_wait),
+        f1(late_moved)
     )
 }
 
@@ -684,11 +736,16 @@ pub fn table(work: &Path, duration: &str, quick: bool) -> (Vec<String>, Value) {
          mean wake-up latency less that: the timer's delivery by the host and the CPU \
          leaving idle, which no set-up of ours changes; **cross-CPU** the wake-ups on \
          another CPU than the last; **preempted** the cycles switched away before they \
-         slept. Means, not percentiles: the tails are in the tables above."
+         slept. **Late**: each wake-up later than 100 µs, attributed one by one \
+         (`--attribute-late`, `<role>.late.csv`: the run-queue wait between its sleep \
+         and its wake-up, and its CPU before and after): how many per 1000 cycles, \
+         their mean latency, the share of it spent on the run queue (the rest is the \
+         timer's delivery by the host and leaving idle), and the share that woke on \
+         another CPU."
             .into(),
         String::new(),
-        "| profile | load | N | wake mean | run queue | rest | cross-CPU % | preempted % |".into(),
-        "|---|---|---|---|---|---|---|---|".into(),
+        "| profile | load | N | wake mean | run queue | rest | cross-CPU % | preempted % | late per 1000 | late mean | late: run queue % | late: other CPU % |".into(),
+        "|---|---|---|---|---|---|---|---|---|---|---|---|".into(),
     ]);
     breakdown_rows.sort();
     lines.extend(breakdown_rows);

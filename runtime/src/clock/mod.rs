@@ -89,6 +89,10 @@ pub trait StepHost {
     /// A wake-up came after later deadlines: `missed` steps from step `from` on run
     /// with the torque held.
     fn overrun(&mut self, from: i64, missed: i64);
+    /// The loop is about to sleep until step j's deadline (`--attribute-late`).
+    fn sleeping(&mut self) {}
+    /// The loop woke for step j, `late_ns` after its deadline.
+    fn woke(&mut self, _j: i64, _late_ns: i64) {}
 }
 
 /// Which deliveries to apply before a step runs.
@@ -206,9 +210,11 @@ impl RobotClock for Realtime {
                 });
             }
             let deadline = self.epoch_ns + j * self.dt_ns;
+            host.sleeping();
             sleep_until(deadline);
             let wake = now_ns();
             host.record(RobotMetric::Wake, wake - deadline);
+            host.woke(j, wake - deadline);
             if let Some(prev) = self.last_wake {
                 host.record(RobotMetric::Period, wake - prev);
             }
