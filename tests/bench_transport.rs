@@ -205,6 +205,12 @@ fn the_echo_peer_dies_with_a_killed_parent() {
         }
         std::thread::sleep(Duration::from_millis(20));
     };
+    // Kill it mid-measurement, not while the peer still creates its ports: a
+    // process killed between creating a shared-memory file and sizing it leaves a
+    // file of size 0, on which iceoryx2 0.10's dead-node clean-up waits forever
+    // (`posix_shared_memory.rs`: `MappingSizeIsZero` retried without a timeout),
+    // and every later process of the suite would hang in it.
+    std::thread::sleep(Duration::from_secs(2));
     parent.kill().expect("SIGKILL the benchmark");
     parent.wait().expect("reap the benchmark");
     let deadline = Instant::now() + Duration::from_secs(5);
