@@ -39,7 +39,7 @@ impl LateProbe {
     /// Opens the calling thread's schedstat (call it on the loop's thread: the file
     /// is that thread's from then on); `None` where the kernel has none.
     pub fn open() -> Option<Self> {
-        let file = std::fs::File::open("/proc/thread-self/schedstat").ok()?;
+        let file = std::fs::File::open(crate::rt::SCHEDSTAT).ok()?;
         let mut p = LateProbe {
             file,
             buf: [0; 128],
@@ -61,9 +61,8 @@ impl LateProbe {
                 0,
             )
         };
-        let text = self.buf.get(..usize::try_from(n).ok()?)?;
-        let field = text.split(|b| *b == b' ').nth(1)?;
-        std::str::from_utf8(field).ok()?.trim().parse().ok()
+        let [_, wait, _] = crate::rt::parse_schedstat(self.buf.get(..usize::try_from(n).ok()?)?)?;
+        Some(wait)
     }
 
     /// Before the sleep.

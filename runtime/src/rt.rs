@@ -193,11 +193,25 @@ pub fn demote_current_thread(cpus: &[usize]) {
     }
 }
 
+/// The calling thread's schedstat file, which [`thread_counters`] and
+/// [`crate::late::LateProbe`] read.
+pub const SCHEDSTAT: &str = "/proc/thread-self/schedstat";
+
+/// A schedstat line's three fields: time on a CPU, time waiting on the run queue
+/// (both ns) and time slices. Parses bytes in place: the loop's probe reads it
+/// into a stack buffer every cycle.
+pub fn parse_schedstat(text: &[u8]) -> Option<[u64; 3]> {
+    let mut f = text
+        .split(|b| b.is_ascii_whitespace())
+        .filter(|w| !w.is_empty())
+        .map(|w| std::str::from_utf8(w).ok()?.parse::<u64>().ok());
+    Some([f.next()??, f.next()??, f.next()??])
+}
+
 /// The calling thread's [`SchedCounters`] now, `None` where /proc lacks them.
 pub fn thread_counters() -> Option<SchedCounters> {
-    let stat = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
-    let mut f = stat.split_whitespace().map(|v| v.parse::<u64>().ok());
-    let (run_ns, runqueue_wait_ns, timeslices) = (f.next()??, f.next()??, f.next()??);
+    let stat = std::fs::read(SCHEDSTAT).ok()?;
+    let [run_ns, runqueue_wait_ns, timeslices] = parse_schedstat(&stat)?;
     let sched = std::fs::read_to_string("/proc/thread-self/sched").unwrap_or_default();
     let field = |name: &str| {
         sched
