@@ -224,6 +224,14 @@ fn the_echo_peer_dies_with_a_killed_parent() {
             .status();
     }
     assert!(left.is_empty(), "echo peers still running: {left:?}");
+    // A killed process shows as a zombie once its main thread has exited, but its
+    // other threads may still be closing the files that hold its node's liveness
+    // lock: until they have, iceoryx2 sees the node alive and will not clean it.
+    let nodes = [node_name(&prefix, "bench-ping"), echo_up];
+    let deadline = Instant::now() + Duration::from_secs(5);
+    while nodes.iter().any(|n| live_node(n, None).is_some()) && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(20));
+    }
     cleanup_dead_nodes();
     assert_nothing_left(&prefix);
 }
