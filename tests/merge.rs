@@ -9,8 +9,9 @@ use std::fs;
 use std::path::Path;
 use teleop_tests::{TempDir, read_csv, read_json, run_in};
 
-/// The keys `teleop merge` adds to `teleop sim`'s summary.json.
-const MERGE_KEYS: [&str; 3] = ["complete", "incomplete", "processes"];
+/// The keys `teleop merge` adds to `teleop sim`'s summary.json, and `provenance`,
+/// which both write but whose transport, clock and set-up differ.
+const MERGE_KEYS: [&str; 4] = ["complete", "incomplete", "processes", "provenance"];
 
 /// Writes built-in scenario `name`, with `edits` applied to its `key = value` lines, to
 /// `dir/scen.toml`, runs `teleop sim` on it into `dir/sim` and returns the TOML.
@@ -96,7 +97,7 @@ fn fake_run(dir: &Path, toml: &str, slaves: usize, pad: usize) {
     .expect("write scheduler stats");
 }
 
-/// summary.json without the keys merge adds.
+/// summary.json without the keys merge adds or sets otherwise.
 fn without_merge_keys(mut v: Value) -> Value {
     if let Some(m) = v.as_object_mut() {
         for k in MERGE_KEYS {
@@ -140,9 +141,16 @@ fn merged_trace_is_byte_identical_to_teleop_sim() {
         assert_eq!(p["scheduler"]["late_deliveries"], 0);
         let keys: Vec<&String> = p.as_object().expect("processes object").keys().collect();
         assert_eq!(keys.len(), 5);
+        let sim = read_json(&dir.join("sim/summary.json"));
+        // The same scenario, so the same verdict and build; the wire is not.
+        let (ours_p, sims_p) = (&summary["provenance"], &sim["provenance"]);
+        assert_eq!(ours_p["certification"], sims_p["certification"]);
+        assert_eq!(ours_p["commit"], sims_p["commit"]);
+        assert_eq!(sims_p["transport"], "simulator");
+        assert_ne!(ours_p["transport"], "simulator", "{ours_p}");
         assert_eq!(
             without_merge_keys(summary),
-            read_json(&dir.join("sim/summary.json")),
+            without_merge_keys(sim),
             "summary.json differs from teleop sim's beyond the merge keys"
         );
         let out = merged.stdout();
@@ -237,7 +245,7 @@ fn diverged_run_stops_where_the_simulator_stops() {
     );
     let summary = read_json(&dir.join("run/summary.json"));
     assert_eq!(summary["complete"], true);
-    assert_eq!(without_merge_keys(summary), sim);
+    assert_eq!(without_merge_keys(summary), without_merge_keys(sim));
     assert!(
         merged.stderr().contains("diverged"),
         "{}",

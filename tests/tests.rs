@@ -11,6 +11,7 @@ mod faults;
 mod hosts;
 mod merge;
 mod netns;
+mod provenance;
 mod replay;
 mod report;
 mod scenarios;

@@ -8,7 +8,7 @@
 //! | `grants.csv` | [`grants`] |
 //! | `<role>.deliveries.csv`, `deliveries.csv` | [`deliveries`] |
 //! | `samples.csv`, `<role>.held.csv` | [`replay`] |
-//! | `summary.json` | [`summary`] |
+//! | `summary.json` | [`summary`] (its `provenance`: [`provenance`]) |
 //! | `<role>.stats.json`, `scheduler.stats.json` | [`stats`] |
 //! | `machine` of `scheduler.stats.json`, `teleop doctor --json` | [`machine`] |
 //! | `<role>.<metric>.hgrm`, `<role>.hlog`, `<role>.cyclictest` | [`hdr`] |
@@ -21,6 +21,7 @@ pub mod grants;
 pub mod handoff;
 pub mod hdr;
 pub mod machine;
+pub mod provenance;
 pub mod replay;
 pub mod run_dir;
 pub mod stats;

@@ -15,6 +15,9 @@ pub struct RobotStats {
     pub role: String,
     /// `realtime` or `lockstep`.
     pub clock: String,
+    /// `--transport`: `iceoryx2`, `udp` or `iceoryx2+zenoh`; empty in runs before it.
+    #[serde(default)]
+    pub transport: String,
     /// Times this robot joined the session before this process (0: from the start).
     pub incarnation: u32,
     /// First step this process ran (0, or where it rejoined).
@@ -98,6 +101,9 @@ pub struct RobotStats {
 pub struct SchedulerStats {
     pub role: String,
     pub clock: String,
+    /// `--transport`, as a robot's; empty in runs before it.
+    #[serde(default)]
+    pub transport: String,
     pub grants: usize,
     /// Largest lateness of a send (ns), real time only: the deliveries of s_k leave
     /// right after its grant, so this is the send minus s_k (waiting for the samples

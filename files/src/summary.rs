@@ -1,6 +1,7 @@
 //! `summary.json`: what `teleop sim` and `teleop merge` conclude of a run.
 
 use crate::grants::{GrantLog, OutageSpan};
+use crate::provenance::Provenance;
 use crate::stats::{RobotStats, SchedulerStats};
 use serde::de::{MapAccess, Visitor};
 use serde::ser::SerializeMap;
@@ -112,6 +113,10 @@ pub struct RunSummary {
     pub grants: GrantStats,
     /// Injected faults, lost links and safe holds.
     pub faults: FaultReport,
+    /// What produced the run: transport, clock, real-time set-up, certification,
+    /// build; `None` in the files of older builds.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub provenance: Option<Provenance>,
 }
 
 impl RunSummary {
@@ -130,7 +135,14 @@ impl RunSummary {
             summary,
             grants,
             faults,
+            provenance: None,
         }
+    }
+
+    /// The same summary with its provenance.
+    pub fn with_provenance(mut self, p: Provenance) -> Self {
+        self.provenance = Some(p);
+        self
     }
 
     /// Writes it as pretty JSON.

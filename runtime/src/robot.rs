@@ -204,6 +204,7 @@ impl<N: RobotNode> RobotProcess<N> {
             stats: RobotStats {
                 role: id.name(),
                 clock: args.clock.name().into(),
+                transport: args.transport.name().into(),
                 time_base: args.time_base.name().into(),
                 ..RobotStats::default()
             },

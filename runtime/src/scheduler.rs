@@ -683,6 +683,7 @@ pub fn run(a: &ProcessArgs) -> Result<(), ProcessError> {
         stats: SchedulerStats {
             role: "scheduler".into(),
             clock: a.clock.name().into(),
+            transport: a.transport.name().into(),
             rt,
             machine: Some(Box::new(machine)),
             ..SchedulerStats::default()

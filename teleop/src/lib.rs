@@ -13,6 +13,7 @@ pub mod check_cmd;
 pub mod doctor_cmd;
 pub mod export_cmd;
 pub mod merge_cmd;
+pub mod provenance;
 pub mod replay_cmd;
 pub mod report_cmd;
 pub mod sim_cmd;

@@ -518,7 +518,19 @@ pub fn run(a: MergeArgs) -> Result<(), CliError> {
         // network's delay itself.
         faults.outside_certified |= d.outside_certified;
     }
-    let run = RunSummary::new(&s, summary.finish(), GrantStats::of(&log, n), faults);
+    let certification = crate::provenance::certification(
+        "teleop merge",
+        &dir.join("scenario.toml"),
+        crate::provenance::RanOn::Testbed,
+    );
+    let run = RunSummary::new(&s, summary.finish(), GrantStats::of(&log, n), faults)
+        .with_provenance(crate::provenance::of_testbed(
+            processes
+                .0
+                .iter()
+                .filter_map(|p| p.whole.as_ref().map(|w| (p.process.stem(), w))),
+            certification,
+        ));
     let hosts = fs::read_to_string(dir.join("hosts.json"))
         .ok()
         .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok());

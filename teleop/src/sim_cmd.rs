@@ -118,24 +118,36 @@ pub fn run_sim(a: SimArgs) -> Result<(), CliError> {
         .write_csv(&grants_path)
         .map_err(|e| io_failed(&grants_path, e))?;
     let faults = FaultReport::new(&s, &rec.grants, sim.safe_holds());
+    // The effective scenario, as the testbed's run directories hold it: what
+    // `teleop export`, `check` and `certify check --run` read, and what the
+    // certification below checks.
+    let scenario_path = out.join("scenario.toml");
+    fs::write(&scenario_path, s.standalone_toml()).map_err(|e| io_failed(&scenario_path, e))?;
     let run = RunSummary::new(
         &s,
         summary,
         GrantStats::of(&rec.grants, s.n_slaves()),
         faults,
-    );
+    )
+    .with_provenance(sim_provenance(&scenario_path));
     let summary_path = out.join("summary.json");
     run.write(&summary_path)
         .map_err(|e| io_failed(&summary_path, e))?;
-    // The effective scenario, as the testbed's run directories hold it: what
-    // `teleop export`, `check` and `certify check --run` read.
-    let scenario_path = out.join("scenario.toml");
-    fs::write(&scenario_path, s.standalone_toml()).map_err(|e| io_failed(&scenario_path, e))?;
     if !a.quiet {
         print_summary(&s, &run, wall);
         teleop_cli::outln!("wrote {}", out.display());
     }
     Ok(())
+}
+
+/// A simulation's provenance; warns, as `scripts/run.sh --uncertified` does, when
+/// the configuration is not certified (the simulator runs it: exploring what is not
+/// certified is what it is for).
+fn sim_provenance(scenario: &Path) -> teleop_files::provenance::Provenance {
+    use crate::provenance::{RanOn, certification, of_sim, warn_if_uncertified};
+    let c = certification("teleop sim", scenario, RanOn::Simulator);
+    warn_if_uncertified("teleop sim", c);
+    of_sim(c)
 }
 
 /// `--timing RUN_DIR`: the scenario through a run's recorded timing.
@@ -160,12 +172,13 @@ fn timed(a: &SimArgs, s: &Scenario, run: &Path, out: &Path) -> Result<(), CliErr
         .write_csv(&grants_path)
         .map_err(|e| io_failed(&grants_path, e))?;
     let faults = FaultReport::new(s, &grants, Vec::new());
-    let r = RunSummary::new(s, summary, GrantStats::of(&grants, s.n_slaves()), faults);
+    let scenario_path = out.join("scenario.toml");
+    fs::write(&scenario_path, s.standalone_toml()).map_err(|e| io_failed(&scenario_path, e))?;
+    let r = RunSummary::new(s, summary, GrantStats::of(&grants, s.n_slaves()), faults)
+        .with_provenance(sim_provenance(&scenario_path));
     let summary_path = out.join("summary.json");
     r.write(&summary_path)
         .map_err(|e| io_failed(&summary_path, e))?;
-    let scenario_path = out.join("scenario.toml");
-    fs::write(&scenario_path, s.standalone_toml()).map_err(|e| io_failed(&scenario_path, e))?;
     if !a.quiet {
         print_summary(s, &r, wall);
         teleop_cli::outln!("wrote {} (timing of {})", out.display(), run.display());

@@ -9,7 +9,8 @@
 use crate::grants::OutageSpan;
 use crate::hdr::LatencySummary;
 use crate::machine::MachineReport;
-use crate::stats::{Refused, Rejoin, RobotStats, SchedulerStats};
+use crate::provenance::{Certification, Provenance};
+use crate::stats::{Refused, Rejoin, RobotStats, RtReport, SchedulerStats};
 use crate::summary::{FaultReport, GrantStats, ProcessStats, Processes, RunSummary, SummaryFile};
 use serde::de::DeserializeOwned;
 use serde_json::Value;
@@ -159,6 +160,13 @@ pub(super) fn summary_template() -> Value {
                 }],
                 ..FaultReport::default()
             },
+            provenance: Some(Provenance {
+                transport: String::new(),
+                clock: String::new(),
+                rt: BTreeMap::from([(String::new(), RtReport::default())]),
+                certification: Certification::Certified,
+                commit: String::new(),
+            }),
         },
         complete: Some(true),
         incomplete: Some(vec![String::new()]),

@@ -8,12 +8,14 @@
 //! maximum per bucket: a plot of a million rows keeps every spike and extreme while
 //! holding a few thousand points.
 
+use crate::provenance::{RanOn, certification};
 use std::fs;
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use teleop_cli::CliError;
 use teleop_files::grants::GrantRecord;
 use teleop_files::hdr::HgrmRow;
+use teleop_files::provenance::Certification;
 use teleop_files::run_dir::{Process, RunDir, RunDirError};
 use teleop_files::summary::{RunSummary, SummaryFile};
 
@@ -519,6 +521,10 @@ pub struct Run {
     pub latencies: Latencies,
     /// What was absent, for the report.
     pub absent: Vec<String>,
+    /// The certification verdict: `summary.json`'s provenance, or for a run of an
+    /// older build `teleop certify check` on its `scenario.toml`; `None` without
+    /// either.
+    pub certification: Option<Certification>,
 }
 
 impl Run {
@@ -575,6 +581,20 @@ impl Run {
                 dir.display()
             )));
         }
+        let certification = match summary.as_ref().and_then(|f| f.run.provenance.as_ref()) {
+            Some(p) => Some(p.certification),
+            None => {
+                let scenario = dir.join("scenario.toml");
+                let on = if summary.as_ref().is_some_and(|f| f.processes.is_some()) {
+                    RanOn::Testbed
+                } else {
+                    RanOn::Simulator
+                };
+                scenario
+                    .is_file()
+                    .then(|| certification("teleop report", &scenario, on))
+            }
+        };
         Ok(Run {
             dir: dir.to_path_buf(),
             summary,
@@ -582,6 +602,7 @@ impl Run {
             grants,
             latencies,
             absent,
+            certification,
         })
     }
 

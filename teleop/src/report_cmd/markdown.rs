@@ -6,7 +6,8 @@ use super::data::{Latencies, Run, role_key};
 use super::figure::Figure;
 use super::figures::metric_title;
 use std::fmt::Write;
-use teleop_files::stats::{RobotStats, SchedulerStats};
+use teleop_files::provenance::{Certification, Provenance};
+use teleop_files::stats::{RobotStats, RtReport, SchedulerStats};
 use teleop_files::summary::{FaultReport, ProcessStats, Processes, RunSummary, SummaryFile};
 
 /// A number as the tables print it: integers and short decimals as such, others with
@@ -153,6 +154,85 @@ fn summary_table(out: &mut String, file: &SummaryFile) {
         );
     }
     out.push('\n');
+}
+
+/// What a verdict means, for a reader of the report.
+fn certification_text(c: Option<Certification>) -> String {
+    match c {
+        Some(Certification::Certified) => {
+            "certified (Theorems 1 and 2, `teleop certify check`)".into()
+        }
+        Some(Certification::NotCertified) => {
+            "**not certified**: the simulator ran a configuration the theorems do not cover".into()
+        }
+        Some(Certification::Forced) => {
+            "**not certified**, run on the testbed anyway (`--uncertified`)".into()
+        }
+        Some(Certification::Unknown) | None => "unknown (no check could be run)".into(),
+    }
+}
+
+/// One process's real-time set-up in a few words.
+fn rt_text(r: &RtReport) -> String {
+    let mut parts = vec![
+        if r.profile.is_empty() {
+            "profile –".to_string()
+        } else {
+            r.profile.clone()
+        },
+        r.policy.clone(),
+    ];
+    if let Some(cpu) = r.cpu {
+        parts.push(format!("CPU {cpu}"));
+    }
+    if r.phase_ns != 0 {
+        parts.push(format!("phase {} µs", num(r.phase_ns as f64 * 1e-3)));
+    }
+    if r.mlockall {
+        parts.push("mlockall".into());
+    }
+    if r.dma_latency_zero {
+        parts.push("dma-latency 0".into());
+    }
+    if !r.failures.is_empty() {
+        parts.push(format!("{} refused", r.failures.len()));
+    }
+    parts.join(", ")
+}
+
+/// What produced the run: transport, clock, each process's real-time set-up (the
+/// processes with the same set-up on one line), certification and build.
+fn provenance_table(out: &mut String, p: Option<&Provenance>, c: Option<Certification>) {
+    out.push_str("| provenance | |\n|---|---|\n");
+    let Some(p) = p else {
+        let _ = writeln!(out, "| certification | {} |", certification_text(c));
+        out.push_str(
+            "| transport, clock, real-time set-up, build | not recorded (a run of an older build) |\n\n",
+        );
+        return;
+    };
+    let _ = writeln!(out, "| transport | {} |", text(&p.transport));
+    let _ = writeln!(out, "| clock | {} |", text(&p.clock));
+    let mut groups: Vec<(String, Vec<&str>)> = Vec::new();
+    for (stem, rt) in &p.rt {
+        let t = rt_text(rt);
+        match groups.iter_mut().find(|(g, _)| *g == t) {
+            Some((_, stems)) => stems.push(stem),
+            None => groups.push((t, vec![stem])),
+        }
+    }
+    let rt = if groups.is_empty() {
+        "– (one process, no real-time loop)".to_string()
+    } else {
+        groups
+            .iter()
+            .map(|(t, stems)| format!("{}: {}", stems.join(", "), text(t)))
+            .collect::<Vec<_>>()
+            .join("; ")
+    };
+    let _ = writeln!(out, "| real-time set-up | {rt} |");
+    let _ = writeln!(out, "| certification | {} |", certification_text(c));
+    let _ = writeln!(out, "| build (git) | `{}` |\n", p.commit);
 }
 
 /// What faults the run had, if any: injected ones, lost links and safe holds.
@@ -467,8 +547,17 @@ pub fn run_section(
 ) {
     let _ = writeln!(out, "## {heading}: {}\n", run.label());
     let _ = writeln!(out, "Run directory: `{}`\n", run.dir.display());
+    if run.certification.is_some_and(Certification::warns) {
+        let _ = writeln!(
+            out,
+            "> **Warning:** this configuration is not certified by the paper's theorems \
+             ({}); its stability is not guaranteed.\n",
+            run.certification.map_or("unknown", Certification::name)
+        );
+    }
     if let Some(file) = &run.summary {
         summary_table(out, file);
+        provenance_table(out, file.run.provenance.as_ref(), run.certification);
         faults_table(out, &file.run.faults);
         slave_table(out, &file.run);
         if let Some(p) = &file.processes {

@@ -125,6 +125,15 @@ pub fn run(a: ReportArgs) -> Result<(), CliError> {
         )));
     }
     figure::register_font().map_err(CliError::Failed)?;
+    for r in std::iter::once(&run_a).chain(&run_b) {
+        if let Some(c) = r.certification.filter(|c| c.warns()) {
+            teleop_cli::say!(
+                "teleop report: WARNING: {}: an uncertified configuration ({})",
+                r.dir.display(),
+                c.name()
+            );
+        }
+    }
 
     let (figs_a, lat_a) = figures_of(&run_a, "");
     // A real-time run: what its timing cost, by replaying it (nothing for others).

@@ -1,0 +1,144 @@
+//! Gathering a run's [`Provenance`]: the certification verdict (`teleop-certify
+//! check` on the run's `scenario.toml`, run as the sibling binary so that nothing
+//! here links OpenBLAS), the build's commit, and for a testbed run what its
+//! processes recorded of their transport, clock and real-time set-up.
+
+use std::path::Path;
+use std::process::Command;
+use teleop_files::provenance::{Certification, Provenance, SIMULATOR};
+use teleop_files::stats::RtReport;
+
+/// Where a configuration was run, which decides what "not certified" means.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RanOn {
+    /// `teleop sim`: simulated anyway, with a warning.
+    Simulator,
+    /// The testbed: the launcher refuses an uncertified configuration unless
+    /// `--uncertified`, so one that ran was forced.
+    Testbed,
+}
+
+/// The verdict of `teleop-certify check --scenario <scenario>` (a `scenario.toml`),
+/// read from its `--json` output. What cannot be checked is `Unknown`, and why is
+/// printed on stderr under `who`'s name.
+pub fn certification(who: &str, scenario: &Path, ran_on: RanOn) -> Certification {
+    match certified(scenario) {
+        Ok(true) => Certification::Certified,
+        Ok(false) => match ran_on {
+            RanOn::Simulator => Certification::NotCertified,
+            RanOn::Testbed => Certification::Forced,
+        },
+        Err(why) => {
+            teleop_cli::say!("{who}: cannot certify {}: {why}", scenario.display());
+            Certification::Unknown
+        }
+    }
+}
+
+/// Whether the sibling `teleop-certify` certifies `scenario`.
+fn certified(scenario: &Path) -> Result<bool, String> {
+    let exe = std::env::current_exe().map_err(|e| format!("cannot locate teleop: {e}"))?;
+    let bin = exe.with_file_name("teleop-certify");
+    let out = Command::new(&bin)
+        .args(["check", "--json", "--scenario"])
+        .arg(scenario)
+        .output()
+        .map_err(|e| {
+            format!(
+                "cannot run {}: {e} (build it with `cargo build --release -p teleop-certify`)",
+                bin.display()
+            )
+        })?;
+    // Exit 0 certified, 1 not; both print the report. Anything else is a failure
+    // of the check itself, whose first line says what.
+    if !matches!(out.status.code(), Some(0 | 1)) {
+        let err = String::from_utf8_lossy(&out.stderr);
+        return Err(format!(
+            "teleop-certify check failed ({}): {}",
+            out.status,
+            err.lines().next().unwrap_or("no message")
+        ));
+    }
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout)
+        .map_err(|e| format!("teleop-certify check printed no JSON report: {e}"))?;
+    v.get("certified")
+        .and_then(serde_json::Value::as_bool)
+        .ok_or_else(|| "teleop-certify check's report has no `certified`".to_string())
+}
+
+/// Prints the warning `scripts/run.sh --uncertified` prints, under `who`'s name,
+/// for any verdict but `certified`.
+pub fn warn_if_uncertified(who: &str, c: Certification) {
+    match c {
+        Certification::Certified => {}
+        Certification::Unknown => teleop_cli::say!(
+            "{who}: WARNING: the configuration's certification is unknown (see above)"
+        ),
+        Certification::NotCertified => teleop_cli::say!(
+            "{who}: WARNING: running an uncertified configuration (`teleop certify check` says why)"
+        ),
+        Certification::Forced => teleop_cli::say!(
+            "{who}: WARNING: an uncertified configuration, run anyway (--uncertified)"
+        ),
+    }
+}
+
+/// `git describe --always --dirty` of the workspace this binary was built from, or
+/// `unknown` (no git, or not a git tree: a source archive). Read when the summary
+/// is written: `scripts/run.sh` rebuilds whenever a file of the tree is newer than
+/// its last build, so for its runs the tree is the build.
+pub fn commit() -> String {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    Command::new("git")
+        .arg("-C")
+        .arg(&root)
+        .args(["describe", "--always", "--dirty", "--abbrev=12"])
+        .output()
+        .ok()
+        .filter(|o| o.status.success())
+        .and_then(|o| String::from_utf8(o.stdout).ok())
+        .map(|s| s.trim().to_string())
+        .filter(|s| !s.is_empty())
+        .unwrap_or_else(|| "unknown".into())
+}
+
+/// The provenance of a `teleop sim` run.
+pub fn of_sim(certification: Certification) -> Provenance {
+    Provenance {
+        transport: SIMULATOR.into(),
+        clock: SIMULATOR.into(),
+        rt: Default::default(),
+        certification,
+        commit: commit(),
+    }
+}
+
+/// The provenance of a testbed run from what its processes recorded: each
+/// process's `<stem>.stats.json` under its stem, read as JSON so that the stats of
+/// an older build (no `transport`) still give the rest.
+pub fn of_testbed<'a>(
+    stats: impl IntoIterator<Item = (String, &'a serde_json::Value)>,
+    certification: Certification,
+) -> Provenance {
+    let stats: Vec<(String, &serde_json::Value)> = stats.into_iter().collect();
+    let field = |name: &'static str| {
+        Provenance::agreed(stats.iter().map(|(_, v)| {
+            v.get(name)
+                .and_then(serde_json::Value::as_str)
+                .unwrap_or("")
+        }))
+    };
+    Provenance {
+        transport: field("transport"),
+        clock: field("clock"),
+        rt: stats
+            .iter()
+            .filter_map(|(stem, v)| {
+                let rt = serde_json::from_value::<RtReport>(v.get("rt")?.clone()).ok()?;
+                Some((stem.clone(), rt))
+            })
+            .collect(),
+        certification,
+        commit: commit(),
+    }
+}
