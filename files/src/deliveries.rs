@@ -149,7 +149,9 @@ impl DeliveriesReport {
             let delay = d.effective_delay_ns();
             r.count += 1;
             r.late += usize::from(d.late);
-            r.max_effective_delay = r.max_effective_delay.max(delay as f64 * 1e-9);
+            r.max_effective_delay = r
+                .max_effective_delay
+                .max(teleop_common::time::ns_to_secs(delay));
             if delay > mad_ns {
                 r.over_mad += 1;
                 self.outside_certified = true;

@@ -7,7 +7,7 @@ use std::path::Path;
 use teleop_common::RobotId;
 use teleop_common::fault::Fault;
 use teleop_common::network::Grant;
-use teleop_common::time::secs_to_ns;
+use teleop_common::time::{ns_to_secs, secs_to_ns};
 
 /// One line of `grants.csv`.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -76,7 +76,7 @@ impl GrantLog {
     pub fn outages(&self, sampling_ns: i64) -> Vec<OutageSpan> {
         let mut open: Vec<Option<u64>> = Vec::new();
         let mut spans = Vec::new();
-        let secs = |k: u64| (k as i64 * sampling_ns) as f64 * 1e-9;
+        let secs = |k: u64| ns_to_secs(k as i64 * sampling_ns);
         let close = |r: usize, from: u64, to: Option<u64>, spans: &mut Vec<OutageSpan>| {
             spans.push(OutageSpan {
                 robot: RobotId::from_index(r).name(),
@@ -163,7 +163,7 @@ fn write_record(
     r: &GrantRecord,
     lost: impl Iterator<Item = bool>,
 ) -> std::io::Result<()> {
-    let s = |ns: i64| ns as f64 * 1e-9;
+    let s = ns_to_secs;
     let g = r.grant;
     write!(w, "{},{},", g.k, s(g.s_k_ns))?;
     if let Some(i) = g.slave {
@@ -330,19 +330,19 @@ impl std::error::Error for GrantFieldError {}
 impl GrantRecord {
     /// s_k (s), as `grants.csv` writes it.
     pub fn s_k(&self) -> f64 {
-        self.grant.s_k_ns as f64 * 1e-9
+        ns_to_secs(self.grant.s_k_ns)
     }
     /// T_k as drawn (s).
     pub fn delay(&self) -> f64 {
-        self.grant.delay_ns as f64 * 1e-9
+        ns_to_secs(self.grant.delay_ns)
     }
     /// The effective in-order arrival t_k (s).
     pub fn t_k(&self) -> f64 {
-        self.grant.arrival_ns as f64 * 1e-9
+        ns_to_secs(self.grant.arrival_ns)
     }
     /// When the packet was sent (s), if it was.
     pub fn sent(&self) -> Option<f64> {
-        self.sent_ns.map(|a| a as f64 * 1e-9)
+        self.sent_ns.map(ns_to_secs)
     }
     /// The granted slave, `None` when no slave was live at s_k.
     pub fn slave_id(&self) -> Option<RobotId> {
@@ -592,7 +592,7 @@ mod tests {
                 ("slave2", 8, None)
             ]
         );
-        assert_eq!(spans[0].from, 0.30000000000000004);
+        assert_eq!(spans[0].from, 0.3);
         let dir = std::env::temp_dir().join(format!("teleop-grants-{}", std::process::id()));
         std::fs::create_dir_all(&dir).expect("dir");
         let path = dir.join("grants.csv");

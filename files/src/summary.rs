@@ -78,7 +78,7 @@ impl GrantStats {
             max_effective_delay: r
                 .iter()
                 .filter(|x| x.grant.fault != Fault::Loss)
-                .map(|x| (x.grant.arrival_ns - x.grant.s_k_ns) as f64 * 1e-9)
+                .map(|x| teleop_common::time::ns_to_secs(x.grant.arrival_ns - x.grant.s_k_ns))
                 .fold(0.0, f64::max),
             ungranted: r.iter().filter(|x| x.grant.slave.is_none()).count(),
         }

@@ -333,7 +333,7 @@ impl Scheduler {
                     .collect();
                 return Err(ProcessError::Timeout(format!(
                     "robots never joined within {:.1} s: {}",
-                    self.timeout_ns as f64 * 1e-9,
+                    self.timeout_ns as f64 / 1e9,
                     missing.join(", ")
                 )));
             }
