@@ -9,7 +9,9 @@
 pub mod baseline_cmd;
 pub mod bench_cmd;
 pub mod bench_transport;
+pub mod certificate;
 pub mod check_cmd;
+pub mod compare_cmd;
 pub mod doctor_cmd;
 pub mod export_cmd;
 pub mod merge_cmd;
@@ -17,5 +19,6 @@ pub mod replay_cmd;
 pub mod report_cmd;
 pub mod sim_cmd;
 pub mod summary_print;
+pub mod sweep_cmd;
 
 pub use teleop_cli::main_with;

@@ -7,8 +7,8 @@ use clap::{Parser, Subcommand};
 use std::ffi::OsString;
 use std::process::ExitCode;
 use teleop::{
-    baseline_cmd, bench_cmd, bench_transport, check_cmd, doctor_cmd, export_cmd, merge_cmd,
-    replay_cmd, report_cmd, sim_cmd,
+    baseline_cmd, bench_cmd, bench_transport, check_cmd, compare_cmd, doctor_cmd, export_cmd,
+    merge_cmd, replay_cmd, report_cmd, sim_cmd, sweep_cmd,
 };
 use teleop_cli::CliError;
 
@@ -26,6 +26,12 @@ enum Command {
     Sim(sim_cmd::SimArgs),
     /// List the built-in scenarios, or print one as TOML.
     Scenarios(sim_cmd::ScenariosArgs),
+    /// Simulate one scenario under both protocols and compare them (figures per joint,
+    /// compare.md, compare.json).
+    Compare(compare_cmd::CompareArgs),
+    /// Simulate a grid of one or two varied parameters under each protocol, in
+    /// parallel, beside the certified region (sweep.csv, sweep.json, heat map).
+    Sweep(sweep_cmd::SweepArgs),
     /// Certify a sampling interval and delay bound with the paper's LMIs (runs
     /// `teleop-certify`; `teleop certify --help` lists its subcommands).
     #[command(disable_help_flag = true)]
@@ -61,6 +67,8 @@ fn run(cli: Cli) -> Result<(), CliError> {
     match cli.command {
         Command::Sim(a) => sim_cmd::run_sim(a),
         Command::Scenarios(a) => sim_cmd::run_scenarios(a),
+        Command::Compare(a) => compare_cmd::run(a),
+        Command::Sweep(a) => sweep_cmd::run(a),
         Command::Certify { args } => certify(args),
         Command::Merge(a) => merge_cmd::run(a),
         Command::Replay(a) => replay_cmd::run(a),

@@ -89,11 +89,31 @@ pub fn run_sim(a: SimArgs) -> Result<(), CliError> {
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from(format!("runs/sim-{}-{}", s.name, s.protocol)));
-    let mut sim = Simulation::new(&s).map_err(|e| CliError::BadInput(e.to_string()))?;
     if let Some(run) = &a.timing {
+        // Built first so that a scenario whose delay model cannot be built writes
+        // nothing.
+        Simulation::new(&s).map_err(|e| CliError::BadInput(e.to_string()))?;
         return timed(&a, &s, run, &out);
     }
-    fs::create_dir_all(&out).map_err(|e| io_failed(&out, e))?;
+    let (run, wall) = simulate_into(&s, &out, a.trace_every)?;
+    if !a.quiet {
+        print_summary(&s, &run, wall);
+        teleop_cli::outln!("wrote {}", out.display());
+    }
+    Ok(())
+}
+
+/// Simulates a validated scenario and writes what `teleop sim` writes into `out`
+/// (created): trace.csv (every `trace_every`-th step), grants.csv, summary.json and
+/// scenario.toml. Returns the summary and the simulation's wall time (s). Nothing is
+/// written when the scenario's delay model cannot be built (exit 2).
+pub fn simulate_into(
+    s: &Scenario,
+    out: &Path,
+    trace_every: u64,
+) -> Result<(RunSummary, f64), CliError> {
+    let mut sim = Simulation::new(s).map_err(|e| CliError::BadInput(e.to_string()))?;
+    fs::create_dir_all(out).map_err(|e| io_failed(out, e))?;
     let layout: TraceLayout = sim.layout();
     let trace_path = out.join("trace.csv");
     let file = fs::File::create(&trace_path).map_err(|e| io_failed(&trace_path, e))?;
@@ -101,7 +121,7 @@ pub fn run_sim(a: SimArgs) -> Result<(), CliError> {
         .map_err(|e| io_failed(&trace_path, e))?;
     let mut rec = Recorder {
         trace,
-        every: a.trace_every as i64,
+        every: i64::try_from(trace_every).unwrap_or(i64::MAX),
         grants: GrantLog::with_capacity((s.duration / s.sampling) as usize + 2),
         dt_ns: s.dt_ns(),
         io_error: None,
@@ -117,9 +137,9 @@ pub fn run_sim(a: SimArgs) -> Result<(), CliError> {
     rec.grants
         .write_csv(&grants_path)
         .map_err(|e| io_failed(&grants_path, e))?;
-    let faults = FaultReport::new(&s, &rec.grants, sim.safe_holds());
+    let faults = FaultReport::new(s, &rec.grants, sim.safe_holds());
     let run = RunSummary::new(
-        &s,
+        s,
         summary,
         GrantStats::of(&rec.grants, s.n_slaves()),
         faults,
@@ -131,11 +151,7 @@ pub fn run_sim(a: SimArgs) -> Result<(), CliError> {
     // `teleop export`, `check` and `certify check --run` read.
     let scenario_path = out.join("scenario.toml");
     fs::write(&scenario_path, s.standalone_toml()).map_err(|e| io_failed(&scenario_path, e))?;
-    if !a.quiet {
-        print_summary(&s, &run, wall);
-        teleop_cli::outln!("wrote {}", out.display());
-    }
-    Ok(())
+    Ok((run, wall))
 }
 
 /// `--timing RUN_DIR`: the scenario through a run's recorded timing.

@@ -31,6 +31,10 @@ pub const WIDTH: u32 = 1200;
 pub const MIN_HEIGHT: u32 = 900;
 /// Height per panel beyond three (px), so that panels stay legible for many joints.
 const PANEL_HEIGHT: u32 = 280;
+/// Width of one column of a figure drawn in columns (px).
+pub const COLUMN_WIDTH: u32 = 800;
+/// Height of one row of a figure drawn in columns (px).
+pub const ROW_HEIGHT: u32 = 560;
 
 /// The size of a figure of `panels` panels: [`WIDTH`] × max([`MIN_HEIGHT`],
 /// 60 + 280·panels).
@@ -337,19 +341,38 @@ impl Figure {
 
     /// Writes `<stem>.svg` and `<stem>.png` into `dir`; returns both paths.
     pub fn render(&self, dir: &Path) -> Result<[PathBuf; 2], String> {
+        self.render_in_columns(dir, 1)
+    }
+
+    /// [`Figure::render`] with the panels in `columns` columns, row by row (the
+    /// paper sets its joints (a) and (b) side by side); each column
+    /// [`COLUMN_WIDTH`] px wide past one, each row [`ROW_HEIGHT`] px tall.
+    pub fn render_in_columns(&self, dir: &Path, columns: usize) -> Result<[PathBuf; 2], String> {
+        let columns = columns.clamp(1, self.panels.len().max(1));
+        let size = match columns {
+            1 => self.size(),
+            c => {
+                let rows = self.panels.len().div_ceil(c);
+                let px = |k: usize, each: u32| u32::try_from(k).unwrap_or(1).saturating_mul(each);
+                (
+                    px(c, COLUMN_WIDTH),
+                    60u32.saturating_add(px(rows, ROW_HEIGHT)),
+                )
+            }
+        };
         let svg_path = dir.join(format!("{}.svg", self.stem));
         let png_path = dir.join(format!("{}.png", self.stem));
         let mut svg = String::new();
         {
-            let root = SVGBackend::with_string(&mut svg, self.size()).into_drawing_area();
-            self.draw(&root)
+            let root = SVGBackend::with_string(&mut svg, size).into_drawing_area();
+            self.draw(&root, columns)
                 .map_err(|e| format!("cannot draw {}: {e}", svg_path.display()))?;
         }
         std::fs::write(&svg_path, svg)
             .map_err(|e| format!("cannot write {}: {e}", svg_path.display()))?;
         {
-            let root = BitMapBackend::new(&png_path, self.size()).into_drawing_area();
-            self.draw(&root)
+            let root = BitMapBackend::new(&png_path, size).into_drawing_area();
+            self.draw(&root, columns)
                 .map_err(|e| format!("cannot write {}: {e}", png_path.display()))?;
         }
         Ok([svg_path, png_path])
@@ -358,11 +381,13 @@ impl Figure {
     fn draw<DB: DrawingBackend>(
         &self,
         root: &DrawingArea<DB, Shift>,
+        columns: usize,
     ) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
         root.fill(&WHITE)?;
         let body = root.titled(&self.title, (FONT, 30).into_font().color(&BLACK))?;
         if !self.panels.is_empty() {
-            let areas = body.split_evenly((self.panels.len(), 1));
+            let rows = self.panels.len().div_ceil(columns);
+            let areas = body.split_evenly((rows, columns));
             for (panel, area) in self.panels.iter().zip(&areas) {
                 draw_panel(panel, area)?;
             }

@@ -448,7 +448,7 @@ fn latency_table(out: &mut String, l: &Latencies) {
 }
 
 /// Embeds a figure: the SVG inline, the PNG linked.
-fn embed(out: &mut String, f: &Figure) {
+pub fn embed(out: &mut String, f: &Figure) {
     let _ = writeln!(
         out,
         "![{title}]({stem}.svg)\n\n[PNG]({stem}.png) · [SVG]({stem}.svg)\n",

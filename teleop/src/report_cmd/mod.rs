@@ -26,10 +26,10 @@
 //! Exit codes: 0 written; 2 a run directory is missing, not a run, or has a malformed
 //! file (nothing is written, the message names the file and line); 1 writing failed.
 
-mod data;
+pub(crate) mod data;
 pub(crate) mod figure;
-mod figures;
-mod markdown;
+pub(crate) mod figures;
+pub(crate) mod markdown;
 
 use data::Run;
 use figure::Figure;

@@ -1,0 +1,138 @@
+//! The paper's figures with both protocols on one axis per joint: joint positions
+//! (q_m and every q_si) and position errors e_i, joints side by side as the paper's
+//! (a) and (b). Built from `teleop report`'s data and figure types, drawn by its
+//! renderer.
+
+use crate::report_cmd::data::Trace;
+use crate::report_cmd::figure::{Figure, Panel, Series, Style};
+use plotters::style::RGBColor;
+
+/// One protocol's run, as the figures name and draw it.
+pub struct Curves<'a> {
+    /// `RR`, `TOD`.
+    pub name: String,
+    /// Its trace.
+    pub trace: &'a Trace,
+}
+
+/// A protocol's colour and line, by its place in the comparison: the first solid
+/// blue, the second dashed orange, so that where the curves coincide the dashes
+/// still show over the solid line.
+fn look(k: usize, width: u32) -> (RGBColor, Style) {
+    match k {
+        0 => (RGBColor(31, 119, 180), Style::Line(width)),
+        _ => (RGBColor(230, 110, 0), Style::Dashed(width)),
+    }
+}
+
+/// The panel letter of joint j (from 1), as the paper captions its sub-figures.
+fn letter(j: usize) -> String {
+    char::from_u32(u32::from(b'a') + (j as u32 - 1) % 26)
+        .map_or(String::new(), |c| format!("({c}) "))
+}
+
+/// Room above the data for the legend: the legend goes in the corner with the fewest
+/// points (`Panel`'s automatic placement), so an empty band as tall as the legend
+/// keeps it off the curves.
+fn with_legend_room(mut p: Panel) -> Panel {
+    let rows = p.series.iter().filter(|s| s.label.is_some()).count() as f64;
+    let (lo, hi) = p
+        .series
+        .iter()
+        .flat_map(|s| s.points.iter().map(|q| q.1))
+        .filter(|v| v.is_finite())
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
+            (lo.min(v), hi.max(v))
+        });
+    if lo.is_finite() && hi > lo {
+        // The fraction of the panel's height a legend of `rows` rows takes (the same
+        // estimate the automatic placement uses), plus a margin.
+        let share = (rows * 0.065 + 0.06).min(0.6);
+        let pad = 0.05 * (hi - lo);
+        let top = hi + pad + (hi - lo + 2.0 * pad) * share / (1.0 - share);
+        p.y_range = Some((lo - pad, top));
+    }
+    p
+}
+
+/// One panel per joint with, for each protocol, the curves `column(i, j)` of every
+/// slave i (1..=N) and optionally the master's `master(j)`.
+fn per_joint(
+    runs: &[Curves],
+    title: &str,
+    y_label: &str,
+    slave: (&dyn Fn(usize, usize) -> String, &str),
+    master: Option<(&dyn Fn(usize) -> String, &str)>,
+) -> Vec<Panel> {
+    let dof = runs.iter().map(|r| r.trace.dof).min().unwrap_or(0);
+    (1..=dof)
+        .map(|j| {
+            let mut p = Panel::new(
+                format!("{}{title} of joint {j}", letter(j)),
+                "t (s)",
+                y_label.replace("{j}", &j.to_string()),
+            );
+            for (k, run) in runs.iter().enumerate() {
+                let (color, style) = look(k, 2);
+                for i in 1..=run.trace.slaves {
+                    p.series.push(Series {
+                        label: (i == 1).then(|| format!("{}: {}", run.name, slave.1)),
+                        points: run.trace.series(&(slave.0)(i, j)).to_vec(),
+                        color,
+                        style,
+                    });
+                }
+                if let Some((column, label)) = master {
+                    let (color, style) = look(k, 4);
+                    p.series.push(Series::new(
+                        format!("{}: {label}", run.name),
+                        run.trace.series(&column(j)).to_vec(),
+                        color,
+                        style,
+                    ));
+                }
+            }
+            with_legend_room(p)
+        })
+        .collect()
+}
+
+/// `positions` and `errors`, both protocols per joint; `what` names the runs (the
+/// scenario, N, h) in the titles.
+pub fn overlays(runs: &[Curves], what: &str) -> Vec<Figure> {
+    let names: Vec<&str> = runs.iter().map(|r| r.name.as_str()).collect();
+    let against = names.join(" and ");
+    let n = runs.first().map_or(0, |r| r.trace.slaves);
+    let slaves = match n {
+        0 | 1 => "slave q_si".to_string(),
+        n => format!("slaves q_s1 … q_s{n} (thin)"),
+    };
+    let errors = match n {
+        0 | 1 => "e_i".to_string(),
+        n => format!("e_1 … e_{n}"),
+    };
+    vec![
+        Figure {
+            stem: "positions".into(),
+            title: format!("{what}: joint positions under {against}"),
+            panels: per_joint(
+                runs,
+                "Positions",
+                "q_{j} (rad)",
+                (&|i, j| format!("qs{i}_{j}"), &slaves),
+                Some((&|j| format!("qm_{j}"), "master q_m (thick)")),
+            ),
+        },
+        Figure {
+            stem: "errors".into(),
+            title: format!("{what}: position errors e_i = q_m − (q_si − γ_i) under {against}"),
+            panels: per_joint(
+                runs,
+                "Errors",
+                "e_i{j} (rad)",
+                (&|i, j| format!("e{i}_{j}"), &errors),
+                None,
+            ),
+        },
+    ]
+}
