@@ -5,6 +5,7 @@
 mod bad_input;
 mod bench_transport;
 mod check;
+mod compare;
 mod doctor;
 mod export;
 mod faults;
@@ -15,4 +16,5 @@ mod replay;
 mod report;
 mod scenarios;
 mod sim_cli;
+mod sweep;
 mod testbed;
