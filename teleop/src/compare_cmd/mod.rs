@@ -213,6 +213,21 @@ pub fn run(a: CompareArgs) -> Result<(), CliError> {
          directory named after it. Cost is ∫ Σ_i |e_i|² dt over the run; settling time \
          is when max_i |e_i|∞ stays below the threshold to the end.\n\n",
     );
+    let verdicts: Vec<String> = names
+        .iter()
+        .zip(&certified)
+        .map(|(n, c)| format!("{n} {}", if *c { "yes" } else { "no" }))
+        .collect();
+    let _ = writeln!(
+        md,
+        "Certified by `teleop certify check`: {}{}.\n",
+        verdicts.join(", "),
+        if refusals.is_empty() {
+            ""
+        } else {
+            " (run with --uncertified)"
+        }
+    );
     markdown::compare_section(
         &mut md,
         &runs[0],
