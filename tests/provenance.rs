@@ -142,5 +142,5 @@ fn a_testbed_run_records_transport_clock_rt_and_a_forced_verdict() {
     let md = std::fs::read_to_string(out.join("report.md")).unwrap_or_default();
     assert!(md.contains("| transport | udp |"), "{md}");
     assert!(md.contains("| clock | lockstep |"), "{md}");
-    assert!(md.contains("run on the testbed anyway"), "{md}");
+    assert!(md.contains("run anyway (`--uncertified`)"), "{md}");
 }

@@ -20,9 +20,9 @@ pub enum Certification {
     Certified,
     /// Not certified, and simulated anyway (`teleop sim` warns, never refuses).
     NotCertified,
-    /// Not certified, and run on the testbed anyway: `scripts/run.sh --uncertified`
-    /// (the launcher refuses it otherwise), or processes started by hand without the
-    /// launcher's pre-flight.
+    /// Not certified, and run anyway with `--uncertified` (`scripts/run.sh` and
+    /// `teleop compare` refuse it otherwise), or on processes started by hand,
+    /// without the launcher's pre-flight.
     Forced,
     /// The check could not be run (no `teleop-certify` beside `teleop`, or it
     /// failed); the reason was printed when the summary was written.

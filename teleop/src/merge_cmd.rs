@@ -518,11 +518,8 @@ pub fn run(a: MergeArgs) -> Result<(), CliError> {
         // network's delay itself.
         faults.outside_certified |= d.outside_certified;
     }
-    let certification = crate::provenance::certification(
-        "teleop merge",
-        &dir.join("scenario.toml"),
-        crate::provenance::RanOn::Testbed,
-    );
+    let certification =
+        crate::provenance::certification("teleop merge", &s, crate::provenance::RanOn::Testbed);
     let run = RunSummary::new(&s, summary.finish(), GrantStats::of(&log, n), faults)
         .with_provenance(crate::provenance::of_testbed(
             processes

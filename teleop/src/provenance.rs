@@ -1,10 +1,11 @@
 //! Gathering a run's [`Provenance`]: the certification verdict (`teleop-certify
-//! check` on the run's `scenario.toml`, run as the sibling binary so that nothing
-//! here links OpenBLAS), the build's commit, and for a testbed run what its
+//! check` on the run's effective scenario, [`crate::certificate`]), the build's
+//! commit, and for a testbed run what its
 //! processes recorded of their transport, clock and real-time set-up.
 
 use std::path::Path;
 use std::process::Command;
+use teleop_common::config::Scenario;
 use teleop_files::provenance::{Certification, Provenance, SIMULATOR};
 use teleop_files::stats::RtReport;
 
@@ -18,52 +19,21 @@ pub enum RanOn {
     Testbed,
 }
 
-/// The verdict of `teleop-certify check --scenario <scenario>` (a `scenario.toml`),
-/// read from its `--json` output. What cannot be checked is `Unknown`, and why is
-/// printed on stderr under `who`'s name.
-pub fn certification(who: &str, scenario: &Path, ran_on: RanOn) -> Certification {
-    match certified(scenario) {
-        Ok(true) => Certification::Certified,
-        Ok(false) => match ran_on {
+/// The verdict of `teleop-certify check` on `scenario` ([`crate::certificate`]).
+/// What cannot be checked is `Unknown`, and why is printed on stderr under `who`'s
+/// name.
+pub fn certification(who: &str, scenario: &Scenario, ran_on: RanOn) -> Certification {
+    match crate::certificate::check(scenario) {
+        Ok(c) if c.certified => Certification::Certified,
+        Ok(_) => match ran_on {
             RanOn::Simulator => Certification::NotCertified,
             RanOn::Testbed => Certification::Forced,
         },
-        Err(why) => {
-            teleop_cli::say!("{who}: cannot certify {}: {why}", scenario.display());
+        Err(e) => {
+            teleop_cli::say!("{who}: {e}");
             Certification::Unknown
         }
     }
-}
-
-/// Whether the sibling `teleop-certify` certifies `scenario`.
-fn certified(scenario: &Path) -> Result<bool, String> {
-    let exe = std::env::current_exe().map_err(|e| format!("cannot locate teleop: {e}"))?;
-    let bin = exe.with_file_name("teleop-certify");
-    let out = Command::new(&bin)
-        .args(["check", "--json", "--scenario"])
-        .arg(scenario)
-        .output()
-        .map_err(|e| {
-            format!(
-                "cannot run {}: {e} (build it with `cargo build --release -p teleop-certify`)",
-                bin.display()
-            )
-        })?;
-    // Exit 0 certified, 1 not; both print the report. Anything else is a failure
-    // of the check itself, whose first line says what.
-    if !matches!(out.status.code(), Some(0 | 1)) {
-        let err = String::from_utf8_lossy(&out.stderr);
-        return Err(format!(
-            "teleop-certify check failed ({}): {}",
-            out.status,
-            err.lines().next().unwrap_or("no message")
-        ));
-    }
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout)
-        .map_err(|e| format!("teleop-certify check printed no JSON report: {e}"))?;
-    v.get("certified")
-        .and_then(serde_json::Value::as_bool)
-        .ok_or_else(|| "teleop-certify check's report has no `certified`".to_string())
 }
 
 /// Prints the warning `scripts/run.sh --uncertified` prints, under `who`'s name,

@@ -584,15 +584,16 @@ impl Run {
         let certification = match summary.as_ref().and_then(|f| f.run.provenance.as_ref()) {
             Some(p) => Some(p.certification),
             None => {
-                let scenario = dir.join("scenario.toml");
                 let on = if summary.as_ref().is_some_and(|f| f.processes.is_some()) {
                     RanOn::Testbed
                 } else {
                     RanOn::Simulator
                 };
-                scenario
-                    .is_file()
-                    .then(|| certification("teleop report", &scenario, on))
+                // A run without a readable scenario.toml has no verdict to give.
+                run_dir
+                    .scenario()
+                    .ok()
+                    .map(|s| certification("teleop report", &s, on))
             }
         };
         Ok(Run {

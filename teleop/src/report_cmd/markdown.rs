@@ -165,9 +165,7 @@ fn certification_text(c: Option<Certification>) -> String {
         Some(Certification::NotCertified) => {
             "**not certified**: the simulator ran a configuration the theorems do not cover".into()
         }
-        Some(Certification::Forced) => {
-            "**not certified**, run on the testbed anyway (`--uncertified`)".into()
-        }
+        Some(Certification::Forced) => "**not certified**, run anyway (`--uncertified`)".into(),
         Some(Certification::Unknown) | None => "unknown (no check could be run)".into(),
     }
 }
@@ -528,7 +526,7 @@ fn latency_table(out: &mut String, l: &Latencies) {
 }
 
 /// Embeds a figure: the SVG inline, the PNG linked.
-fn embed(out: &mut String, f: &Figure) {
+pub fn embed(out: &mut String, f: &Figure) {
     let _ = writeln!(
         out,
         "![{title}]({stem}.svg)\n\n[PNG]({stem}.png) · [SVG]({stem}.svg)\n",
