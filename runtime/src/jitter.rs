@@ -27,12 +27,18 @@
 //! may wait). The writer drops an emptied set the return channel has no room for:
 //! a surplus from the lag, freed off the loop, which brings the circulation back to
 //! `SETS`.
+//!
+//! The live view (`teleop top`) wants each second's wake-up percentiles: the writer
+//! thread computes them from the interval it was handed ([`IntervalFigures`]) and
+//! leaves them in a slot the loop polls with one atomic load per step
+//! ([`JitterRecorder::fresh_figures`]), so the loop never walks a histogram.
 
 use hdrhistogram::Histogram;
 use hdrhistogram::serialization::V2DeflateSerializer;
 use hdrhistogram::serialization::interval_log::{IntervalLogWriterBuilder, Tag};
 use std::io::Write;
-use std::sync::mpsc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, mpsc};
 use teleop_files::handoff::Handoff;
 use teleop_files::hdr::{
     INTERVAL_NS, LatencyFiles, LatencySummary, MAX_NS, histogram, write_cyclictest, write_hgrm,
@@ -45,6 +51,42 @@ const SETS: usize = 3;
 /// One closed interval: its start (CLOCK_MONOTONIC ns) and its histograms.
 type Interval = (i64, Vec<Histogram<u64>>);
 
+/// One metric's figures over one closed interval, for the live view.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct IntervalFigures {
+    /// The interval, counted from the recorder's start (0 the first second).
+    pub interval: u64,
+    /// Values recorded in it.
+    pub count: u64,
+    /// Median (ns; 0 when `count` is 0).
+    pub p50_ns: i64,
+    /// 99th percentile (ns).
+    pub p99_ns: i64,
+    /// Largest (ns).
+    pub max_ns: i64,
+}
+
+impl IntervalFigures {
+    fn of(interval: u64, h: &Histogram<u64>) -> Self {
+        let ns = |v: u64| v.min(i64::MAX as u64) as i64;
+        IntervalFigures {
+            interval,
+            count: h.len(),
+            p50_ns: ns(h.value_at_quantile(0.5)),
+            p99_ns: ns(h.value_at_quantile(0.99)),
+            max_ns: ns(h.max()),
+        }
+    }
+}
+
+/// Where the writer leaves the watched metric's latest figures: `seq` counts them,
+/// so the loop knows with one load whether there is news.
+#[derive(Default)]
+struct FigureSlot {
+    seq: AtomicU64,
+    figures: Mutex<Option<IntervalFigures>>,
+}
+
 /// Records the metrics of one loop; see the module documentation.
 pub struct JitterRecorder {
     names: Vec<&'static str>,
@@ -53,6 +95,10 @@ pub struct JitterRecorder {
     full: Handoff<Interval>,
     empty: mpsc::Receiver<Vec<Histogram<u64>>>,
     writer: Option<std::thread::JoinHandle<std::io::Result<Vec<LatencySummary>>>>,
+    /// The watched metric's figures, from the writer.
+    slot: Arc<FigureSlot>,
+    /// The last `slot.seq` taken.
+    seen: u64,
 }
 
 impl JitterRecorder {
@@ -81,11 +127,21 @@ impl JitterRecorder {
             let _ = empty_tx.try_send(set());
         }
         let metric_names: Vec<&'static str> = names.to_vec();
+        let slot = Arc::new(FigureSlot::default());
+        let watched = (names.iter().position(|n| *n == "wake"), slot.clone());
         let writer = std::thread::Builder::new()
             .name("jitter-writer".into())
             .spawn(move || {
                 teleop_files::writer_started();
-                write_loop(metric_names, files, log, start_ns, full_rx, empty_tx)
+                write_loop(
+                    metric_names,
+                    files,
+                    log,
+                    start_ns,
+                    full_rx,
+                    empty_tx,
+                    watched,
+                )
             })?;
         Ok(JitterRecorder {
             names: names.to_vec(),
@@ -94,7 +150,23 @@ impl JitterRecorder {
             full: Handoff::new(full_tx, SETS),
             empty: empty_rx,
             writer: Some(writer),
+            slot,
+            seen: 0,
         })
+    }
+
+    /// The wake-up metric's figures over the last interval the writer has taken, once
+    /// each: one atomic load when there is nothing new (every step), a lock the
+    /// writer holds for a copy when there is (once a second; if it is held right
+    /// then, the figures wait for the next step).
+    pub fn fresh_figures(&mut self) -> Option<IntervalFigures> {
+        let seq = self.slot.seq.load(Ordering::Acquire);
+        if seq == self.seen {
+            return None;
+        }
+        let figures = *self.slot.figures.try_lock().ok()?;
+        self.seen = seq;
+        figures
     }
 
     /// Index of metric `name` (for the hot loop, look it up once).
@@ -162,6 +234,7 @@ fn write_loop<W: Write>(
     start_ns: i64,
     full: mpsc::Receiver<Interval>,
     empty: mpsc::SyncSender<Vec<Histogram<u64>>>,
+    (watched, slot): (Option<usize>, Arc<FigureSlot>),
 ) -> std::io::Result<Vec<LatencySummary>> {
     let mut totals: Vec<Histogram<u64>> = names.iter().map(|_| histogram()).collect();
     let mut serializer = V2DeflateSerializer::new();
@@ -176,6 +249,13 @@ fn write_loop<W: Write>(
             .begin_log_with(&mut out, &mut serializer)?;
         for (interval_start, mut set) in full {
             let start = std::time::Duration::from_nanos((interval_start - start_ns).max(0) as u64);
+            if let Some(h) = watched.and_then(|i| set.get(i)) {
+                let interval = (start.as_nanos() / INTERVAL_NS as u128) as u64;
+                if let Ok(mut f) = slot.figures.lock() {
+                    *f = Some(IntervalFigures::of(interval, h));
+                }
+                slot.seq.fetch_add(1, Ordering::Release);
+            }
             for (i, h) in set.iter_mut().enumerate() {
                 if h.is_empty() {
                     continue;
@@ -292,6 +372,46 @@ mod tests {
             .collect();
         let want: Vec<(u64, f64)> = (0..=20).map(|k| (k, 100.0 + k as f64)).collect();
         assert_eq!(intervals, want);
+        std::fs::remove_dir_all(&d).ok();
+    }
+
+    /// The writer leaves each closed interval's wake-up median, p99 and max for the
+    /// loop, which takes each interval's figures once; an interval without wake-ups
+    /// says so by its count.
+    #[test]
+    fn each_closed_interval_leaves_its_wake_figures_once() {
+        let d = dir("figures");
+        let files = LatencyFiles {
+            dir: d.clone(),
+            role: "test".into(),
+        };
+        let mut r = JitterRecorder::new(&["exec", "wake"], 0, files).expect("recorder");
+        assert_eq!(r.fresh_figures(), None);
+        for us in 1..=100i64 {
+            r.record(1, us * 1000);
+            r.record(0, 7);
+        }
+        r.tick(INTERVAL_NS);
+        let wait_for = |r: &mut JitterRecorder| {
+            for _ in 0..2000 {
+                if let Some(f) = r.fresh_figures() {
+                    return f;
+                }
+                std::thread::sleep(std::time::Duration::from_millis(1));
+            }
+            panic!("the writer left no figures");
+        };
+        let f = wait_for(&mut r);
+        let within = |got: i64, want: i64| (got - want).abs() <= want / 500;
+        assert_eq!((f.interval, f.count), (0, 100));
+        assert!(within(f.p50_ns, 50_000), "{f:?}");
+        assert!(within(f.p99_ns, 99_000), "{f:?}");
+        assert!(within(f.max_ns, 100_000), "{f:?}");
+        assert_eq!(r.fresh_figures(), None);
+        r.tick(2 * INTERVAL_NS);
+        let f = wait_for(&mut r);
+        assert_eq!((f.interval, f.count), (1, 0));
+        r.finish(2 * INTERVAL_NS + 1).expect("finish");
         std::fs::remove_dir_all(&d).ok();
     }
 

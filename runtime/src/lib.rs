@@ -14,6 +14,7 @@
 //! | [`args`], [`error`] | the process flags; why a process stops, and its exit code |
 //! | [`clock`] | the clock seam: real time or lockstep, one robot loop for both |
 //! | [`robot`] | the robot process runtime |
+//! | [`telemetry`] | the live view's second: gathered by the scheduler, read by `teleop top` |
 
 pub mod args;
 pub mod clock;
@@ -25,6 +26,7 @@ pub mod pending;
 pub mod robot;
 pub mod rt;
 pub mod scheduler;
+pub mod telemetry;
 pub mod timing;
 pub mod transport;
 pub mod wire;

@@ -177,7 +177,10 @@ impl<N: RobotNode> RobotProcess<N> {
         // A bad prefix is bad input: refuse it before touching shared memory.
         ServiceNames::new(&args.prefix)?;
         cleanup_dead_nodes();
-        let ports = RobotPorts::open(&args.prefix, n, id, args.transport)?;
+        let mut ports = RobotPorts::open(&args.prefix, n, id, args.transport)?;
+        if args.clock == ClockMode::Realtime {
+            ports.open_reports(&args.prefix, n)?;
+        }
         // Lockstep's wake-ups, listened to before the first hello: the scheduler's
         // first Advance then wakes us.
         let bell = match args.clock {
@@ -648,9 +651,42 @@ impl<N: RobotNode> RobotProcess<N> {
             }
             if let Some(rec) = self.jitter.as_mut() {
                 rec.tick(now_ns());
+                if let Some(f) = rec.fresh_figures() {
+                    self.report_second(&f, j);
+                }
             }
         }
         self.status(Status::Done, j)
+    }
+
+    /// Our last second to the scheduler, for the live view: the wake-up figures the
+    /// jitter writer computed off the loop, our overruns and whether we hold safely.
+    /// A report that cannot be sent costs the live view one second, never the run.
+    fn report_second(&self, f: &crate::jitter::IntervalFigures, step: i64) {
+        let Some(port) = self.ports.reports.as_ref() else {
+            return;
+        };
+        let (p50, p99, max) = match f.count {
+            0 => (-1, -1, -1),
+            _ => (f.p50_ns, f.p99_ns, f.max_ns),
+        };
+        let msg = crate::wire::ReportMsg {
+            sender: self.id.wire(),
+            flags: if self.node.link().is_lost() {
+                crate::wire::REPORT_HOLDING
+            } else {
+                0
+            },
+            interval: f.interval,
+            wake_p50_ns: p50,
+            wake_p99_ns: p99,
+            wake_max_ns: max,
+            overruns: self.stats.overruns,
+            step,
+            pid: self.pid,
+            reserved: 0,
+        };
+        let _ = port.send(msg);
     }
 
     /// Writes every file it can: a failure of one (a full disk) does not keep the

@@ -75,6 +75,8 @@ pub struct Scheduler {
     out: std::path::PathBuf,
     /// The run's `--prefix`, which names its processes' iceoryx2 nodes.
     prefix: String,
+    /// Real time: the live view's second, published once a second.
+    telemetry: Option<crate::telemetry::Telemetry>,
 }
 
 /// How long a refusing scheduler stays after its Stop (ns): robots poll their
@@ -472,6 +474,9 @@ impl Scheduler {
                     self.stats.max_delivery_lateness_ns =
                         self.stats.max_delivery_lateness_ns.max(late);
                     line.add(late);
+                    if let Some(t) = self.telemetry.as_mut() {
+                        t.add_lateness(late);
+                    }
                     if let Some(j) = self.jitter.as_mut() {
                         j.record(LATENESS, late);
                     }
@@ -486,16 +491,40 @@ impl Scheduler {
                 if let Some(j) = self.jitter.as_mut() {
                     j.tick(now);
                 }
+                self.take_reports();
                 if now >= next_line {
                     if !self.quiet {
                         line.print(self.log.records().len());
                     }
+                    self.publish_telemetry(now, k);
                     next_line += 1_000_000_000;
                 }
             }
         }
         clock.finish(through, self)?;
         self.wait_done()
+    }
+
+    /// The robots' reports of their last second, into the telemetry's rows.
+    fn take_reports(&mut self) {
+        let (Some(port), Some(t)) = (self.ports.reports.as_ref(), self.telemetry.as_mut()) else {
+            return;
+        };
+        // A report that cannot be read costs the live view a second, not the run.
+        while let Ok(Some(r)) = port.try_recv() {
+            t.take_report(&r);
+        }
+    }
+
+    /// The second that ends at `now`, to whoever reads the telemetry (nobody, often:
+    /// the publisher never waits for a reader).
+    fn publish_telemetry(&mut self, now: i64, k: u64) {
+        let (Some(port), Some(t)) = (self.ports.telemetry.as_ref(), self.telemetry.as_mut()) else {
+            return;
+        };
+        let grants = self.log.records().len() as u64;
+        let msg = t.close_second(now - self.epoch, k, grants, self.network.lost());
+        let _ = port.send(msg);
     }
 
     fn finish_jitter(&mut self) -> Result<(), ProcessError> {
@@ -693,6 +722,7 @@ pub fn run(a: &ProcessArgs) -> Result<(), ProcessError> {
         quiet: a.quiet,
         out: a.out.clone(),
         prefix: a.prefix.clone(),
+        telemetry: None,
         latest: vec![None; n + 1],
         master_q: DVector::zeros(s.dof),
         slave_q: vec![DVector::zeros(s.dof); n],
@@ -726,6 +756,9 @@ pub fn run(a: &ProcessArgs) -> Result<(), ProcessError> {
             ClockMode::Realtime => {
                 // Leave the robots time to see Start before step 0.
                 let epoch = now_ns() + 300_000_000;
+                sch.ports.open_live(&a.prefix, n)?;
+                let duration = sch.s.total_steps() * sch.s.dt_ns();
+                sch.telemetry = Some(crate::telemetry::Telemetry::new(n + 1, duration));
                 sch.start(ClockMode::Realtime, epoch)?;
                 sch.epoch = epoch;
                 let files = LatencyFiles {

@@ -17,5 +17,6 @@ pub mod replay_cmd;
 pub mod report_cmd;
 pub mod sim_cmd;
 pub mod summary_print;
+pub mod top_cmd;
 
 pub use teleop_cli::main_with;

@@ -8,7 +8,7 @@ use std::ffi::OsString;
 use std::process::ExitCode;
 use teleop::{
     baseline_cmd, bench_cmd, bench_transport, check_cmd, doctor_cmd, export_cmd, merge_cmd,
-    replay_cmd, report_cmd, sim_cmd,
+    replay_cmd, report_cmd, sim_cmd, top_cmd,
 };
 use teleop_cli::CliError;
 
@@ -55,6 +55,9 @@ enum Command {
     /// Benchmarks: `teleop bench transport` (iceoryx2, UDP and Unix-socket latency
     /// between two processes).
     Bench(bench_transport::BenchArgs),
+    /// The live view of a running real-time testbed: a refreshing table of its
+    /// telemetry (k, grants, lateness, each robot's wake-ups, overruns, lost, held).
+    Top(top_cmd::TopArgs),
 }
 
 fn run(cli: Cli) -> Result<(), CliError> {
@@ -71,6 +74,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
         Command::BenchTable(a) => bench_cmd::run(a),
         Command::Doctor(a) => doctor_cmd::run(a),
         Command::Bench(a) => bench_transport::run(a),
+        Command::Top(a) => top_cmd::run(a),
     }
 }
 

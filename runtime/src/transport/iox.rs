@@ -330,6 +330,8 @@ pub(crate) fn subscriber<T: std::fmt::Debug + ZeroCopySend + Copy + 'static>(
 
 /// Services' QoS for N slaves.
 pub(crate) struct RunQos {
+    pub(crate) reports: Qos,
+    pub(crate) telemetry: Qos,
     pub(crate) samples: Qos,
     pub(crate) deliver_master: Qos,
     pub(crate) deliver_slaves: Qos,
@@ -344,6 +346,15 @@ pub(crate) fn run_qos(slaves: usize) -> RunQos {
     let deliveries = 64;
     let nodes = robots + 1;
     RunQos {
+        // Once a second from each robot: a few seconds' worth.
+        reports: Qos {
+            nodes,
+            publishers: robots,
+            subscribers: 1,
+            buffer: 4 * robots,
+            history: 0,
+        },
+        telemetry: telemetry_qos(),
         samples: Qos {
             nodes,
             publishers: robots,
@@ -383,6 +394,85 @@ pub(crate) fn run_qos(slaves: usize) -> RunQos {
             history: 0,
         },
     }
+}
+
+/// Readers the telemetry service takes at once (`teleop top`, the launcher's status
+/// line, `scripts/telemetry.py`), besides [`SPARE_SUBSCRIBERS`].
+pub const TELEMETRY_READERS: usize = 8;
+
+/// The telemetry's QoS, the same whatever N: a reader opens it without knowing the
+/// run's N. History 1: a reader that comes late sees the last second at once; the
+/// scheduler's publisher overwrites what a stalled reader has not taken (safe
+/// overflow), so a reader that comes, stalls or goes never touches the run.
+pub(crate) fn telemetry_qos() -> Qos {
+    Qos {
+        nodes: 1 + TELEMETRY_READERS,
+        publishers: 1,
+        subscribers: TELEMETRY_READERS,
+        buffer: 2,
+        history: 1,
+    }
+}
+
+/// A subscriber of an existing service `name`, opened, never created: a reader that
+/// outlives or predates the run must not leave a service of its own behind. `None`
+/// while the service does not exist.
+pub(crate) fn reader<T: std::fmt::Debug + ZeroCopySend + Copy + 'static>(
+    node: &Node<ipc::Service>,
+    name: &str,
+    q: Qos,
+) -> Result<Option<Sub<T>>, TransportError> {
+    use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError as E;
+    let service_name = ServiceName::new(name).map_err(|e| TransportError::Service {
+        name: name.into(),
+        source: ServiceError::Name(e),
+    })?;
+    let service = match node
+        .service_builder(&service_name)
+        .publish_subscribe::<T>()
+        .open()
+    {
+        Ok(s) => s,
+        // Not there yet, or going away as the run ends.
+        Err(E::DoesNotExist | E::IsMarkedForDestruction | E::HangsInCreation) => return Ok(None),
+        Err(e) => {
+            return Err(TransportError::Service {
+                name: name.into(),
+                source: ServiceError::Open(e),
+            });
+        }
+    };
+    let port = service
+        .subscriber_builder()
+        .buffer_size(q.buffer)
+        .create()
+        .map_err(|e| TransportError::Port {
+            name: name.into(),
+            source: PortError::Subscriber(e),
+        })?;
+    Ok(Some(Sub::Iox(IoxSub {
+        port,
+        name: name.into(),
+    })))
+}
+
+/// The prefixes of the runs on this machine that publish telemetry
+/// (`teleop/<prefix>/telemetry` exists), sorted.
+pub fn telemetry_prefixes() -> Vec<String> {
+    let mut found = Vec::new();
+    let _ = <ipc::Service as iceoryx2::service::Service>::list(&config(), |s| {
+        let name = s.static_details.name().as_str();
+        if let Some(p) = name
+            .strip_prefix("teleop/")
+            .and_then(|r| r.strip_suffix("/telemetry"))
+        {
+            found.push(p.to_string());
+        }
+        CallbackProgression::Continue
+    });
+    found.sort();
+    found.dedup();
+    found
 }
 
 /// Names of the services of run `prefix` that still exist on this machine (empty once

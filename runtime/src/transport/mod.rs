@@ -16,10 +16,10 @@ pub mod udp;
 
 pub use bell::Bell;
 pub use iox::{
-    ServiceNames, alive_nodes, cleanup_dead_nodes, dead_nodes_among, live_node, node_name,
-    services_of_run,
+    ServiceNames, TELEMETRY_READERS, alive_nodes, cleanup_dead_nodes, dead_nodes_among, live_node,
+    node_name, services_of_run, telemetry_prefixes,
 };
-pub use ports::{RobotPorts, SchedulerPorts};
+pub use ports::{RobotPorts, SchedulerPorts, TelemetryReader};
 
 use iceoryx2::node::NodeCreationFailure;
 use iceoryx2::port::listener::ListenerCreateError;
@@ -29,7 +29,9 @@ use iceoryx2::port::subscriber::SubscriberCreateError;
 use iceoryx2::port::{LoanError, ReceiveError, SendError};
 use iceoryx2::prelude::SemanticStringError;
 use iceoryx2::service::builder::event::EventOpenOrCreateError;
-use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateError;
+use iceoryx2::service::builder::publish_subscribe::{
+    PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError,
+};
 use iceoryx2::service::service_name::ServiceNameError;
 use std::fmt;
 
@@ -98,6 +100,8 @@ pub enum ServiceError {
     Name(ServiceNameError),
     /// iceoryx2 refused.
     OpenOrCreate(PublishSubscribeOpenOrCreateError),
+    /// iceoryx2 refused to open an existing service (a reader's).
+    Open(PublishSubscribeOpenError),
     /// iceoryx2 refused an event service: the tunnel's wake-up (`iceoryx2+zenoh`),
     /// lockstep's hand-off.
     Event(EventOpenOrCreateError),
@@ -158,6 +162,7 @@ impl fmt::Display for TransportError {
                 let reason = match source {
                     ServiceError::Name(e) => format!("{e:?}"),
                     ServiceError::OpenOrCreate(e) => format!("{e:?}"),
+                    ServiceError::Open(e) => format!("{e:?}"),
                     ServiceError::Event(e) => format!("{e:?}"),
                 };
                 write!(

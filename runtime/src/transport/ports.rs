@@ -1,10 +1,11 @@
 //! The ports each role of a run opens, over iceoryx2 or UDP.
 
 use super::iox::{
-    ServiceNames, cleanup_dead_nodes, live_node, node, node_name, publisher, run_qos, subscriber,
+    ServiceNames, cleanup_dead_nodes, live_node, node, node_name, publisher, reader, run_qos,
+    subscriber, telemetry_qos,
 };
 use super::{PortError, Pub, Sub, Transport, TransportError, udp, wake_service};
-use crate::wire::{ControlMsg, DeliveryMsg, SampleMsg, StatusMsg};
+use crate::wire::{ControlMsg, DeliveryMsg, ReportMsg, SampleMsg, StatusMsg, TelemetryMsg};
 use iceoryx2::prelude::*;
 use teleop_common::RobotId;
 
@@ -44,9 +45,35 @@ pub struct SchedulerPorts {
     pub deliver_slaves: Pub<DeliveryMsg>,
     /// Run control.
     pub control: Pub<ControlMsg>,
+    /// The robots' seconds (real time; over iceoryx2 whatever the transport).
+    pub reports: Option<Sub<ReportMsg>>,
+    /// The run's seconds, for the live view (real time; over iceoryx2 whatever the
+    /// transport).
+    pub telemetry: Option<Pub<TelemetryMsg>>,
 }
 
 impl SchedulerPorts {
+    /// Opens the live view's services (real time): the robots' reports in, the
+    /// telemetry out. Always over iceoryx2 on this host, UDP runs included: the
+    /// live view is a local reader's, and the samples' transport stays the one under
+    /// test.
+    pub fn open_live(&mut self, prefix: &str, slaves: usize) -> Result<(), TransportError> {
+        let names = ServiceNames::new(prefix)?;
+        let q = run_qos(slaves);
+        self.reports = Some(subscriber(
+            &self.iox_node,
+            names.name("reports"),
+            q.reports,
+        )?);
+        self.telemetry = Some(publisher(
+            &self.iox_node,
+            names.name("telemetry"),
+            q.telemetry,
+            None,
+        )?);
+        Ok(())
+    }
+
     /// Opens (or creates) the run's services as the scheduler.
     pub fn open(prefix: &str, slaves: usize, transport: Transport) -> Result<Self, TransportError> {
         let names = ServiceNames::new(prefix)?;
@@ -62,6 +89,8 @@ impl SchedulerPorts {
                 deliver_master: udp_pub(vec![plan.deliver_master()])?,
                 deliver_slaves: udp_pub(plan.all_slave_deliveries())?,
                 control: udp_pub(plan.all_controls())?,
+                reports: None,
+                telemetry: None,
                 iox_node,
             });
         }
@@ -84,6 +113,8 @@ impl SchedulerPorts {
                 wake,
             )?,
             control: publisher(&iox_node, names.name("control"), q.control, wake)?,
+            reports: None,
+            telemetry: None,
             iox_node,
         })
     }
@@ -128,6 +159,24 @@ pub struct RobotPorts {
     pub deliveries: Sub<DeliveryMsg>,
     /// Run control.
     pub control: Sub<ControlMsg>,
+    /// Our seconds to the scheduler (real time; over iceoryx2 whatever the
+    /// transport, see [`SchedulerPorts::open_live`]).
+    pub reports: Option<Pub<ReportMsg>>,
+}
+
+impl RobotPorts {
+    /// Opens our end of the robots' reports (real time).
+    pub fn open_reports(&mut self, prefix: &str, slaves: usize) -> Result<(), TransportError> {
+        let names = ServiceNames::new(prefix)?;
+        let q = run_qos(slaves);
+        self.reports = Some(publisher(
+            &self.iox_node,
+            names.name("reports"),
+            q.reports,
+            None,
+        )?);
+        Ok(())
+    }
 }
 
 impl RobotPorts {
@@ -155,6 +204,7 @@ impl RobotPorts {
                 status: udp_pub(vec![plan.status()])?,
                 deliveries: udp_sub(deliveries)?,
                 control: udp_sub(plan.control(robot.wire()))?,
+                reports: None,
                 iox_node,
             });
         }
@@ -170,7 +220,39 @@ impl RobotPorts {
             status: publisher(&iox_node, names.name("status"), q.status, wake)?,
             deliveries: subscriber(&iox_node, names.name(deliveries), dq)?,
             control: subscriber(&iox_node, names.name("control"), q.control)?,
+            reports: None,
             iox_node,
         })
+    }
+}
+
+/// A reader of a run's telemetry from outside the run (`teleop top`, the launcher's
+/// status line): a node of its own, named `<prefix>-<role>-<pid>`, and a subscriber
+/// of the existing service, never a creator of it.
+pub struct TelemetryReader {
+    sub: Sub<TelemetryMsg>,
+    // Dropped after the port (fields drop in order).
+    _node: Node<ipc::Service>,
+}
+
+impl TelemetryReader {
+    /// Opens run `prefix`'s telemetry as `role`; `None` while no such service exists.
+    pub fn open(prefix: &str, role: &str) -> Result<Option<Self>, TransportError> {
+        let names = ServiceNames::new(prefix)?;
+        let own = node(&node_name(
+            prefix,
+            &format!("{role}-{}", std::process::id()),
+        ))?;
+        Ok(reader(&own, &names.name("telemetry"), telemetry_qos())?
+            .map(|sub| TelemetryReader { sub, _node: own }))
+    }
+
+    /// The newest second received since the last call, if any.
+    pub fn latest(&self) -> Result<Option<TelemetryMsg>, TransportError> {
+        let mut last = None;
+        while let Some(m) = self.sub.try_recv()? {
+            last = Some(m);
+        }
+        Ok(last)
     }
 }

@@ -11,12 +11,16 @@
 //! | `teleop/<prefix>/deliver-slaves` | scheduler → slaves | [`DeliveryMsg`] (q_m(s_k)) |
 //! | `teleop/<prefix>/control` | scheduler → robots | [`ControlMsg`] |
 //! | `teleop/<prefix>/status` | robots → scheduler | [`StatusMsg`] |
+//! | `teleop/<prefix>/reports` | robots → scheduler, once a second (real time) | [`ReportMsg`] |
+//! | `teleop/<prefix>/telemetry` | scheduler → `teleop top`, the launcher, scripts (real time) | [`TelemetryMsg`] |
 
 pub mod codec;
 pub mod payload;
 
 pub use codec::{Receivers, Session, WireError};
-pub use payload::{ControlMsg, DeliveryMsg, Header, SampleMsg, StatusMsg};
+pub use payload::{
+    ControlMsg, DeliveryMsg, Header, ReportMsg, SampleMsg, StatusMsg, TelemetryMsg, TelemetryRow,
+};
 
 /// Joints a payload can carry.
 pub const MAX_DOF: usize = 8;
@@ -27,6 +31,16 @@ pub const MAX_SLAVES: usize = 64;
 /// [`DeliveryMsg::flags`]: q_m(s_k) reached the network (the slaves' message carries
 /// a sample to apply).
 pub const MASTER_FRESH: u32 = 1;
+
+/// [`ReportMsg::flags`]: the robot holds safely (its link is lost).
+pub const REPORT_HOLDING: u32 = 1;
+
+/// [`TelemetryRow::state`]: the network counts the robot lost.
+pub const ROW_LOST: u32 = 1;
+/// [`TelemetryRow::state`]: the robot said it holds safely.
+pub const ROW_HELD: u32 = 2;
+/// [`TelemetryRow::state`]: the robot has reported (its wake-up figures are its own).
+pub const ROW_REPORTED: u32 = 4;
 
 /// [`ControlMsg::target`] of a message for every robot.
 pub const TARGET_ALL: u32 = u32::MAX;
@@ -164,10 +178,12 @@ pub const PAYLOAD_LAYOUT: u64 = {
         std::mem::size_of::<DeliveryMsg>() as u64,
         std::mem::size_of::<ControlMsg>() as u64,
         std::mem::size_of::<StatusMsg>() as u64,
+        std::mem::size_of::<ReportMsg>() as u64,
+        std::mem::size_of::<TelemetryMsg>() as u64,
         MAX_DOF as u64,
         4, // bump when a field changes meaning without changing a size
     ];
-    let mut bytes = [0u8; 56];
+    let mut bytes = [0u8; 8 * 9];
     let mut i = 0;
     while i < words.len() {
         let b = words[i].to_le_bytes();
@@ -196,6 +212,9 @@ mod tests {
         assert_eq!(size_of::<DeliveryMsg>(), 136);
         assert_eq!(size_of::<ControlMsg>(), 96);
         assert_eq!(size_of::<StatusMsg>(), 48);
+        assert_eq!(size_of::<ReportMsg>(), 64);
+        assert_eq!(size_of::<TelemetryRow>(), 40);
+        assert_eq!(size_of::<TelemetryMsg>(), 80 + 40 * (MAX_SLAVES + 1));
     }
 
     /// Every wire enum reads back its own values and refuses any other, naming it.

@@ -134,3 +134,84 @@ pub struct StatusMsg {
     /// CLOCK_MONOTONIC at send (ns).
     pub send_ns: i64,
 }
+
+/// A robot's second, robot → scheduler (`reports`): what only the robot measures,
+/// for the live view ([`TelemetryMsg`]). Real time only, once a second.
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[type_name("teleop.ReportMsg")]
+#[repr(C)]
+pub struct ReportMsg {
+    /// 0 master, i slave i.
+    pub sender: u32,
+    /// [`super::REPORT_HOLDING`] or 0.
+    pub flags: u32,
+    /// The one-second interval the wake-up figures are of, counted from the epoch.
+    pub interval: u64,
+    /// Wake-up latency over that interval (ns): median, 99th percentile, largest;
+    /// −1 when no wake-up was recorded in it.
+    pub wake_p50_ns: i64,
+    /// See `wake_p50_ns`.
+    pub wake_p99_ns: i64,
+    /// See `wake_p50_ns`.
+    pub wake_max_ns: i64,
+    /// Overruns since the robot's process started.
+    pub overruns: u64,
+    /// The integration step the robot reached.
+    pub step: i64,
+    /// Process id.
+    pub pid: u32,
+    /// Zero.
+    pub reserved: u32,
+}
+
+/// One robot's row of [`TelemetryMsg`].
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[type_name("teleop.TelemetryRow")]
+#[repr(C)]
+pub struct TelemetryRow {
+    /// The robot's last report's wake-up median over its last second (ns), −1 none.
+    pub wake_p50_ns: i64,
+    /// Its 99th percentile (ns), −1 none.
+    pub wake_p99_ns: i64,
+    /// Its largest (ns), −1 none.
+    pub wake_max_ns: i64,
+    /// Overruns of its current process so far.
+    pub overruns: u64,
+    /// [`super::ROW_LOST`], [`super::ROW_HELD`], [`super::ROW_REPORTED`] or'ed.
+    pub state: u32,
+    /// pid of its current process (0 before its first report).
+    pub pid: u32,
+}
+
+/// The run's second, scheduler → anyone (`telemetry`): what `teleop top`, the
+/// launcher's status line and `scripts/telemetry.py` show. Real time only, once a
+/// second; rows past `robots` are zero.
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("teleop.TelemetryMsg")]
+#[repr(C)]
+pub struct TelemetryMsg {
+    /// Increases with every message, from 1.
+    pub seq: u64,
+    /// The next sampling index k.
+    pub k: u64,
+    /// Instants granted so far.
+    pub grants: u64,
+    /// Time since the epoch (ns).
+    pub elapsed_ns: i64,
+    /// The run's duration (ns).
+    pub duration_ns: i64,
+    /// Deliveries sent in the last second.
+    pub deliveries: u64,
+    /// Their mean lateness (ns; 0 with none).
+    pub lateness_mean_ns: i64,
+    /// Their largest lateness (ns; 0 with none).
+    pub lateness_max_ns: i64,
+    /// The largest lateness of the run so far (ns).
+    pub lateness_run_max_ns: i64,
+    /// Rows in use: N + 1 (row 0 the master, row i slave i).
+    pub robots: u32,
+    /// Zero.
+    pub reserved: u32,
+    /// Per robot.
+    pub rows: [TelemetryRow; super::MAX_SLAVES + 1],
+}
