@@ -2,10 +2,12 @@
 //! restarts and reaps the scheduler, the master and the slaves (the launcher, the
 //! soak and the end-to-end tests share it); [`run`] is `teleop-launch run`
 //! (`scripts/run.sh`), [`soak`] is `teleop-launch soak` (`scripts/soak.sh`) with its
-//! seeded fault [`schedule`] and [`rss`] sampling.
+//! seeded fault [`schedule`] and [`rss`] sampling; [`live`] is the run's status
+//! line on the terminal.
 
 pub mod hosts;
 pub mod layout;
+pub mod live;
 pub mod netns;
 pub mod rss;
 pub mod run;

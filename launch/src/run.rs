@@ -726,6 +726,10 @@ fn run(args: RunArgs) -> Result<u8, RunError> {
         out.display()
     );
 
+    // The status line once a second, from the telemetry (real time; a --netns
+    // scheduler's shared memory is in its own namespace, out of our sight).
+    let live = (!args.quiet && args.clock != "lockstep" && tunnel.is_none())
+        .then(|| crate::live::StatusLine::start(&prefix, NAME));
     let mut sup = Supervisor::new(limit);
     if args.clock == "lockstep" {
         sup.poll = LOCKSTEP_POLL;
@@ -754,6 +758,7 @@ fn run(args: RunArgs) -> Result<u8, RunError> {
         }),
         None => sup.watch(&mut tb),
     }
+    drop(live);
     let mut failed = sup.failed;
     for r in tb.results()? {
         let how = match (r.code, r.signal) {

@@ -408,6 +408,7 @@ impl Scheduler {
         // The live line, like cyclictest's: delivery lateness in µs this second.
         let mut line = StatusLine::default();
         let mut next_line = self.epoch + 1_000_000_000;
+        let mut next_telemetry = next_line + crate::telemetry::PUBLISH_AFTER_NS;
         loop {
             if self.stop.load(Ordering::SeqCst) {
                 self.stats.stopped_early = true;
@@ -496,8 +497,11 @@ impl Scheduler {
                     if !self.quiet {
                         line.print(self.log.records().len());
                     }
-                    self.publish_telemetry(now, k);
                     next_line += 1_000_000_000;
+                }
+                if now >= next_telemetry {
+                    self.publish_telemetry(now, k);
+                    next_telemetry += 1_000_000_000;
                 }
             }
         }

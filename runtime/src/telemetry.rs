@@ -15,6 +15,12 @@ use crate::wire::{
 };
 use teleop_common::RobotId;
 
+/// How long after each second of the run the scheduler publishes it (ns): a robot
+/// closes its second on its own clock at the same boundary, and its jitter writer
+/// needs a moment to compute the figures; a publish right at the boundary would
+/// catch one robot's new second and another's old one.
+pub const PUBLISH_AFTER_NS: i64 = 200_000_000;
+
 /// The scheduler's gathering of one second after another.
 pub struct Telemetry {
     msg: TelemetryMsg,
@@ -54,6 +60,7 @@ impl Telemetry {
         row.wake_p99_ns = r.wake_p99_ns;
         row.wake_max_ns = r.wake_max_ns;
         row.overruns = r.overruns;
+        row.interval = r.interval;
         row.pid = r.pid;
         row.state = (row.state & !ROW_HELD) | ROW_REPORTED;
         if r.flags & REPORT_HOLDING != 0 {
@@ -153,14 +160,14 @@ impl TelemetryMsg {
             .filter(|(_, r)| r.wake_p99_ns >= 0)
             .max_by_key(|(_, r)| r.wake_p99_ns);
         let wake = match worst {
-            Some((id, r)) => format!("wake p99 ≤ {} µs ({id})", us(r.wake_p99_ns)),
+            Some((id, r)) => format!("worst wake p99 {} µs ({id})", us(r.wake_p99_ns)),
             None => "wake p99 -".into(),
         };
         let overruns: u64 = self.robot_rows().map(|(_, r)| r.overruns).sum();
         format!(
             "{} of {} s: k = {}, {} grants, lateness mean {} µs max {} µs, {wake}, {overruns} overruns, lost: {}, held: {}",
-            self.elapsed_ns.max(0) / 1_000_000_000,
-            self.duration_ns.max(0) / 1_000_000_000,
+            second_of(self.elapsed_ns),
+            second_of(self.duration_ns),
             self.k,
             self.grants,
             us(self.lateness_mean_ns),
@@ -169,6 +176,11 @@ impl TelemetryMsg {
             self.named(ROW_HELD)
         )
     }
+}
+
+/// The wall-clock second (from the epoch) that `elapsed_ns` is in.
+pub fn second_of(elapsed_ns: i64) -> i64 {
+    elapsed_ns.max(0) / 1_000_000_000
 }
 
 /// ns as whole µs, for people.
@@ -219,7 +231,7 @@ mod tests {
         assert_eq!(m.named(ROW_HELD), "slave2");
         assert_eq!(
             m.status_line(),
-            "1 of 20 s: k = 11, 10 grants, lateness mean 20 µs max 30 µs, wake p99 ≤ 80 µs (slave2), 4 overruns, lost: slave1, held: slave2"
+            "1 of 20 s: k = 11, 10 grants, lateness mean 20 µs max 30 µs, worst wake p99 80 µs (slave2), 4 overruns, lost: slave1, held: slave2"
         );
         t.add_lateness(5_000);
         t.take_report(&report(2, 80_000, false));

@@ -18,7 +18,7 @@
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 use teleop_cli::CliError;
-use teleop_runtime::telemetry::us;
+use teleop_runtime::telemetry::{second_of, us};
 use teleop_runtime::transport::{
     ServiceNames, TelemetryReader, live_node, node_name, telemetry_prefixes,
 };
@@ -172,8 +172,8 @@ fn state(r: &TelemetryRow) -> &'static str {
 pub fn table(prefix: &str, m: &TelemetryMsg) -> String {
     let mut s = format!(
         "teleop top: --prefix {prefix}, {} of {} s, k = {}, {} grants\n",
-        m.elapsed_ns.max(0) / 1_000_000_000,
-        m.duration_ns.max(0) / 1_000_000_000,
+        second_of(m.elapsed_ns),
+        second_of(m.duration_ns),
         m.k,
         m.grants
     );
@@ -185,18 +185,20 @@ pub fn table(prefix: &str, m: &TelemetryMsg) -> String {
         us(m.lateness_run_max_ns)
     );
     s += &format!(
-        "{:<8} {:>8} {:>12} {:>12} {:>12} {:>9}  {}\n",
-        "robot", "pid", "wake p50 µs", "wake p99 µs", "wake max µs", "overruns", "state"
+        "{:<8} {:>8} {:>6} {:>12} {:>12} {:>12} {:>9}  {}\n",
+        "robot", "pid", "second", "wake p50 µs", "wake p99 µs", "wake max µs", "overruns", "state"
     );
     for (id, r) in m.robot_rows() {
-        let pid = match r.pid {
-            0 => "-".to_string(),
-            p => p.to_string(),
+        let reported = r.state & ROW_REPORTED != 0;
+        let (pid, second) = match reported {
+            false => ("-".to_string(), "-".to_string()),
+            true => (r.pid.to_string(), r.interval.to_string()),
         };
         s += &format!(
-            "{:<8} {:>8} {:>12} {:>12} {:>12} {:>9}  {}\n",
+            "{:<8} {:>8} {:>6} {:>12} {:>12} {:>12} {:>9}  {}\n",
             id.name(),
             pid,
+            second,
             us1(r.wake_p50_ns),
             us1(r.wake_p99_ns),
             us1(r.wake_max_ns),
@@ -221,6 +223,10 @@ pub fn json(prefix: &str, m: &TelemetryMsg) -> serde_json::Value {
                 "robot": id.name(),
                 "pid": r.pid,
                 "reported": r.state & ROW_REPORTED != 0,
+                "wake_second": match r.state & ROW_REPORTED {
+                    0 => serde_json::Value::Null,
+                    _ => r.interval.into(),
+                },
                 "wake_p50_ns": ns(r.wake_p50_ns),
                 "wake_p99_ns": ns(r.wake_p99_ns),
                 "wake_max_ns": ns(r.wake_max_ns),

@@ -213,8 +213,8 @@ mod tests {
         assert_eq!(size_of::<ControlMsg>(), 96);
         assert_eq!(size_of::<StatusMsg>(), 48);
         assert_eq!(size_of::<ReportMsg>(), 64);
-        assert_eq!(size_of::<TelemetryRow>(), 40);
-        assert_eq!(size_of::<TelemetryMsg>(), 80 + 40 * (MAX_SLAVES + 1));
+        assert_eq!(size_of::<TelemetryRow>(), 48);
+        assert_eq!(size_of::<TelemetryMsg>(), 80 + 48 * (MAX_SLAVES + 1));
     }
 
     /// Every wire enum reads back its own values and refuses any other, naming it.

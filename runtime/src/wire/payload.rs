@@ -177,6 +177,8 @@ pub struct TelemetryRow {
     pub wake_max_ns: i64,
     /// Overruns of its current process so far.
     pub overruns: u64,
+    /// The second (from the epoch, 0 the first) the wake-up figures are of.
+    pub interval: u64,
     /// [`super::ROW_LOST`], [`super::ROW_HELD`], [`super::ROW_REPORTED`] or'ed.
     pub state: u32,
     /// pid of its current process (0 before its first report).
