@@ -9,6 +9,7 @@ mod doctor;
 mod export;
 mod faults;
 mod hosts;
+mod live;
 mod merge;
 mod netns;
 mod replay;

@@ -37,7 +37,7 @@ pub struct TopArgs {
     #[arg(long)]
     json: bool,
     /// Seconds to wait for the run's telemetry to appear, in (0, 600].
-    #[arg(long, default_value = "3")]
+    #[arg(long, default_value = "3", allow_hyphen_values = true)]
     wait: String,
 }
 
