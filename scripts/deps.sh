@@ -5,12 +5,13 @@
 #   scripts/deps.sh           the build, the tests, the benchmarks
 #   scripts/deps.sh --netns   also what `run.sh --netns` needs: iproute2 and
 #                             iceoryx2's Zenoh tunnel (`iox2-link-tunnel-zenoh`,
-#                             cargo install: about 8 minutes on 2 cores, once)
+#                             cargo install: about 8 minutes on 2 cores, once),
+#                             and tmux for the live view's terminal test (CI)
 set -euo pipefail
 netns=0
 [ "${1:-}" = "--netns" ] && netns=1
 pkgs=(libopenblas-dev libgfortran-12-dev rt-tests)
-[ "$netns" = 1 ] && pkgs+=(iproute2 util-linux)
+[ "$netns" = 1 ] && pkgs+=(iproute2 util-linux tmux)
 need=()
 for p in "${pkgs[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q 'install ok installed' || need+=("$p")

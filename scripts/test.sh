@@ -15,6 +15,14 @@ if command -v python3 >/dev/null && ! python3 -c "import mcap" 2>/dev/null; then
     || python3 -m pip install -q --break-system-packages mcap 2>/dev/null \
     || echo "test.sh: the Python package mcap could not be installed (pip); its read-back is skipped" >&2
 fi
+# The Python `iceoryx2` package (PyPI, 0.10 as the testbed's crate) runs
+# scripts/telemetry.py against a live run in the live-view test (skipped with a line
+# when it cannot be installed).
+if command -v python3 >/dev/null && ! python3 -c "import iceoryx2" 2>/dev/null; then
+  python3 -m pip install -q 'iceoryx2==0.10.*' 2>/dev/null \
+    || python3 -m pip install -q --break-system-packages 'iceoryx2==0.10.*' 2>/dev/null \
+    || echo "test.sh: the Python package iceoryx2 could not be installed (pip); the live view's Python test is skipped" >&2
+fi
 cargo build --workspace --release --locked
 # The --netns and --hosts tests run apart, one at a time: five hosts with a tunnel
 # each per run, beside the rest of the suite, would starve the tunnels on 2 cores.
