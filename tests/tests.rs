@@ -10,6 +10,7 @@ mod doctor;
 mod export;
 mod faults;
 mod hosts;
+mod live;
 mod merge;
 mod netns;
 mod provenance;

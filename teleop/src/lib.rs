@@ -21,5 +21,6 @@ pub mod report_cmd;
 pub mod sim_cmd;
 pub mod summary_print;
 pub mod sweep_cmd;
+pub mod top_cmd;
 
 pub use teleop_cli::main_with;
