@@ -5,9 +5,12 @@ use std::fs;
 use std::path::Path;
 use teleop_tests::{TempDir, run_in};
 
-/// Every figure is this size for robots of up to three joints (the built-ins have two).
+/// Every figure is at least this wide and tall (px); the per-joint ones set joints
+/// (a) and (b) side by side, [`TWO_COLUMNS`] wide.
 const WIDTH: u32 = 1200;
-const HEIGHT: u32 = 900;
+const HEIGHT: u32 = 500;
+/// The width of a figure of two columns of panels.
+const TWO_COLUMNS: u32 = 1600;
 
 /// The figures drawn from any `teleop sim` run.
 const RUN_FIGURES: [&str; 5] = [
@@ -27,7 +30,7 @@ fn sim(dir: &Path, out: &str, extra: &[&str]) {
 
 /// A light structural check of an SVG: an `<svg` root that is closed, and text in it
 /// (plotters writes labels as `<text>`; none would mean the labels were lost).
-fn check_svg(path: &Path, must_contain: &str) {
+fn check_svg(path: &Path, must_contain: &str) -> (u32, u32) {
     let text = fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     assert!(!text.is_empty(), "{} is empty", path.display());
     let head = text.trim_start();
@@ -40,15 +43,18 @@ fn check_svg(path: &Path, must_contain: &str) {
     assert!(text.contains("</svg>"), "{} has no </svg>", path.display());
     assert!(text.contains("<text"), "{} has no text", path.display());
     assert!(
-        text.contains(&format!("width=\"{WIDTH}\"")),
-        "{} is not {WIDTH} wide",
-        path.display()
-    );
-    assert!(
         text.contains(must_contain),
         "{} lacks `{must_contain}`",
         path.display()
     );
+    let attr = |name: &str| -> u32 {
+        let key = format!("{name}=\"");
+        text.find(&key)
+            .and_then(|i| text[i + key.len()..].split('"').next())
+            .and_then(|v| v.parse().ok())
+            .unwrap_or_else(|| panic!("{} has no {name}", path.display()))
+    };
+    (attr("width"), attr("height"))
 }
 
 /// Checks the PNG signature and reads width and height from the IHDR chunk, which
@@ -80,13 +86,21 @@ fn png_size(path: &Path) -> (u32, u32) {
 }
 
 /// Checks `<stem>.svg` and `<stem>.png` in `dir`.
+/// The SVG and the PNG are the same drawing, so of one size, at least
+/// [`WIDTH`]×[`HEIGHT`]; the per-joint figures (positions, errors, velocities,
+/// forces) are two columns wide.
 fn check_figure(dir: &Path, stem: &str, svg_text: &str) {
-    check_svg(&dir.join(format!("{stem}.svg")), svg_text);
-    assert_eq!(
-        png_size(&dir.join(format!("{stem}.png"))),
-        (WIDTH, HEIGHT),
-        "{stem}.png"
-    );
+    let svg = check_svg(&dir.join(format!("{stem}.svg")), svg_text);
+    let png = png_size(&dir.join(format!("{stem}.png")));
+    assert_eq!(png, svg, "{stem}.png against {stem}.svg");
+    assert!(png.0 >= WIDTH && png.1 >= HEIGHT, "{stem}: {png:?}");
+    let per_joint = ["positions", "errors", "velocities", "forces"];
+    if per_joint
+        .iter()
+        .any(|p| stem.trim_start_matches("b_") == *p)
+    {
+        assert_eq!(png.0, TWO_COLUMNS, "{stem}: joints side by side");
+    }
 }
 
 /// Every picture in `dir` is referenced by `dir/report.md`; returns how many.
@@ -177,7 +191,8 @@ fn hgrm(scale: f64) -> String {
     s + "#[Mean    =        6.000, StdDeviation   =        3.000]\n"
 }
 
-/// Wall contact adds the force figure; histograms in the run directory add one
+/// Wall contact adds the torque figure and the input forces in N (the operator's
+/// F(t), the wall's force on each slave); histograms in the run directory add one
 /// latency figure per metric with the cyclictest baseline; --out puts everything
 /// elsewhere and leaves the run directory as it was.
 #[test]
@@ -197,10 +212,12 @@ fn report_draws_forces_and_latency_curves_into_out_dir() {
         check_figure(&c, stem, "wall-contact");
     }
     check_figure(&c, "forces", "mean_i f_si");
+    check_figure(&c, "force_input", "F(t)");
+    check_svg(&c.join("force_input.svg"), "wall on slave 3");
     check_figure(&c, "latency_wake", "cyclictest");
     check_figure(&c, "latency_transport", "scheduler");
     check_svg(&c.join("latency_wake.svg"), "slave1");
-    assert_eq!(check_report_links(&c), 2 * (RUN_FIGURES.len() + 3));
+    assert_eq!(check_report_links(&c), 2 * (RUN_FIGURES.len() + 4));
     let md = fs::read_to_string(c.join("report.md")).expect("report.md");
     // The percentile table: count from the last row, p50 and p90 the first rows at
     // or above 50 % (k = 2: 2·3 µs) and 90 % (k = 7: 2·8 µs).

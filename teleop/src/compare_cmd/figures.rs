@@ -25,36 +25,6 @@ fn look(k: usize, width: u32) -> (RGBColor, Style) {
     }
 }
 
-/// The panel letter of joint j (from 1), as the paper captions its sub-figures.
-fn letter(j: usize) -> String {
-    char::from_u32(u32::from(b'a') + (j as u32 - 1) % 26)
-        .map_or(String::new(), |c| format!("({c}) "))
-}
-
-/// Room above the data for the legend: the legend goes in the corner with the fewest
-/// points (`Panel`'s automatic placement), so an empty band as tall as the legend
-/// keeps it off the curves.
-fn with_legend_room(mut p: Panel) -> Panel {
-    let rows = p.series.iter().filter(|s| s.label.is_some()).count() as f64;
-    let (lo, hi) = p
-        .series
-        .iter()
-        .flat_map(|s| s.points.iter().map(|q| q.1))
-        .filter(|v| v.is_finite())
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
-            (lo.min(v), hi.max(v))
-        });
-    if lo.is_finite() && hi > lo {
-        // The fraction of the panel's height a legend of `rows` rows takes (the same
-        // estimate the automatic placement uses), plus a margin.
-        let share = (rows * 0.065 + 0.06).min(0.6);
-        let pad = 0.05 * (hi - lo);
-        let top = hi + pad + (hi - lo + 2.0 * pad) * share / (1.0 - share);
-        p.y_range = Some((lo - pad, top));
-    }
-    p
-}
-
 /// One panel per joint with, for each protocol, the curves `column(i, j)` of every
 /// slave i (1..=N) and optionally the master's `master(j)`.
 fn per_joint(
@@ -68,7 +38,10 @@ fn per_joint(
     (1..=dof)
         .map(|j| {
             let mut p = Panel::new(
-                format!("{}{title} of joint {j}", letter(j)),
+                format!(
+                    "{}{title} of joint {j}",
+                    crate::report_cmd::figures::joint_letter(j)
+                ),
                 "t (s)",
                 y_label.replace("{j}", &j.to_string()),
             );
@@ -92,7 +65,7 @@ fn per_joint(
                     ));
                 }
             }
-            with_legend_room(p)
+            p
         })
         .collect()
 }
@@ -113,6 +86,7 @@ pub fn overlays(runs: &[Curves], what: &str) -> Vec<Figure> {
     };
     vec![
         Figure {
+            columns: 2,
             stem: "positions".into(),
             title: format!("{what}: joint positions under {against}"),
             panels: per_joint(
@@ -124,6 +98,7 @@ pub fn overlays(runs: &[Curves], what: &str) -> Vec<Figure> {
             ),
         },
         Figure {
+            columns: 2,
             stem: "errors".into(),
             title: format!("{what}: position errors e_i = q_m − (q_si − γ_i) under {against}"),
             panels: per_joint(

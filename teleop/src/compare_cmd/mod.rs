@@ -203,10 +203,8 @@ pub fn run(a: CompareArgs) -> Result<(), CliError> {
         })
         .collect();
     let overlays = figures::overlays(&curves, &what);
-    let columns = first.dof.min(2);
     for f in &overlays {
-        f.render_in_columns(&out, columns)
-            .map_err(CliError::Failed)?;
+        f.render(&out).map_err(CliError::Failed)?;
     }
     let max_error = report_figures::compare_figure(&runs[0], &runs[1], (&names[0], &names[1]));
     if let Some(f) = &max_error {

@@ -525,6 +525,8 @@ pub struct Run {
     /// older build `teleop certify check` on its `scenario.toml`; `None` without
     /// either.
     pub certification: Option<Certification>,
+    /// `scenario.toml`, if present and valid: what the forces were.
+    pub scenario: Option<teleop_common::config::Scenario>,
 }
 
 impl Run {
@@ -581,6 +583,7 @@ impl Run {
                 dir.display()
             )));
         }
+        let scenario = run_dir.scenario().ok();
         let certification = match summary.as_ref().and_then(|f| f.run.provenance.as_ref()) {
             Some(p) => Some(p.certification),
             None => {
@@ -590,10 +593,9 @@ impl Run {
                     RanOn::Simulator
                 };
                 // A run without a readable scenario.toml has no verdict to give.
-                run_dir
-                    .scenario()
-                    .ok()
-                    .map(|s| certification("teleop report", &s, on))
+                scenario
+                    .as_ref()
+                    .map(|s| certification("teleop report", s, on))
             }
         };
         Ok(Run {
@@ -604,6 +606,7 @@ impl Run {
             latencies,
             absent,
             certification,
+            scenario,
         })
     }
 

@@ -167,16 +167,6 @@ pub struct Bar {
     pub color: RGBColor,
 }
 
-/// Where a panel's legend goes.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum Legend {
-    /// The corner that covers the fewest data points (see [`Panel::auto_legend`]):
-    /// the curves' shapes differ from run to run, so no fixed corner stays clear.
-    Auto,
-    /// Top left corner (where percentile curves, rising to the right, leave room).
-    UpperLeft,
-}
-
 /// One chart of a figure.
 #[derive(Debug, Clone)]
 pub struct Panel {
@@ -201,8 +191,11 @@ pub struct Panel {
     /// Names of the integer y positions 0, 1, 2, … (e.g. `slave 1`), replacing the
     /// numeric y ticks.
     pub y_names: Option<Vec<String>>,
-    /// Legend placement.
-    pub legend: Legend,
+    /// Whether the solid lines of the panel each get their own dash pattern, in
+    /// order (solid, long dashes, short dashes, dots, …): curves that coincide
+    /// (slaves whose errors agree) stay distinguishable where colour alone would
+    /// show only the last one drawn.
+    pub distinguish: bool,
 }
 
 impl Panel {
@@ -223,7 +216,7 @@ impl Panel {
             x_range: None,
             y_range: None,
             y_names: None,
-            legend: Legend::Auto,
+            distinguish: false,
         }
     }
 
@@ -283,96 +276,105 @@ impl Panel {
     }
 }
 
-impl Panel {
-    /// The legend corner over the fewest points: each corner's box is 40 % of the
-    /// width and as tall as the legend's rows; ties go to the upper right, then upper
-    /// left, lower right, lower left.
-    fn auto_legend(&self, (x0, x1): (f64, f64), (y0, y1): (f64, f64)) -> SeriesLabelPosition {
-        let rows = self.series.iter().filter(|s| s.label.is_some()).count() as f64;
-        let h = ((rows * 0.08) + 0.06).min(0.9) * (y1 - y0);
-        let w = 0.4 * (x1 - x0);
-        let corners = [
-            (SeriesLabelPosition::UpperRight, x1 - w, x1, y1 - h, y1),
-            (SeriesLabelPosition::UpperLeft, x0, x0 + w, y1 - h, y1),
-            (SeriesLabelPosition::LowerRight, x1 - w, x1, y0, y0 + h),
-            (SeriesLabelPosition::LowerLeft, x0, x0 + w, y0, y0 + h),
-        ];
-        let mut counts = [0usize; 4];
-        let pts = self.series.iter().flat_map(|s| {
-            s.points
-                .iter()
-                .filter_map(|&(x, y)| Some((self.x_scale.map(x)?, self.y_scale.map(y)?)))
-        });
-        let bars = self.bars.iter().filter_map(|b| {
-            let (l, r, bo, t) = b.rect;
-            Some((
-                (self.x_scale.map(l)? + self.x_scale.map(r)?) / 2.0,
-                (self.y_scale.map(bo)? + self.y_scale.map(t)?) / 2.0,
-            ))
-        });
-        for (x, y) in pts.chain(bars) {
-            for (k, c) in corners.iter().enumerate() {
-                if (c.1..=c.2).contains(&x) && (c.3..=c.4).contains(&y) {
-                    counts[k] += 1;
-                }
-            }
-        }
-        let best = (0..4).min_by_key(|&k| (counts[k], k)).unwrap_or(0);
-        corners[best].0.clone()
-    }
-}
-
-/// A figure: a title above panels stacked vertically.
+/// A figure: a title, one legend for all its panels, and the panels in a grid.
 #[derive(Debug, Clone)]
 pub struct Figure {
     /// File name without extension (`positions` → positions.svg, positions.png).
     pub stem: String,
     /// Title above all panels.
     pub title: String,
-    /// Panels, top to bottom.
+    /// Panels, row by row.
     pub panels: Vec<Panel>,
+    /// Panels per row: 1 stacks them; 2 sets joints (a) and (b) side by side, as
+    /// the paper does.
+    pub columns: usize,
 }
 
+/// One entry of a figure's legend: the label and how its series is drawn.
+#[derive(Debug, Clone, PartialEq)]
+struct LegendEntry {
+    label: String,
+    color: RGBColor,
+    look: Look,
+}
+
+/// Legend entries per row at a figure width of `width` px.
+fn legend_per_row(width: u32) -> usize {
+    ((width.saturating_sub(40)) / LEGEND_ENTRY_WIDTH).max(1) as usize
+}
+
+/// Width of one legend entry (px): a line sample and a label of ~30 characters.
+const LEGEND_ENTRY_WIDTH: u32 = 380;
+/// Height of one row of the legend (px).
+const LEGEND_ROW_HEIGHT: u32 = 26;
+
 impl Figure {
-    /// The figure's size in pixels.
+    /// Panels per row, within 1 ..= the number of panels.
+    fn grid_columns(&self) -> usize {
+        self.columns.clamp(1, self.panels.len().max(1))
+    }
+
+    /// The figure's size in pixels: [`WIDTH`] for one column, [`COLUMN_WIDTH`] per
+    /// column past one; the panels' rows, and the legend's.
     pub fn size(&self) -> (u32, u32) {
-        size_for(self.panels.len())
+        let columns = self.grid_columns();
+        let px = |k: usize, each: u32| u32::try_from(k).unwrap_or(1).saturating_mul(each);
+        let (w, h) = match columns {
+            1 => size_for(self.panels.len()),
+            c => (
+                px(c, COLUMN_WIDTH),
+                60u32.saturating_add(px(self.panels.len().div_ceil(c), ROW_HEIGHT)),
+            ),
+        };
+        (w, h.saturating_add(self.legend_height(w)))
+    }
+
+    /// Every labelled series once (the first of each label), in panel order: one
+    /// legend for the figure, outside every plot, so that it never covers data.
+    fn legend(&self) -> Vec<LegendEntry> {
+        let mut out: Vec<LegendEntry> = Vec::new();
+        for p in &self.panels {
+            for (k, s) in p.series.iter().enumerate() {
+                if let Some(label) = &s.label
+                    && !out.iter().any(|e| &e.label == label)
+                {
+                    out.push(LegendEntry {
+                        label: label.clone(),
+                        color: s.color,
+                        look: p.look(k),
+                    });
+                }
+            }
+        }
+        out
+    }
+
+    /// Height of the legend band at width `w` (0 without labels).
+    fn legend_height(&self, w: u32) -> u32 {
+        let n = self.legend().len();
+        if n == 0 {
+            return 0;
+        }
+        let rows = u32::try_from(n.div_ceil(legend_per_row(w))).unwrap_or(1);
+        12 + rows.saturating_mul(LEGEND_ROW_HEIGHT)
     }
 
     /// Writes `<stem>.svg` and `<stem>.png` into `dir`; returns both paths.
     pub fn render(&self, dir: &Path) -> Result<[PathBuf; 2], String> {
-        self.render_in_columns(dir, 1)
-    }
-
-    /// [`Figure::render`] with the panels in `columns` columns, row by row (the
-    /// paper sets its joints (a) and (b) side by side); each column
-    /// [`COLUMN_WIDTH`] px wide past one, each row [`ROW_HEIGHT`] px tall.
-    pub fn render_in_columns(&self, dir: &Path, columns: usize) -> Result<[PathBuf; 2], String> {
-        let columns = columns.clamp(1, self.panels.len().max(1));
-        let size = match columns {
-            1 => self.size(),
-            c => {
-                let rows = self.panels.len().div_ceil(c);
-                let px = |k: usize, each: u32| u32::try_from(k).unwrap_or(1).saturating_mul(each);
-                (
-                    px(c, COLUMN_WIDTH),
-                    60u32.saturating_add(px(rows, ROW_HEIGHT)),
-                )
-            }
-        };
+        let size = self.size();
         let svg_path = dir.join(format!("{}.svg", self.stem));
         let png_path = dir.join(format!("{}.png", self.stem));
         let mut svg = String::new();
         {
             let root = SVGBackend::with_string(&mut svg, size).into_drawing_area();
-            self.draw(&root, columns)
+            self.draw(&root)
                 .map_err(|e| format!("cannot draw {}: {e}", svg_path.display()))?;
         }
         std::fs::write(&svg_path, svg)
             .map_err(|e| format!("cannot write {}: {e}", svg_path.display()))?;
         {
             let root = BitMapBackend::new(&png_path, size).into_drawing_area();
-            self.draw(&root, columns)
+            self.draw(&root)
                 .map_err(|e| format!("cannot write {}: {e}", png_path.display()))?;
         }
         Ok([svg_path, png_path])
@@ -381,11 +383,15 @@ impl Figure {
     fn draw<DB: DrawingBackend>(
         &self,
         root: &DrawingArea<DB, Shift>,
-        columns: usize,
     ) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
         root.fill(&WHITE)?;
         let body = root.titled(&self.title, (FONT, 30).into_font().color(&BLACK))?;
+        let (w, _) = body.dim_in_pixel();
+        let band = self.legend_height(w);
+        let (legend, body) = body.split_vertically(band);
+        draw_legend(&legend, &self.legend())?;
         if !self.panels.is_empty() {
+            let columns = self.grid_columns();
             let rows = self.panels.len().div_ceil(columns);
             let areas = body.split_evenly((rows, columns));
             for (panel, area) in self.panels.iter().zip(&areas) {
@@ -393,6 +399,97 @@ impl Figure {
             }
         }
         root.present()
+    }
+}
+
+/// The legend band: entries left to right, row by row, each a sample of its line or
+/// marker and its label.
+fn draw_legend<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    entries: &[LegendEntry],
+) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
+    if entries.is_empty() {
+        return Ok(());
+    }
+    let (w, _) = area.dim_in_pixel();
+    let per_row = legend_per_row(w);
+    let row_h = LEGEND_ROW_HEIGHT as i32;
+    let entry_w = LEGEND_ENTRY_WIDTH as i32;
+    let used = i32::try_from(per_row.min(entries.len())).unwrap_or(1) * entry_w;
+    let left = ((w as i32 - used) / 2).max(10);
+    for (n, e) in entries.iter().enumerate() {
+        let (row, col) = ((n / per_row) as i32, (n % per_row) as i32);
+        let (x, y) = (left + col * entry_w, 6 + row * row_h + row_h / 2);
+        let c = e.color;
+        match e.look {
+            Look::Solid(wd) => area.draw(&PathElement::new(
+                vec![(x, y), (x + 40, y)],
+                c.stroke_width(wd),
+            ))?,
+            Look::Dashes(wd, on, off) => area.draw(&DashedPathElement::new(
+                vec![(x, y), (x + 40, y)],
+                on,
+                off,
+                c.stroke_width(wd),
+            ))?,
+            Look::Dots(r) => area.draw(&Circle::new((x + 20, y), r.max(4), c.filled()))?,
+            Look::Rings(r) => area.draw(&Circle::new((x + 20, y), r.max(4), c.stroke_width(2)))?,
+        }
+        area.draw(&Text::new(
+            e.label.clone(),
+            (x + 50, y - 9),
+            (FONT, 17).into_font().color(&BLACK),
+        ))?;
+    }
+    Ok(())
+}
+
+/// How a series is drawn once the panel's choices are applied.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Look {
+    /// A solid line of this width (px).
+    Solid(u32),
+    /// Dashes: width, dash, gap (px).
+    Dashes(u32, u32, u32),
+    /// Filled circles of this radius.
+    Dots(u32),
+    /// Open circles of this radius.
+    Rings(u32),
+}
+
+/// The dash patterns (dash, gap in px) the solid lines of a distinguishing panel
+/// take in order, after the first, which stays solid.
+const PATTERNS: [(u32, u32); 4] = [(14, 6), (6, 5), (2, 5), (20, 5)];
+
+/// Lines are drawn one pixel wider than asked: the thinnest line of the report is
+/// 2 px, thick enough to see and to tell its colour at 1200 px.
+const WIDEN: u32 = 1;
+
+impl Panel {
+    /// How series `k` is drawn: its style, widened, and under
+    /// [`Panel::distinguish`] the n-th solid line's pattern.
+    fn look(&self, k: usize) -> Look {
+        let Some(s) = self.series.get(k) else {
+            return Look::Solid(2);
+        };
+        match s.style {
+            Style::Line(w) | Style::Step(w) => {
+                let n = self.series[..k]
+                    .iter()
+                    .filter(|x| matches!(x.style, Style::Line(_) | Style::Step(_)))
+                    .count();
+                match (self.distinguish, n) {
+                    (true, n) if n > 0 => {
+                        let (on, off) = PATTERNS[(n - 1) % PATTERNS.len()];
+                        Look::Dashes(w + WIDEN, on, off)
+                    }
+                    _ => Look::Solid(w + WIDEN),
+                }
+            }
+            Style::Dashed(w) => Look::Dashes(w + WIDEN, 10, 6),
+            Style::Points(r) => Look::Dots(r),
+            Style::Rings(r) => Look::Rings(r),
+        }
     }
 }
 
@@ -487,73 +584,36 @@ fn draw_panel<DB: DrawingBackend>(
         }
     }
 
-    let mut labelled = false;
-    for s in &panel.series {
+    for (k, s) in panel.series.iter().enumerate() {
         let color = s.color;
-        for (n, seg) in segments(&s.points, xs, ys).into_iter().enumerate() {
-            let anno = match s.style {
-                Style::Line(w) => chart.draw_series(LineSeries::new(seg, color.stroke_width(w)))?,
-                Style::Step(w) => {
-                    chart.draw_series(LineSeries::new(staircase(&seg), color.stroke_width(w)))?
+        let step = matches!(s.style, Style::Step(_));
+        let look = panel.look(k);
+        for seg in segments(&s.points, xs, ys) {
+            let seg = if step { staircase(&seg) } else { seg };
+            match look {
+                Look::Solid(w) => {
+                    chart.draw_series(LineSeries::new(seg, color.stroke_width(w)))?;
                 }
-                Style::Dashed(w) => {
-                    chart.draw_series(DashedLineSeries::new(seg, 10, 6, color.stroke_width(w)))?
+                Look::Dashes(w, on, off) => {
+                    chart.draw_series(DashedLineSeries::new(
+                        seg,
+                        on,
+                        off,
+                        color.stroke_width(w),
+                    ))?;
                 }
-                Style::Points(r) => {
-                    chart.draw_series(seg.into_iter().map(|p| Circle::new(p, r, color.filled())))?
+                Look::Dots(r) => {
+                    chart
+                        .draw_series(seg.into_iter().map(|p| Circle::new(p, r, color.filled())))?;
                 }
-                Style::Rings(r) => chart.draw_series(
-                    seg.into_iter()
-                        .map(|p| Circle::new(p, r, color.stroke_width(2))),
-                )?,
-            };
-            if n > 0 {
-                continue;
-            }
-            let Some(label) = &s.label else { continue };
-            labelled = true;
-            let anno = anno.label(label.as_str());
-            match s.style {
-                Style::Line(w) | Style::Step(w) => {
-                    anno.legend(move |(x, y)| {
-                        PathElement::new(vec![(x, y), (x + 28, y)], color.stroke_width(w.max(2)))
-                    });
-                }
-                Style::Dashed(w) => {
-                    anno.legend(move |(x, y)| {
-                        DashedPathElement::new(
-                            vec![(x, y), (x + 28, y)],
-                            7,
-                            4,
-                            color.stroke_width(w.max(2)),
-                        )
-                    });
-                }
-                Style::Points(r) => {
-                    anno.legend(move |(x, y)| Circle::new((x + 14, y), r.max(3), color.filled()));
-                }
-                Style::Rings(r) => {
-                    anno.legend(move |(x, y)| {
-                        Circle::new((x + 14, y), r.max(3), color.stroke_width(2))
-                    });
+                Look::Rings(r) => {
+                    chart.draw_series(
+                        seg.into_iter()
+                            .map(|p| Circle::new(p, r, color.stroke_width(2))),
+                    )?;
                 }
             }
         }
-    }
-    if labelled {
-        let pos = match panel.legend {
-            Legend::Auto => panel.auto_legend((x0, x1), (y0, y1)),
-            Legend::UpperLeft => SeriesLabelPosition::UpperLeft,
-        };
-        chart
-            .configure_series_labels()
-            .position(pos)
-            .label_font((FONT, 16))
-            .background_style(WHITE.mix(0.85))
-            .border_style(RGBColor(120, 120, 120))
-            .margin(10)
-            .legend_area_size(36)
-            .draw()?;
     }
     Ok(())
 }

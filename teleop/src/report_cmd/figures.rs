@@ -2,8 +2,11 @@
 //! the grant timeline, the latency percentile curves, and the comparison of two runs.
 
 use super::data::{Hgrm, Latencies, MAX_ERROR, Run, Trace, mean_qs, neg_mean_fs};
-use super::figure::{Bar, Figure, Legend, Panel, Scale, Series, Style};
+use super::figure::{Bar, Figure, Panel, Scale, Series, Style};
+use super::markdown::num;
 use plotters::style::RGBColor;
+use teleop_common::config::Scenario;
+use teleop_common::force::ForceProfile;
 use teleop_files::grants::GrantRecord;
 
 /// The master's colour in every figure.
@@ -43,6 +46,15 @@ fn slave_label(prefix: &str, i: usize, n: usize) -> Option<String> {
 
 const TIME: &str = "t (s)";
 
+/// The sub-figure letter of joint j (from 1), as the paper captions its panels:
+/// `(a) `, `(b) `, ….
+pub fn joint_letter(j: usize) -> String {
+    u8::try_from((j.max(1) - 1) % 26)
+        .ok()
+        .map(|k| format!("({}) ", char::from(b'a' + k)))
+        .unwrap_or_default()
+}
+
 fn pts(t: &Trace, name: &str) -> Vec<(f64, f64)> {
     t.series(name).to_vec()
 }
@@ -60,10 +72,11 @@ fn per_joint(
     (1..=t.dof)
         .map(|j| {
             let mut p = Panel::new(
-                format!("{title}, joint {j}"),
+                format!("{}{title}, joint {j}", joint_letter(j)),
                 TIME,
                 y_label.replace("{j}", &j.to_string()),
             );
+            p.distinguish = true;
             for i in 1..=t.slaves {
                 p.series.push(Series {
                     label: slave_label(slave.1, i, t.slaves),
@@ -96,7 +109,9 @@ fn per_joint(
 /// The figures drawn from `trace.csv`: positions with the formation centre, errors,
 /// velocities, end-effector positions, and the forces when there was wall contact.
 pub fn trace_figures(t: &Trace, label: &str, prefix: &str) -> Vec<Figure> {
+    // One panel per joint (or axis), side by side as the paper's (a) and (b).
     let fig = |stem: &str, title: String, panels: Vec<Panel>| Figure {
+        columns: 2,
         stem: format!("{prefix}{stem}"),
         title,
         panels,
@@ -187,6 +202,51 @@ pub fn trace_figures(t: &Trace, label: &str, prefix: &str) -> Vec<Figure> {
         ));
     }
     out
+}
+
+/// The forces in newtons, as the paper plots its scenarios' input: the operator's
+/// F(t) on the master's end-effector along +y (`master.force`, the force behind f_m
+/// = J_mᵀ [0, 1]ᵀ F(t)) and, with a wall, the wall's force on each slave's
+/// end-effector, −k_w (y − y_w)⁺ at the trace's y. `None` for free motion.
+pub fn force_figure(t: &Trace, s: &Scenario, label: &str, prefix: &str) -> Option<Figure> {
+    if s.master.force == ForceProfile::None && s.wall.is_none() {
+        return None;
+    }
+    let times: Vec<f64> = t.series("qm_1").iter().map(|p| p.0).collect();
+    let mut input = Panel::new("(a) Operator's force on the master", TIME, "F(t) (N)");
+    input.series.push(Series::new(
+        "operator's force F(t) on the master",
+        times.iter().map(|&x| (x, s.master.force.at(x))).collect(),
+        MASTER,
+        Style::Line(2),
+    ));
+    let mut panels = vec![input];
+    if let Some(w) = s.wall {
+        let mut p = Panel::new(
+            format!("(b) Wall at y = {} m on the slaves", num(w.y)),
+            TIME,
+            "wall force along y (N)",
+        );
+        p.distinguish = true;
+        for i in 1..=t.slaves {
+            p.series.push(Series {
+                label: slave_label("wall on slave ", i, t.slaves),
+                points: pts(t, &format!("ps{i}_2"))
+                    .into_iter()
+                    .map(|(x, y)| (x, w.force(y)))
+                    .collect(),
+                color: slave_color(i),
+                style: Style::Line(1),
+            });
+        }
+        panels.push(p);
+    }
+    Some(Figure {
+        stem: format!("{prefix}force_input"),
+        title: format!("{label}: input forces (N)"),
+        panels,
+        columns: 2,
+    })
 }
 
 /// The grant timeline, in the manner of TrueTime's schedule plot: one row per slave,
@@ -335,6 +395,7 @@ pub fn grant_figure(
     }
 
     Figure {
+        columns: 1,
         stem: format!("{prefix}grants"),
         title: format!("{label}: grant timeline"),
         panels: vec![top, bottom],
@@ -400,10 +461,11 @@ pub fn latency_figures(l: &Latencies, label: &str, prefix: &str) -> Vec<Figure> 
             let mut p = Panel::new(
                 format!("Percentile distribution of the {}", metric_title(metric)),
                 "percentile (log scale of 1/(1 − p))",
-                "latency (µs)",
+                "latency (µs, log scale)",
             );
             p.x_scale = Scale::Percentile;
-            p.legend = Legend::UpperLeft;
+            // A log latency axis: a p50 of tens of µs and a tail of ms both read.
+            p.y_scale = Scale::Log;
             for (k, h) in l
                 .processes
                 .iter()
@@ -426,6 +488,7 @@ pub fn latency_figures(l: &Latencies, label: &str, prefix: &str) -> Vec<Figure> 
                 ));
             }
             Figure {
+                columns: 1,
                 stem: format!("{prefix}latency_{}", safe(metric)),
                 title: format!("{label}: {}", metric_title(metric)),
                 panels: vec![p],
@@ -439,10 +502,10 @@ pub fn baseline_figure(b: &Hgrm, label: &str, prefix: &str) -> Figure {
     let mut p = Panel::new(
         "Percentile distribution of cyclictest's wake-up latency",
         "percentile (log scale of 1/(1 − p))",
-        "latency (µs)",
+        "latency (µs, log scale)",
     );
     p.x_scale = Scale::Percentile;
-    p.legend = Legend::UpperLeft;
+    p.y_scale = Scale::Log;
     p.series.push(Series::new(
         "cyclictest",
         curve(b),
@@ -450,6 +513,7 @@ pub fn baseline_figure(b: &Hgrm, label: &str, prefix: &str) -> Figure {
         Style::Dashed(3),
     ));
     Figure {
+        columns: 1,
         stem: format!("{prefix}latency_cyclictest"),
         title: format!("{label}: OS wake-up latency baseline"),
         panels: vec![p],
@@ -477,7 +541,8 @@ pub fn compare_figure(a: &Run, b: &Run, labels: (&str, &str)) -> Option<Figure> 
         labels.1,
         tb.series(MAX_ERROR).to_vec(),
         RGBColor(255, 127, 14),
-        Style::Line(2),
+        // Dashed over the first, solid run: where the two coincide both still show.
+        Style::Dashed(2),
     ));
     // `null` (a non-finite number) reads as NaN, which draws no line.
     let threshold = [a, b]
@@ -489,13 +554,14 @@ pub fn compare_figure(a: &Run, b: &Run, labels: (&str, &str)) -> Option<Figure> 
         p.series.push(Series::new(
             format!("settling threshold {th} rad"),
             vec![(0.0, th), (end(ta).max(end(tb)), th)],
-            MASTER,
-            Style::Dashed(1),
+            RGBColor(110, 110, 110),
+            Style::Line(1),
         ));
     }
     Some(Figure {
+        columns: 1,
         stem: "compare".into(),
-        title: format!("{} against {}", labels.0, labels.1),
+        title: format!("Largest position error: {} against {}", labels.0, labels.1),
         panels: vec![p],
     })
 }
@@ -530,6 +596,7 @@ pub fn cost_of_real_time_figure(recorded: &Trace, ideal: &Trace, label: &str) ->
         })
         .collect();
     Figure {
+        columns: 1,
         stem: "cost_of_real_time".into(),
         title: format!("{label}: the recorded run against its ideal-timing replay"),
         panels,

@@ -523,6 +523,17 @@ fn latency_table(out: &mut String, l: &Latencies) {
         );
     }
     out.push('\n');
+    out.push_str(
+        "What each metric is: **wake** the loop's wake-up minus its deadline (what \
+         cyclictest measures, the baseline beside it); **period** wake to wake; **exec** \
+         the cycle's work; **lateness** the scheduler's send of s_k's deliveries minus \
+         s_k; **transport** a sample's publish to the scheduler's take, which takes at \
+         once: the transport itself; **pickup** a delivery's send to the step of the \
+         robot that takes it up: mostly the wait until the robot's next 1 ms step (about \
+         half a step on average, spread evenly over one), not the transport. The curves \
+         put percentiles on a log scale of 1/(1 − p) and latency on a log axis, so the \
+         body (tens of µs) and the tail (ms) both read.\n\n",
+    );
 }
 
 /// Embeds a figure: the SVG inline, the PNG linked.

@@ -59,6 +59,11 @@ fn figures_of(run: &Run, prefix: &str) -> (Vec<Figure>, Vec<Figure>) {
     let mut figs = Vec::new();
     if let Some(t) = &run.trace {
         figs.extend(figures::trace_figures(t, &label, prefix));
+        if let Some(s) = &run.scenario
+            && let Some(f) = figures::force_figure(t, s, &label, prefix)
+        {
+            figs.push(f);
+        }
     }
     if let Some(g) = &run.grants
         && !g.is_empty()

@@ -197,6 +197,7 @@ fn line_figure(
         });
     }
     Figure {
+        columns: 1,
         stem: "sweep".into(),
         title: format!("{scenario}: sweep of {}", x.param.name()),
         panels: vec![p],
