@@ -361,7 +361,17 @@ fn strict_profile_lays_out_the_processes_and_keeps_step_semantics() {
         assert!(dir.join(format!("run/{role}.pickup.hgrm")).exists());
         // --attribute-late: only wake-ups later than 100 µs, each with a CPU.
         let (h, late) = read_csv(&dir.join(format!("run/{role}.late.csv")));
-        assert_eq!(h, ["step", "wake_ns", "runqueue_ns", "cpu", "cpu_before"]);
+        assert_eq!(
+            h,
+            [
+                "step",
+                "wake_ns",
+                "runqueue_ns",
+                "cpu",
+                "cpu_before",
+                "mono_ns"
+            ]
+        );
         for r in &late {
             assert!(
                 r[1] > 100_000.0 && r[2] >= 0.0 && r[3] >= 0.0,

@@ -12,6 +12,8 @@
 //! | `<role>.stats.json`, `scheduler.stats.json` | [`stats`] |
 //! | `machine` of `scheduler.stats.json`, `teleop doctor --json` | [`machine`] |
 //! | `<role>.<metric>.hgrm`, `<role>.hlog`, `<role>.cyclictest` | [`hdr`] |
+//! | `<role>.late.csv` (`--attribute-late`) | [`late`] |
+//! | `sched.trace` (`--trace-sched`) | [`sched_trace`]; joined with the late wake-ups by [`wakers`] |
 //! | `scenario.toml` | [`teleop_common::config::Scenario`] |
 //!
 //! [`run_dir::RunDir`] reads them all back, typed.
@@ -20,12 +22,15 @@ pub mod deliveries;
 pub mod grants;
 pub mod handoff;
 pub mod hdr;
+pub mod late;
 pub mod machine;
 pub mod replay;
 pub mod run_dir;
+pub mod sched_trace;
 pub mod stats;
 pub mod summary;
 pub mod trace;
+pub mod wakers;
 
 use serde::Serialize;
 use std::path::Path;

@@ -81,6 +81,10 @@ pub struct RobotStats {
     pub over_mad_deliveries: u64,
     /// Real-time set-up in effect.
     pub rt: RtReport,
+    /// Real time: the loop thread's id (the kernel's pid of the task), what a
+    /// kernel trace names it by; absent in lockstep and in runs before it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub loop_tid: Option<i32>,
     /// The kernel's counters of the loop's thread over the session (real time;
     /// absent where /proc does not have them, and in runs before them).
     #[serde(default, skip_serializing_if = "Option::is_none")]

@@ -9,6 +9,10 @@
 //! sleep and again after a wake-up later than [`LATE_NS`]: the difference is that
 //! wake-up's wait. One read per cycle (about a µs), after the cycle's work, so off
 //! the measured wake-up and `exec`; hence opt-in.
+//!
+//! Each late wake-up also keeps its CLOCK_MONOTONIC time whatever the time base: a
+//! kernel trace on the `mono` clock (`--trace-sched`) is joined on it, to name who
+//! woke the loop and who held its CPU meanwhile (`teleop_files::wakers`).
 
 use std::os::fd::AsRawFd;
 
@@ -33,6 +37,8 @@ pub struct Late {
     pub cpu: i32,
     /// The CPU it slept on.
     pub cpu_before: i32,
+    /// CLOCK_MONOTONIC at the probe, right after the wake-up's own read (ns).
+    pub mono_ns: i64,
 }
 
 impl LateProbe {
@@ -77,21 +83,32 @@ impl LateProbe {
         if late_ns <= LATE_NS {
             return None;
         }
+        let mono_ns = mono_now_ns();
         let wait = self.read_wait()?;
         Some(Late {
             runqueue_ns: wait.saturating_sub(self.wait_before),
             // SAFETY: as in `before_sleep`.
             cpu: unsafe { libc::sched_getcpu() },
             cpu_before: self.cpu_before,
+            mono_ns,
         })
     }
 }
 
-/// The header of `<role>.late.csv`.
+/// CLOCK_MONOTONIC now (ns): the clock of the kernel trace, whatever `--time-base`.
+fn mono_now_ns() -> i64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid, writable timespec; CLOCK_MONOTONIC always exists.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    ts.tv_sec * 1_000_000_000 + ts.tv_nsec
+}
+
+/// The header of `<role>.late.csv` (its format: `teleop_files::late`).
 pub fn header() -> Vec<String> {
-    ["step", "wake_ns", "runqueue_ns", "cpu", "cpu_before"]
-        .map(String::from)
-        .to_vec()
+    teleop_files::late::header()
 }
 
 #[cfg(test)]
@@ -109,5 +126,6 @@ mod tests {
         assert_eq!(p.after_wake(LATE_NS), None);
         let late = p.after_wake(LATE_NS + 1).expect("a late wake-up");
         assert!(late.cpu >= 0 && late.cpu_before >= 0, "{late:?}");
+        assert!(late.mono_ns > 0, "{late:?}");
     }
 }

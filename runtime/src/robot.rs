@@ -597,6 +597,7 @@ impl<N: RobotNode> RobotProcess<N> {
     fn run_loop<C: RobotClock>(&mut self, clock: &mut C, first: i64) -> Result<(), ProcessError> {
         let realtime = clock.mode() == ClockMode::Realtime;
         let before = realtime.then(crate::rt::thread_counters).flatten();
+        self.stats.loop_tid = realtime.then(crate::rt::thread_id);
         let result = self.run_steps(clock, first);
         if let (Some(b), Some(a)) = (before, before.and(crate::rt::thread_counters())) {
             self.stats.sched = Some(crate::rt::counters_since(a, b));
@@ -766,6 +767,7 @@ impl<N: RobotNode> StepHost for RobotProcess<N> {
                 l.runqueue_ns as f64,
                 f64::from(l.cpu),
                 f64::from(l.cpu_before),
+                l.mono_ns as f64,
             ]);
         }
     }

@@ -208,6 +208,12 @@ pub fn parse_schedstat(text: &[u8]) -> Option<[u64; 3]> {
     Some([f.next()??, f.next()??, f.next()??])
 }
 
+/// The calling thread's id (`gettid`).
+pub fn thread_id() -> i32 {
+    // SAFETY: gettid has no preconditions and cannot fail.
+    unsafe { libc::gettid() }
+}
+
 /// The calling thread's [`SchedCounters`] now, `None` where /proc lacks them.
 pub fn thread_counters() -> Option<SchedCounters> {
     let stat = std::fs::read(SCHEDSTAT).ok()?;

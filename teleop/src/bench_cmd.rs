@@ -220,7 +220,7 @@ impl Case {
             found = true;
             for line in text.lines().skip(1) {
                 let v: Vec<f64> = line.split(',').filter_map(|x| x.parse().ok()).collect();
-                if let [_, w, q, cpu, before] = v[..] {
+                if let [_, w, q, cpu, before, ..] = v[..] {
                     n += 1;
                     wake += w;
                     wait += q;
