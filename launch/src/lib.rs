@@ -5,6 +5,7 @@
 //! seeded fault [`schedule`] and [`rss`] sampling.
 
 pub mod hosts;
+pub mod kernel_trace;
 pub mod layout;
 pub mod netns;
 pub mod rss;

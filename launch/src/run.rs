@@ -13,6 +13,7 @@
 //! 130/143 after SIGINT/SIGTERM.
 
 use crate::hosts::{HostsError, HostsPlan};
+use crate::kernel_trace::{self, KernelTrace};
 use crate::layout::{self, Layout};
 use crate::signal::{self, Signal};
 use crate::testbed::{self, LaunchError, LogNaming, Output, Role, Spec, Testbed};
@@ -111,6 +112,11 @@ pub struct RunArgs {
     /// Process flag: attribute each wake-up later than 100 µs (`<role>.late.csv`).
     #[arg(long)]
     pub attribute_late: bool,
+    /// Record the kernel's scheduler events during the run (an ftrace instance of
+    /// its own, as root) and keep those around each late wake-up in sched.trace, for
+    /// `teleop late`; implies --attribute-late. Real time only.
+    #[arg(long)]
+    pub trace_sched: bool,
     /// Process flag: SCHED_FIFO priority.
     #[arg(long, value_name = "PRIO", allow_hyphen_values = true)]
     pub fifo: Option<String>,
@@ -326,7 +332,7 @@ impl RunArgs {
             (self.mlockall, "--mlockall"),
             (self.dma_latency, "--dma-latency"),
             (self.stagger, "--stagger"),
-            (self.attribute_late, "--attribute-late"),
+            (self.attribute_late || self.trace_sched, "--attribute-late"),
             (self.quiet, "--quiet"),
         ] {
             if on {
@@ -340,6 +346,12 @@ impl RunArgs {
         if !matches!(self.clock.as_str(), "realtime" | "lockstep") {
             return Err(RunError::BadOption(format!(
                 "--clock '{}': allowed are realtime, lockstep",
+                self.clock
+            )));
+        }
+        if self.trace_sched && self.clock != "realtime" {
+            return Err(RunError::BadOption(format!(
+                "--trace-sched with --clock {}: a lockstep run has no wake-ups to attribute (allowed: with --clock realtime)",
                 self.clock
             )));
         }
@@ -656,6 +668,12 @@ fn run(args: RunArgs) -> Result<u8, RunError> {
     })?;
 
     signal::catch_stop_signals().map_err(RunError::Setup)?;
+    // Before the processes, so that their first wake-ups are in it; dropped (the
+    // instance removed) on every way out of this function.
+    let kernel_trace = match args.trace_sched {
+        true => start_kernel_trace(n, loaded.duration),
+        false => None,
+    };
     let mut spec = Spec {
         bin_dir: lay.bin_dir.clone(),
         cwd: Some(lay.root.clone()),
@@ -755,7 +773,11 @@ fn run(args: RunArgs) -> Result<u8, RunError> {
         None => sup.watch(&mut tb),
     }
     let mut failed = sup.failed;
-    for r in tb.results()? {
+    let results = tb.results()?;
+    if let Some(t) = kernel_trace {
+        finish_kernel_trace(&t, &out, &results);
+    }
+    for r in results {
         let how = match (r.code, r.signal) {
             (_, Some(sig)) => format!("died by signal {}", signal::name_of(sig)),
             (Some(0), None) => continue,
@@ -824,6 +846,45 @@ fn run(args: RunArgs) -> Result<u8, RunError> {
     // A signal during the merge is honoured too: the caller asked to stop.
     sup.forward(None);
     Ok(exit_code(sup.interrupted, failed, merge))
+}
+
+/// `--trace-sched`: the instance for N slaves over `duration` s, or `None` (said in
+/// one line: the run goes on without it).
+fn start_kernel_trace(n: usize, duration: f64) -> Option<KernelTrace> {
+    for name in kernel_trace::remove_stale() {
+        teleop_cli::say!(
+            "{NAME}: removed the ftrace instance {name}, left by a launcher that was killed"
+        );
+    }
+    let cpus = teleop_runtime::rt::allowed_cpus().len();
+    match KernelTrace::start(kernel_trace::buffer_kb(n + 1, duration, cpus)) {
+        Ok(t) => Some(t),
+        Err(why) => {
+            teleop_cli::say!("{NAME}: --trace-sched: {why}; running without the kernel trace");
+            None
+        }
+    }
+}
+
+/// Stops the trace and writes `sched.trace`, naming the run's processes.
+fn finish_kernel_trace(t: &KernelTrace, out: &Path, results: &[testbed::ProcResult]) {
+    t.stop();
+    let mut processes: Vec<(i32, String)> = results
+        .iter()
+        .filter_map(|r| Some((i32::try_from(r.pid).ok()?, r.role.to_string())))
+        .collect();
+    processes.extend(
+        i32::try_from(std::process::id())
+            .ok()
+            .map(|p| (p, "launcher".into())),
+    );
+    match t.write_excerpt(out, &processes) {
+        Ok((kept, read)) => teleop_cli::say!(
+            "{NAME}: sched.trace: {kept} of the {read} kernel events, those around the late wake-ups (teleop late {})",
+            out.display()
+        ),
+        Err(e) => teleop_cli::say!("{NAME}: --trace-sched: cannot write sched.trace: {e}"),
+    }
 }
 
 /// `scheduler cleanup --prefix P >> LOG`; whether it succeeded.

@@ -12,6 +12,7 @@ pub mod bench_transport;
 pub mod check_cmd;
 pub mod doctor_cmd;
 pub mod export_cmd;
+pub mod late_cmd;
 pub mod merge_cmd;
 pub mod replay_cmd;
 pub mod report_cmd;

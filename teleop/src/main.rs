@@ -7,8 +7,8 @@ use clap::{Parser, Subcommand};
 use std::ffi::OsString;
 use std::process::ExitCode;
 use teleop::{
-    baseline_cmd, bench_cmd, bench_transport, check_cmd, doctor_cmd, export_cmd, merge_cmd,
-    replay_cmd, report_cmd, sim_cmd,
+    baseline_cmd, bench_cmd, bench_transport, check_cmd, doctor_cmd, export_cmd, late_cmd,
+    merge_cmd, replay_cmd, report_cmd, sim_cmd,
 };
 use teleop_cli::CliError;
 
@@ -47,6 +47,9 @@ enum Command {
     /// Check a testbed run's invariants: every grant accounted for, in order, none to
     /// a lost slave, no stale delivery, rejoins granted within one RR cycle.
     Check(check_cmd::CheckArgs),
+    /// Who delayed each late wake-up of a run made with --trace-sched: the waker, the
+    /// tasks on the loop's CPU, and the cause's counts and shares.
+    Late(late_cmd::LateArgs),
     /// Print BENCHMARKS.md from the run directories scripts/bench.sh leaves.
     BenchTable(bench_cmd::BenchTableArgs),
     /// What this machine offers a real-time loop (preemption, clocksource, C-states,
@@ -68,6 +71,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
         Command::CyclictestHgrm(a) => baseline_cmd::run(a),
         Command::Report(a) => report_cmd::run(a),
         Command::Check(a) => check_cmd::run(a),
+        Command::Late(a) => late_cmd::run(a),
         Command::BenchTable(a) => bench_cmd::run(a),
         Command::Doctor(a) => doctor_cmd::run(a),
         Command::Bench(a) => bench_transport::run(a),
