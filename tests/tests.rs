@@ -16,3 +16,4 @@ mod report;
 mod scenarios;
 mod sim_cli;
 mod testbed;
+mod trace_sched;

@@ -99,6 +99,12 @@ fn cpu_column(line: &str) -> Option<(usize, i32)> {
     })
 }
 
+/// The count of a `CPU:1 [LOST 12 EVENTS]` line of ftrace text.
+pub fn lost_events(line: &str) -> Option<u64> {
+    let rest = line.split_once("[LOST ")?.1;
+    rest.strip_suffix(" EVENTS]")?.parse().ok()
+}
+
 /// One line of ftrace text, `None` for a comment, a header line or an event this
 /// file does not keep.
 pub fn parse_line(line: &str) -> Option<Event> {
@@ -172,6 +178,8 @@ pub struct Meta {
     pub kernel_threads: BTreeSet<i32>,
     /// Per CPU.
     pub coverage: BTreeMap<i32, Coverage>,
+    /// Events ftrace said it lost (`[LOST n EVENTS]` lines) anywhere in the run.
+    pub lost_events: u64,
 }
 
 impl Meta {
@@ -191,6 +199,9 @@ impl Meta {
                 c.oldest_ns, c.overrun
             );
         }
+        if self.lost_events > 0 {
+            let _ = writeln!(s, "{META}lost {}", self.lost_events);
+        }
         s
     }
 
@@ -206,6 +217,7 @@ impl Meta {
                     self.processes.insert(pid, role.to_string());
                 }
             }
+            ["lost", n] => self.lost_events = n.parse().unwrap_or(0),
             ["kthread", pid] => {
                 if let Ok(pid) = pid.parse() {
                     self.kernel_threads.insert(pid);
@@ -360,6 +372,8 @@ mod tests {
             None
         );
         assert_eq!(parse_line("garbage [00x] 1.2: sched_switch:"), None);
+        assert_eq!(lost_events("CPU:1 [LOST 12 EVENTS]"), Some(12));
+        assert_eq!(lost_events("# tracer: nop"), None);
     }
 
     /// The header lines read back as written, and only a CPU that overran limits
@@ -369,6 +383,7 @@ mod tests {
         let mut m = Meta::default();
         m.processes.insert(7, "master".into());
         m.kernel_threads.insert(15);
+        m.lost_events = 4;
         m.coverage.insert(
             0,
             Coverage {

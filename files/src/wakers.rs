@@ -128,6 +128,9 @@ pub enum Cause {
     Other,
     /// The delay is before the wake-up: the timer's delivery, the CPU leaving idle.
     TimerVm,
+    /// The loop never slept: its previous cycle ended past this deadline (it was
+    /// itself preempted or behind), so there is no wake-up to attribute.
+    Behind,
     /// Not in the trace (its buffer overran, or no trace of this wake-up).
     Untraced,
 }
@@ -142,6 +145,7 @@ impl Cause {
             Cause::KernelThread => "kernel thread".into(),
             Cause::Other => "other process".into(),
             Cause::TimerVm => "timer/VM".into(),
+            Cause::Behind => "loop behind".into(),
             Cause::Untraced => "untraced".into(),
         }
     }
@@ -168,19 +172,21 @@ impl Cause {
             Cause::KernelThread => "kernel thread",
             Cause::Other => "other process",
             Cause::TimerVm => "timer/VM",
+            Cause::Behind => "loop behind",
             Cause::Untraced => "untraced",
         }
     }
 }
 
 /// The families in the order the tables list them.
-pub const FAMILIES: [&str; 7] = [
+pub const FAMILIES: [&str; 8] = [
     "timer/VM",
     "our process",
     "scheduler spin",
     "load",
     "kernel thread",
     "other process",
+    "loop behind",
     "untraced",
 ];
 
@@ -251,12 +257,36 @@ pub fn attribute(trace: &SchedTrace, late: &LateWake) -> Attribution {
         .iter()
         .rfind(|e| matches!(e.kind, Kind::Waking { pid, .. } if pid == tid))
     else {
+        // On a CPU shortly before the deadline but never woken: it did not sleep
+        // (its `clock_nanosleep` found the deadline past).
+        let before = time_range(
+            &trace.events,
+            deadline - sched_trace::BEFORE_NS,
+            late.mono_ns + SLACK_NS,
+        );
+        let seen = before.iter().any(|e| {
+            e.current.pid == tid
+                || matches!(e.kind, Kind::Switch { next_pid, .. } if next_pid == tid)
+        });
+        if seen {
+            a.cause = Cause::Behind;
+            a.cause_label = a.cause.label();
+        }
         return a;
     };
-    let Some(switch_in) = events.iter().find(|e| {
+    let switch_in = events.iter().find(|e| {
         e.ts_ns >= waking.ts_ns
             && matches!(e.kind, Kind::Switch { next_pid, .. } if next_pid == tid)
-    }) else {
+    });
+    let Some(switch_in) = switch_in else {
+        // The switch to it is missing (ftrace lost it): a wake-up itself later
+        // than half the latency is still the timer's.
+        let before = waking.ts_ns - deadline;
+        if 2 * before > late.late_ns {
+            a.before_wake_ns = Some(before);
+            a.cause = Cause::TimerVm;
+            a.cause_label = a.cause.label();
+        }
         return a;
     };
     let waker = Class::of(&trace.meta, &waking.current);
@@ -556,7 +586,7 @@ mod tests {
         assert_eq!(r.causes[0].share_pct, 66.7);
         let shares = r.family_shares();
         assert_eq!(shares[0], 100.0 / 3.0, "timer/VM");
-        assert_eq!(shares[6], 200.0 / 3.0, "untraced");
+        assert_eq!(shares[7], 200.0 / 3.0, "untraced");
     }
 
     /// Tasks are classed by the run's pids, the scheduler's loop apart from its

@@ -141,6 +141,7 @@ impl KernelTrace {
         let windows = Windows::new(late.iter().map(|l| (l.deadline_ns(), l.mono_ns)));
         let mut kept = Vec::new();
         let mut read = 0;
+        let mut lost = 0;
         if !windows.is_empty() {
             let f = std::fs::File::open(self.dir.join("trace"))?;
             let mut reader = BufReader::with_capacity(1 << 20, f);
@@ -150,6 +151,7 @@ impl KernelTrace {
                 read += 1;
                 let line = String::from_utf8_lossy(&buf);
                 let line = line.trim_end_matches('\n');
+                lost += sched_trace::lost_events(line).unwrap_or(0);
                 if windows.keeps(line) {
                     kept.push(line.to_string());
                 }
@@ -159,6 +161,7 @@ impl KernelTrace {
         let mut meta = Meta {
             processes: processes.iter().cloned().collect(),
             coverage: self.coverage(),
+            lost_events: lost,
             ..Meta::default()
         };
         let mut pids = BTreeSet::new();

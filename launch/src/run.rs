@@ -1093,6 +1093,17 @@ mod tests {
                 .validate()
                 .is_ok()
         );
+        let e = args(&["--clock", "lockstep", "--trace-sched"])
+            .validate()
+            .expect_err("trace in lockstep");
+        assert_eq!(e.exit_code(), 2);
+        assert!(
+            e.to_string()
+                .starts_with("--trace-sched with --clock lockstep"),
+            "{e}"
+        );
+        // --trace-sched needs the late wake-ups: it passes --attribute-late on.
+        assert_eq!(args(&["--trace-sched"]).passthrough(), ["--attribute-late"]);
     }
 
     /// Flags reach the processes as given, in groups: overrides, pass-through, faults.
