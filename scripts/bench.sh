@@ -14,7 +14,7 @@ profile (default none,strict; see README "Real-time notes"), interleaved:
   cyclictest, one thread          the OS's wake-up floor for one 1 kHz loop
   cyclictest, one thread per robot  N + 1 threads at the robots' phases and CPUs:
                                   the floor for N + 1 loops on these cores
-  the testbed, N = 3, iceoryx2    scripts/run.sh --rt-profile P
+  the testbed, N = 3, iceoryx2    scripts/run.sh --rt-profile P --trace-sched
   the testbed, N = 3, UDP         the same over UDP loopback
 with the same set-up on both sides (policy, priority, affinity, mlockall,
 /dev/cpu_dma_latency). Then, once, N = 2, 8, 16, 32 over iceoryx2 for each profile and
@@ -90,7 +90,8 @@ load_pids=()
 stop_load() { for p in "${load_pids[@]}"; do kill "$p" 2>/dev/null || true; done; load_pids=(); }
 trap 'stop_load' EXIT
 start_load() {
-  for _ in $(seq "$(nproc)"); do (while :; do :; done) & load_pids+=($!); done
+  # Each busy loop names itself, so that a kernel trace tells it from our processes.
+  for _ in $(seq "$(nproc)"); do (printf teleop-load >"/proc/$BASHPID/comm" 2>/dev/null || true; while :; do :; done) & load_pids+=($!); done
 }
 loops=$((duration * 1000))
 cpus=$(taskset -pc $$ 2>/dev/null | sed 's/.*: //' || echo 0)
@@ -130,11 +131,12 @@ cyclic() { # dir profile threads
   cyclictest -q -i 1000 -l "$loops" -h 20000 $(ct_setup "$2" "$3") >"$1.ct" 2>&1 || true
   "$bin/teleop" cyclictest-hgrm "$1.ct" "$1/cyclictest.hgrm" 2>/dev/null || true
 }
-testbed() { # dir profile transport slaves
+testbed() { # dir profile transport slaves [--trace-sched]
   # --uncertified: large N at this h is not certified by Theorem 1 (the pre-flight
   # says so in the log); the benchmark measures timing, not stability.
+  # --trace-sched (N = 3 over iceoryx2, N = 32): who delayed each late wake-up.
   "$bin/teleop-launch" run --duration "$duration" --transport "$3" --slaves "$4" --no-report --quiet \
-    --uncertified --rt-profile "$2" --attribute-late --out "$1" --prefix "bench-$$-$done_cases" >"$1.log" 2>&1 || true
+    --uncertified --rt-profile "$2" --attribute-late ${5:-} --out "$1" --prefix "bench-$$-$done_cases" >"$1.log" 2>&1 || true
 }
 
 "$bin/teleop" doctor --markdown >"$work/doctor.md" 2>/dev/null || rm -f "$work/doctor.md"
@@ -146,7 +148,7 @@ for s in $(seq "$sittings"); do
       mkdir -p "$d"
       cyclic "$d/ct1-$load" "$p" 1; progress "sitting $s, $p, $load: cyclictest, 1 thread"
       cyclic "$d/ct4-$load" "$p" 4; progress "sitting $s, $p, $load: cyclictest, 4 threads"
-      testbed "$d/iox-$load" "$p" iceoryx2 3; progress "sitting $s, $p, $load: N = 3, iceoryx2"
+      testbed "$d/iox-$load" "$p" iceoryx2 3 --trace-sched; progress "sitting $s, $p, $load: N = 3, iceoryx2"
       testbed "$d/udp-$load" "$p" udp 3; progress "sitting $s, $p, $load: N = 3, UDP"
     done
     stop_load
@@ -158,7 +160,8 @@ for load in idle loaded; do
   for p in "${profile_list[@]}"; do
     mkdir -p "$work/n/$p"
     for n in "${n_scaling[@]}"; do
-      testbed "$work/n/$p/iox-n$n-$load" "$p" iceoryx2 "$n"; progress "$p, $load: N = $n, iceoryx2"
+      trace=; [ "$n" = 32 ] && trace=--trace-sched
+      testbed "$work/n/$p/iox-n$n-$load" "$p" iceoryx2 "$n" $trace; progress "$p, $load: N = $n, iceoryx2"
     done
   done
   stop_load

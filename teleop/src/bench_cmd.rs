@@ -749,6 +749,7 @@ pub fn table(work: &Path, duration: &str, quick: bool) -> (Vec<String>, Value) {
     ]);
     breakdown_rows.sort();
     lines.extend(breakdown_rows);
+    lines.extend(who_delayed(work, &profiles));
     if !quick {
         let one_host = work
             .join("s1")
@@ -769,6 +770,81 @@ pub fn table(work: &Path, duration: &str, quick: bool) -> (Vec<String>, Value) {
         "cases": cases,
     });
     (lines, json)
+}
+
+/// The table "Who delayed the late wake-ups" from the runs bench.sh made with
+/// `--trace-sched` (N = 3 over iceoryx2, pooled over the sittings, and N = 32):
+/// per profile, load and N the share of the late wake-ups per cause
+/// (`teleop_files::wakers`); nothing when no run has a `sched.trace`.
+fn who_delayed(work: &Path, profiles: &[&str]) -> Vec<String> {
+    use teleop_files::wakers::{self, FAMILIES};
+    let mut rows = Vec::new();
+    for profile in profiles {
+        for load in LOADS {
+            let mut n3: Vec<PathBuf> = sitting_dirs(work)
+                .iter()
+                .map(|s| s.join(profile).join(format!("iox-{load}")))
+                .collect();
+            n3.retain(|d| d.is_dir());
+            let n32 = vec![work.join("n").join(profile).join(format!("iox-n32-{load}"))];
+            for (n, runs) in [(3, n3), (32, n32)] {
+                let mut all = Vec::new();
+                let mut traced_runs = 0;
+                for run in &runs {
+                    let Ok(r) = RunDir::open(run)
+                        .map_err(|_| ())
+                        .and_then(|d| wakers::analyse(&d).map_err(|_| ()))
+                    else {
+                        continue;
+                    };
+                    traced_runs += 1;
+                    all.extend(r.wake_ups);
+                }
+                if traced_runs == 0 {
+                    continue;
+                }
+                let r = wakers::Report::new(all);
+                let shares = r.family_shares();
+                rows.push(format!(
+                    "| {profile} | {load} | {n:>2} | {} | {} | {} |",
+                    r.late,
+                    r.traced,
+                    shares
+                        .iter()
+                        .map(|v| f1(*v))
+                        .collect::<Vec<_>>()
+                        .join(" | ")
+                ));
+            }
+        }
+    }
+    if rows.is_empty() {
+        return rows;
+    }
+    let mut lines = vec![
+        String::new(),
+        "### Who delayed the late wake-ups (`--trace-sched`)".into(),
+        String::new(),
+        "Each late wake-up (> 100 µs) joined with the kernel's scheduler events of its run \
+         (an ftrace instance: `sched_waking`, `sched_switch`, the sleep timers; `teleop late \
+         RUN_DIR` for one run): its cause is the larger of the delay before the loop was \
+         woken (**timer/VM**: the timer's firing and the CPU leaving idle, the host's) and \
+         its wait on the run queue after, there the class of the task that held its CPU \
+         longest: **our process** (another robot, a writer thread), the **scheduler \
+         spin**, the **load** (bench.sh's busy loops), a **kernel thread**, or **another \
+         process** of the machine; **loop behind**: it never slept (its previous cycle \
+         ended past the deadline); **untraced**: ftrace lost its events. Shares of the \
+         late wake-ups, %; N = 3 pooled over the sittings."
+            .into(),
+        String::new(),
+        format!(
+            "| profile | load | N | late | traced | {} |",
+            FAMILIES.join(" | ")
+        ),
+        format!("|---|---|---|---|---|{}", "---|".repeat(FAMILIES.len())),
+    ];
+    lines.extend(rows);
+    lines
 }
 
 /// The across-hosts table: `netns` against the one-host runs in `one_host`.
