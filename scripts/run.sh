@@ -10,7 +10,8 @@
 #                  [--prefix P] [--out DIR] [--uncertified] [--no-report]
 #                  [--transport iceoryx2|udp] [--rt-profile none|soft|strict]
 #                  [--stagger] [--fifo PRIO] [--cpu N] [--mlockall]
-#                  [--dma-latency] [--quiet] [--join-timeout S]
+#                  [--dma-latency] [--attribute-late] [--trace-sched] [--quiet]
+#                  [--join-timeout S]
 #                  [--loss P] [--spike P:DELAY] [--outage I:FROM:TO] [--fault-seed S]
 #                  [--link-timeout N] [--netns]
 #                  [--hosts FILE --host NAME]   (real hosts: the same command on each)
