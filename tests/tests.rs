@@ -20,3 +20,4 @@ mod scenarios;
 mod sim_cli;
 mod sweep;
 mod testbed;
+mod trace_sched;

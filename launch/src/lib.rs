@@ -6,6 +6,7 @@
 //! line on the terminal.
 
 pub mod hosts;
+pub mod kernel_trace;
 pub mod layout;
 pub mod live;
 pub mod netns;

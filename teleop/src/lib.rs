@@ -14,6 +14,7 @@ pub mod check_cmd;
 pub mod compare_cmd;
 pub mod doctor_cmd;
 pub mod export_cmd;
+pub mod late_cmd;
 pub mod merge_cmd;
 pub mod provenance;
 pub mod replay_cmd;
