@@ -46,7 +46,7 @@ fn per_joint(
                 y_label.replace("{j}", &j.to_string()),
             );
             for (k, run) in runs.iter().enumerate() {
-                let (color, style) = look(k, 2);
+                let (color, style) = look(k, 1);
                 for i in 1..=run.trace.slaves {
                     p.series.push(Series {
                         label: (i == 1).then(|| format!("{}: {}", run.name, slave.1)),
@@ -56,7 +56,7 @@ fn per_joint(
                     });
                 }
                 if let Some((column, label)) = master {
-                    let (color, style) = look(k, 4);
+                    let (color, style) = look(k, 3);
                     p.series.push(Series::new(
                         format!("{}: {label}", run.name),
                         run.trace.series(&column(j)).to_vec(),
