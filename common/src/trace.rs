@@ -5,6 +5,7 @@
 //! The simulator and the process testbed fill the same flat row, so a merged
 //! multi-process trace and `teleop sim`'s trace can be compared value for value.
 
+use crate::time::{ns_to_secs, secs_to_ns};
 use serde::{Deserialize, Serialize};
 
 /// Column layout of a trace row for n joints, N slaves and a d-dimensional task space.
@@ -379,7 +380,8 @@ impl SummaryBuilder {
         let settling_time = match (self.last_above, self.first_t) {
             (None, first) => first,
             (Some(t), _) if t >= end_time => None,
-            (Some(t), _) => Some(t + self.dt),
+            // In integer ns: t + dt in floating point prints 9.450999999999999.
+            (Some(t), _) => Some(ns_to_secs(secs_to_ns(t) + secs_to_ns(self.dt))),
         };
         let slice = |off: usize, len: usize| row[off..off + len].to_vec();
         let mut residual = vec![0.0; l.dof];
