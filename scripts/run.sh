@@ -13,7 +13,8 @@
 #                  [--dma-latency] [--attribute-late] [--trace-sched] [--quiet]
 #                  [--join-timeout S]
 #                  [--loss P] [--spike P:DELAY] [--outage I:FROM:TO] [--fault-seed S]
-#                  [--link-timeout N] [--netns]
+#                  [--link-timeout N] [--netns] [--netns-skew S]
+#                  [--time-base monotonic|realtime|tai]
 #                  [--hosts FILE --host NAME]   (real hosts: the same command on each)
 #
 # Exit code: 0 when every process exited 0 and the merged run is complete and did

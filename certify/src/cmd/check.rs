@@ -417,7 +417,7 @@ fn print_text(r: &Report) {
     }
     if let Some(p) = &r.weights_written {
         teleop_cli::outln!(
-            "  wrote {} (its slaves' tod_weight are the Q_i above)",
+            "  wrote {} (its slaves' tod_weight are the Q_i above, divided by the largest eigenvalue among them: a common scale does not change TOD's choice)",
             p.display()
         );
     }
