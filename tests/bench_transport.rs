@@ -207,9 +207,10 @@ fn the_echo_peer_dies_with_a_killed_parent() {
     };
     // Kill it mid-measurement, not while the peer still creates its ports: a
     // process killed between creating a shared-memory file and sizing it leaves a
-    // file of size 0, on which iceoryx2 0.10's dead-node clean-up waits forever
-    // (`posix_shared_memory.rs`: `MappingSizeIsZero` retried without a timeout),
-    // and every later process of the suite would hang in it.
+    // file of size 0, on which iceoryx2 0.10's dead-node clean-up would wait forever
+    // (`posix_shared_memory.rs`: `MappingSizeIsZero` retried without a timeout).
+    // `cleanup_dead_nodes` removes such files once they are 10 s old
+    // (`remove_unsized_shm`), but this test would then wait those 10 s.
     std::thread::sleep(Duration::from_secs(2));
     parent.kill().expect("SIGKILL the benchmark");
     parent.wait().expect("reap the benchmark");

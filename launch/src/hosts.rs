@@ -548,9 +548,10 @@ impl HostsPlan {
         tunnel: &Path,
         scheduler: &Path,
         out: &Path,
+        realtime: bool,
     ) -> Result<Tunnel, HostsError> {
         let prefix = &self.file.prefix;
-        let want = crate::netns::needed_services(prefix, &self.me.roles);
+        let want = crate::netns::needed_services(prefix, &self.me.roles, realtime);
         let ready = crate::netns::await_services(|| {
             crate::netns::services_ready(&[], scheduler, prefix, &want)
         });

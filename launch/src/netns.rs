@@ -188,8 +188,16 @@ pub fn zenoh_config(listen: &str, connect: &[String]) -> String {
 /// The services `roles` create between them (the service table of the README):
 /// every process `samples`, `control`, `status`; the master and the scheduler
 /// `deliver-master`, a slave and the scheduler `deliver-slaves`.
-pub fn needed_services(prefix: &str, roles: &[Role]) -> BTreeSet<String> {
+pub fn needed_services(prefix: &str, roles: &[Role], realtime: bool) -> BTreeSet<String> {
     let mut what = vec!["samples", "control", "status"];
+    // In real time the live view's too: each host creates its services before its
+    // tunnel mirrors them with iceoryx2's defaults (lockstep has none).
+    if realtime {
+        what.push("reports");
+        if roles.contains(&Role::Scheduler) {
+            what.push("telemetry");
+        }
+    }
     if roles
         .iter()
         .any(|r| matches!(r, Role::Scheduler | Role::Master))

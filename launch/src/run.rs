@@ -503,18 +503,20 @@ fn preflight(lay: &Layout, args: &RunArgs, scenario: &str) -> Result<(), RunErro
 }
 
 /// Starts each host's tunnel once its process has created the services it uses
-/// (the scheduler 5, a robot 4), so that no tunnel creates one with defaults first.
+/// ([`crate::netns::needed_services`]), so that no tunnel creates one with defaults
+/// first.
 fn start_tunnels(
     hosts: &mut crate::netns::Hosts,
     tunnel: &Path,
     lay: &Layout,
     prefix: &str,
     out: &Path,
+    realtime: bool,
 ) -> Result<(), RunError> {
     let scheduler = lay.bin("scheduler");
     for k in 0..hosts.hosts.len() {
         let role = hosts.hosts[k].role;
-        let want = crate::netns::needed_services(prefix, &[role]);
+        let want = crate::netns::needed_services(prefix, &[role], realtime);
         let enter = hosts.enter(role).unwrap_or_default();
         let ready = || crate::netns::services_ready(&enter, &scheduler, prefix, &want);
         hosts
@@ -725,12 +727,17 @@ fn run(args: RunArgs) -> Result<u8, RunError> {
     let mut zenoh = None;
     if let (Some(p), Some(tunnel)) = (&plan, host_tunnel.as_deref()) {
         zenoh = Some(
-            p.start_tunnel(tunnel, &lay.bin("scheduler"), &out)
-                .map_err(RunError::Hosts)?,
+            p.start_tunnel(
+                tunnel,
+                &lay.bin("scheduler"),
+                &out,
+                args.clock == "realtime",
+            )
+            .map_err(RunError::Hosts)?,
         );
     }
     if let (Some(h), Some(tunnel)) = (hosts.as_mut(), tunnel.as_deref()) {
-        start_tunnels(h, tunnel, &lay, &prefix, &out)?;
+        start_tunnels(h, tunnel, &lay, &prefix, &out, args.clock == "realtime")?;
         teleop_cli::say!(
             "{NAME}: {} hosts (network and mount namespaces {}…), a Zenoh tunnel each",
             h.hosts.len(),

@@ -696,7 +696,13 @@ pub fn run(a: &ProcessArgs) -> Result<(), ProcessError> {
     };
     let (rt, _rt_guard) = crate::rt::apply("scheduler", a.rt_request(place, s.dt_ns()));
     // Another run's live prefix is refused here, before any port exists (exit 2).
-    let ports = SchedulerPorts::open(&a.prefix, s.n_slaves(), a.transport)?;
+    let mut ports = SchedulerPorts::open(&a.prefix, s.n_slaves(), a.transport)?;
+    if a.clock == ClockMode::Realtime {
+        // With the other services, before any tunnel of `--netns` starts: a tunnel
+        // that saw `reports` first on a robot's host would mirror it here with
+        // iceoryx2's default QoS, and our open would be refused.
+        ports.open_live(&a.prefix, s.n_slaves())?;
+    }
     std::fs::create_dir_all(&a.out)
         .map_err(|e| ProcessError::io(format!("cannot create {}", a.out.display()), e))?;
     let scenario_path = a.out.join("scenario.toml");
@@ -761,7 +767,6 @@ pub fn run(a: &ProcessArgs) -> Result<(), ProcessError> {
             ClockMode::Realtime => {
                 // Leave the robots time to see Start before step 0.
                 let epoch = now_ns() + 300_000_000;
-                sch.ports.open_live(&a.prefix, n)?;
                 let duration = sch.s.total_steps() * sch.s.dt_ns();
                 sch.telemetry = Some(crate::telemetry::Telemetry::new(n + 1, duration));
                 sch.start(ClockMode::Realtime, epoch)?;

@@ -156,9 +156,50 @@ pub fn node(name: &str) -> Result<Node<ipc::Service>, TransportError> {
         .map_err(|e| TransportError::Node(NodeError::Create(e)))
 }
 
+/// How old an empty iceoryx2 shared-memory file must be to count as orphaned: a
+/// creator sizes its file right after creating it (microseconds), so an empty one
+/// this old was left by a process killed in between.
+const UNSIZED_AGE: std::time::Duration = std::time::Duration::from_secs(10);
+
+/// Removes the iceoryx2 shared-memory files in `dir` (`/dev/shm`) that are empty and
+/// older than `age`; returns their names. A process SIGKILLed between creating such
+/// a file and sizing it leaves one, and iceoryx2 0.10 opening it (which every
+/// dead-node clean-up does) waits for it to be sized for ever: `MappingSizeIsZero`
+/// is retried without the timeout its other cases have
+/// (`iceoryx2-cal` `dynamic_storage/posix_shared_memory.rs`). Only `iox2_` files are
+/// touched, none with content, none younger than `age`.
+pub fn remove_unsized_shm(dir: &std::path::Path, age: std::time::Duration) -> Vec<String> {
+    let mut removed = Vec::new();
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return removed;
+    };
+    for e in entries.filter_map(Result::ok) {
+        let name = e.file_name().to_string_lossy().into_owned();
+        if !name.starts_with("iox2_") {
+            continue;
+        }
+        let stale = e.metadata().is_ok_and(|m| {
+            m.is_file()
+                && m.len() == 0
+                && m.modified()
+                    .ok()
+                    .and_then(|t| t.elapsed().ok())
+                    .is_some_and(|old| old >= age)
+        });
+        if stale && std::fs::remove_file(e.path()).is_ok() {
+            removed.push(name);
+        }
+    }
+    removed
+}
+
 /// Removes what dead nodes (SIGKILLed processes of any run) left behind; returns how
-/// many were cleaned.
+/// many were cleaned. Orphaned empty shared-memory files go first
+/// ([`remove_unsized_shm`]): iceoryx2's own clean-up would hang on them.
 pub fn cleanup_dead_nodes() -> usize {
+    for name in remove_unsized_shm(std::path::Path::new("/dev/shm"), UNSIZED_AGE) {
+        teleop_cli::say!("removed {name}: an empty iceoryx2 file a killed process left");
+    }
     let mut cleaned = 0;
     let _ = Node::<ipc::Service>::list(&config(), |state| {
         // A node without details (its process was killed while creating it) is
@@ -488,4 +529,42 @@ pub fn services_of_run(prefix: &str) -> Vec<String> {
         CallbackProgression::Continue
     });
     found
+}
+
+#[cfg(test)]
+mod unsized_tests {
+    use super::remove_unsized_shm;
+    use std::time::Duration;
+
+    /// Only an empty `iox2_` file older than the age is removed: not a young empty
+    /// one (its creator may be sizing it), not one with content, not another
+    /// program's.
+    #[test]
+    fn only_old_empty_iceoryx2_files_are_removed() {
+        let dir = std::env::temp_dir().join(format!("unsized-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).expect("dir");
+        for (name, content) in [
+            ("iox2_old_empty", &b""[..]),
+            ("iox2_old_sized", &b"x"[..]),
+            ("other_old_empty", &b""[..]),
+        ] {
+            std::fs::write(dir.join(name), content).expect("write");
+        }
+        std::thread::sleep(Duration::from_millis(1100));
+        std::fs::write(dir.join("iox2_young_empty"), b"").expect("write");
+        let removed = remove_unsized_shm(&dir, Duration::from_secs(1));
+        assert_eq!(removed, vec!["iox2_old_empty".to_string()]);
+        let mut left: Vec<String> = std::fs::read_dir(&dir)
+            .expect("list")
+            .filter_map(Result::ok)
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .collect();
+        left.sort();
+        assert_eq!(
+            left,
+            ["iox2_old_sized", "iox2_young_empty", "other_old_empty"]
+        );
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }
