@@ -14,11 +14,14 @@ profile (default none,strict; see README "Real-time notes"), interleaved:
   cyclictest, one thread          the OS's wake-up floor for one 1 kHz loop
   cyclictest, one thread per robot  N + 1 threads at the robots' phases and CPUs:
                                   the floor for N + 1 loops on these cores
-  the testbed, N = 3, iceoryx2    scripts/run.sh --rt-profile P --trace-sched
+  the testbed, N = 3, iceoryx2    scripts/run.sh --rt-profile P
   the testbed, N = 3, UDP         the same over UDP loopback
+  the testbed, N = 3, traced      iceoryx2 with --trace-sched: who delayed each late
+                                  wake-up (a run of its own: tracing costs the loops)
 with the same set-up on both sides (policy, priority, affinity, mlockall,
 /dev/cpu_dma_latency). Then, once, N = 2, 8, 16, 32 over iceoryx2 for each profile and
-load, and (as root, with the Zenoh tunnel installed) N = 3 across five hosts.
+load (N = 32 once more, traced), and (as root, with the Zenoh tunnel installed) N = 3
+across five hosts.
 Every figure of the tables is the median over the sittings.
 
   --duration S       seconds per case (default 10)
@@ -100,7 +103,11 @@ cpus=$(taskset -pc $$ 2>/dev/null | sed 's/.*: //' || echo 0)
 # The cases, counted first for the progress line.
 n_scaling=(2 8 16 32)
 [ -n "$quick" ] && n_scaling=()
-total=$((sittings * 2 * ${#profile_list[@]} * 4 + 2 * ${#profile_list[@]} * ${#n_scaling[@]}))
+# Per sitting, load and profile: 2 cyclictest and 3 testbed cases (one traced); then
+# N scaling, plus a traced N = 32 per profile and load.
+n_traced=0
+for n in "${n_scaling[@]}"; do [ "$n" = 32 ] && n_traced=1; done
+total=$((sittings * 2 * ${#profile_list[@]} * 5 + 2 * ${#profile_list[@]} * (${#n_scaling[@]} + n_traced)))
 [ -z "$quick" ] && total=$((total + 1))
 done_cases=0 started=$(date +%s)
 progress() { # what
@@ -134,7 +141,8 @@ cyclic() { # dir profile threads
 testbed() { # dir profile transport slaves [--trace-sched]
   # --uncertified: large N at this h is not certified by Theorem 1 (the pre-flight
   # says so in the log); the benchmark measures timing, not stability.
-  # --trace-sched (N = 3 over iceoryx2, N = 32): who delayed each late wake-up.
+  # --trace-sched: who delayed each late wake-up, in runs of their own (trace-*),
+  # never the ones the tables compare with cyclictest: tracing costs the loops.
   "$bin/teleop-launch" run --duration "$duration" --transport "$3" --slaves "$4" --no-report --quiet \
     --uncertified --rt-profile "$2" --attribute-late ${5:-} --out "$1" --prefix "bench-$$-$done_cases" >"$1.log" 2>&1 || true
 }
@@ -148,8 +156,9 @@ for s in $(seq "$sittings"); do
       mkdir -p "$d"
       cyclic "$d/ct1-$load" "$p" 1; progress "sitting $s, $p, $load: cyclictest, 1 thread"
       cyclic "$d/ct4-$load" "$p" 4; progress "sitting $s, $p, $load: cyclictest, 4 threads"
-      testbed "$d/iox-$load" "$p" iceoryx2 3 --trace-sched; progress "sitting $s, $p, $load: N = 3, iceoryx2"
+      testbed "$d/iox-$load" "$p" iceoryx2 3; progress "sitting $s, $p, $load: N = 3, iceoryx2"
       testbed "$d/udp-$load" "$p" udp 3; progress "sitting $s, $p, $load: N = 3, UDP"
+      testbed "$d/trace-$load" "$p" iceoryx2 3 --trace-sched; progress "sitting $s, $p, $load: N = 3, iceoryx2, traced"
     done
     stop_load
   done
@@ -160,9 +169,12 @@ for load in idle loaded; do
   for p in "${profile_list[@]}"; do
     mkdir -p "$work/n/$p"
     for n in "${n_scaling[@]}"; do
-      trace=; [ "$n" = 32 ] && trace=--trace-sched
-      testbed "$work/n/$p/iox-n$n-$load" "$p" iceoryx2 "$n" $trace; progress "$p, $load: N = $n, iceoryx2"
+      testbed "$work/n/$p/iox-n$n-$load" "$p" iceoryx2 "$n"; progress "$p, $load: N = $n, iceoryx2"
     done
+    if [ "$n_traced" = 1 ]; then
+      testbed "$work/n/$p/trace-n32-$load" "$p" iceoryx2 32 --trace-sched
+      progress "$p, $load: N = 32, iceoryx2, traced"
+    fi
   done
   stop_load
 done

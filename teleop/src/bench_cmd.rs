@@ -8,6 +8,7 @@
 //! | `s<i>/<profile>/ct4-<load>/cyclictest-thread<t>.hgrm` | cyclictest with a thread per robot at the robots' phases and CPUs |
 //! | `s<i>/<profile>/iox-<load>`, `udp-<load>` | the testbed, N = 3, over iceoryx2 and UDP |
 //! | `n/<profile>/iox-n<N>-<load>` | N = 2, 8, 16, 32 over iceoryx2 (once) |
+//! | `s<i>/<profile>/trace-<load>`, `n/<profile>/trace-n32-<load>` | the same with `--trace-sched`: "Who delayed the late wake-ups" only |
 //! | `netns` | N = 3 across five hosts through the Zenoh tunnel, when bench.sh could run it |
 //! | `doctor.md` | `teleop doctor --markdown`: the machine, for the header |
 //!
@@ -773,7 +774,8 @@ pub fn table(work: &Path, duration: &str, quick: bool) -> (Vec<String>, Value) {
 }
 
 /// The table "Who delayed the late wake-ups" from the runs bench.sh made with
-/// `--trace-sched` (N = 3 over iceoryx2, pooled over the sittings, and N = 32):
+/// `--trace-sched` (`trace-<load>`: N = 3 over iceoryx2, pooled over the sittings;
+/// `n/<profile>/trace-n32-<load>`), apart from the runs the other tables compare:
 /// per profile, load and N the share of the late wake-ups per cause
 /// (`teleop_files::wakers`); nothing when no run has a `sched.trace`.
 fn who_delayed(work: &Path, profiles: &[&str]) -> Vec<String> {
@@ -783,10 +785,14 @@ fn who_delayed(work: &Path, profiles: &[&str]) -> Vec<String> {
         for load in LOADS {
             let mut n3: Vec<PathBuf> = sitting_dirs(work)
                 .iter()
-                .map(|s| s.join(profile).join(format!("iox-{load}")))
+                .map(|s| s.join(profile).join(format!("trace-{load}")))
                 .collect();
             n3.retain(|d| d.is_dir());
-            let n32 = vec![work.join("n").join(profile).join(format!("iox-n32-{load}"))];
+            let n32 = vec![
+                work.join("n")
+                    .join(profile)
+                    .join(format!("trace-n32-{load}")),
+            ];
             for (n, runs) in [(3, n3), (32, n32)] {
                 let mut all = Vec::new();
                 let mut traced_runs = 0;
