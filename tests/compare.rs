@@ -1,7 +1,6 @@
 //! `teleop compare`: one scenario under RR and TOD, as a user runs it.
 
-use std::path::Path;
-use teleop_tests::{TempDir, bin, read_json, run_in};
+use teleop_tests::{TempDir, assert_each_refused, bin, is_empty_or_absent, read_json, run_in};
 
 /// The files every comparison writes beside the two run directories.
 const FILES: [&str; 8] = [
@@ -14,10 +13,6 @@ const FILES: [&str; 8] = [
     "compare.svg",
     "compare.png",
 ];
-
-fn is_empty_or_absent(dir: &Path) -> bool {
-    std::fs::read_dir(dir).map_or(true, |mut d| d.next().is_none())
-}
 
 /// compare.json holds both protocols with finite numbers, and each equals what
 /// `teleop sim` alone gives for that protocol (`summary.json`'s cost, settling time
@@ -138,8 +133,7 @@ fn compare_refuses_an_uncertified_configuration_unless_told() {
 fn compare_bad_flags_exit_2_and_write_nothing() {
     let dir = TempDir::new("compare-bad");
     let out = dir.path().join("cmp");
-    let out_s = out.to_string_lossy().to_string();
-    for (flags, says) in [
+    let cases: &[(&[&str], &str)] = &[
         (
             &["--protocols", "rr"][..],
             "--protocols `rr`: give at least 2",
@@ -155,15 +149,6 @@ fn compare_bad_flags_exit_2_and_write_nothing() {
         ),
         (&["--slaves", "1"][..], "`--slaves` = 1: at least 2 slaves"),
         (&["--sampling", "0.0005"][..], "`sampling` = 0.0005"),
-    ] {
-        let mut args = vec!["compare", "--out", &out_s];
-        args.extend_from_slice(flags);
-        let r = run_in(dir.path(), "teleop", &args).expect_code(2);
-        assert!(r.stderr().contains(says), "{flags:?}: {}", r.describe());
-        assert!(
-            is_empty_or_absent(&out),
-            "{flags:?} wrote {}",
-            out.display()
-        );
-    }
+    ];
+    assert_each_refused(dir.path(), "compare", &out, cases);
 }

@@ -347,6 +347,25 @@ pub fn read_grants(run: &Path, slaves: usize) -> GrantLog {
     grants.log
 }
 
+/// Whether `dir` is absent or empty: what a refused command leaves of its `--out`.
+pub fn is_empty_or_absent(dir: &Path) -> bool {
+    std::fs::read_dir(dir).map_or(true, |mut d| d.next().is_none())
+}
+
+/// Runs `teleop <command> --out <out> <flags>` in `cwd` for each `(flags, says)`
+/// and panics, with the command and its output, unless each exits 2 with `says` on
+/// stderr and leaves `out` absent or empty.
+pub fn assert_each_refused(cwd: &Path, command: &str, out: &Path, cases: &[(&[&str], &str)]) {
+    let out_s = out.to_string_lossy().to_string();
+    for (flags, says) in cases {
+        let mut args = vec![command, "--out", &out_s];
+        args.extend_from_slice(flags);
+        let r = run_in(cwd, "teleop", &args).expect_code(2);
+        assert!(r.stderr().contains(says), "{flags:?}: {}", r.describe());
+        assert!(is_empty_or_absent(out), "{flags:?} wrote {}", out.display());
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -1,11 +1,7 @@
 //! `teleop sweep`: a grid of one or two varied parameters under each protocol.
 
 use std::path::Path;
-use teleop_tests::{TempDir, bin, run_in};
-
-fn is_empty_or_absent(dir: &Path) -> bool {
-    std::fs::read_dir(dir).map_or(true, |mut d| d.next().is_none())
-}
+use teleop_tests::{TempDir, assert_each_refused, bin, run_in};
 
 /// Runs the 2 × 3 sweep of K^d ∈ {20, 40} and h ∈ {0.1, 0.2, 0.3} on `threads`
 /// workers into `dir/<name>` and returns sweep.csv.
@@ -102,8 +98,7 @@ fn sweep_writes_every_point_deterministically_and_certifies_it() {
 fn sweep_bad_flags_exit_2_and_write_nothing() {
     let dir = TempDir::new("sweep-bad");
     let out = dir.path().join("sw");
-    let out_s = out.to_string_lossy().to_string();
-    for (flags, says) in [
+    let cases: &[(&[&str], &str)] = &[
         (
             &["--vary", "foo=1:2:3"][..],
             "--vary `foo=1:2:3`: unknown parameter `foo` (allowed: sampling, mad, slaves, kp, kd, loss, delay.value",
@@ -162,15 +157,6 @@ fn sweep_bad_flags_exit_2_and_write_nothing() {
             &["--vary", "kd=1:2:2", "--protocol", "rr"][..],
             "--protocol rr: sweep runs every protocol",
         ),
-    ] {
-        let mut args = vec!["sweep", "--out", &out_s];
-        args.extend_from_slice(flags);
-        let r = run_in(dir.path(), "teleop", &args).expect_code(2);
-        assert!(r.stderr().contains(says), "{flags:?}: {}", r.describe());
-        assert!(
-            is_empty_or_absent(&out),
-            "{flags:?} wrote {}",
-            out.display()
-        );
-    }
+    ];
+    assert_each_refused(dir.path(), "sweep", &out, cases);
 }

@@ -83,7 +83,7 @@ impl LateProbe {
         if late_ns <= LATE_NS {
             return None;
         }
-        let mono_ns = mono_now_ns();
+        let mono_ns = crate::timing::monotonic_ns();
         let wait = self.read_wait()?;
         Some(Late {
             runqueue_ns: wait.saturating_sub(self.wait_before),
@@ -93,17 +93,6 @@ impl LateProbe {
             mono_ns,
         })
     }
-}
-
-/// CLOCK_MONOTONIC now (ns): the clock of the kernel trace, whatever `--time-base`.
-fn mono_now_ns() -> i64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: `ts` is a valid, writable timespec; CLOCK_MONOTONIC always exists.
-    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
-    ts.tv_sec * 1_000_000_000 + ts.tv_nsec
 }
 
 /// The header of `<role>.late.csv` (its format: `teleop_files::late`).

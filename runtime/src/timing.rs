@@ -23,13 +23,25 @@ pub fn time_base() -> TimeBase {
 
 /// The time base's clock now, in nanoseconds.
 pub fn now_ns() -> i64 {
+    clock_ns(time_base().clock_id())
+}
+
+/// CLOCK_MONOTONIC now (ns), whatever the time base: the clock of a kernel trace
+/// (`--trace-sched`'s `mono`).
+pub fn monotonic_ns() -> i64 {
+    clock_ns(libc::CLOCK_MONOTONIC)
+}
+
+/// Clock `id` now, in nanoseconds.
+fn clock_ns(id: libc::clockid_t) -> i64 {
     let mut ts = libc::timespec {
         tv_sec: 0,
         tv_nsec: 0,
     };
-    // SAFETY: `ts` is a valid, writable timespec; the three clocks a time base names
-    // exist on every Linux this runs on.
-    unsafe { libc::clock_gettime(time_base().clock_id(), &mut ts) };
+    // SAFETY: `ts` is a valid, writable timespec; the clocks passed here
+    // (CLOCK_MONOTONIC and the three a time base names) exist on every Linux this
+    // runs on.
+    unsafe { libc::clock_gettime(id, &mut ts) };
     ts.tv_sec * 1_000_000_000 + ts.tv_nsec
 }
 
