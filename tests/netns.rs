@@ -330,10 +330,14 @@ fn departure(out: &Path, sim: &Path) -> f64 {
         .fold(0.0, f64::max)
 }
 
-/// A link cut across hosts is an outage like any other: slave 2's veth down for 2 s
-/// at about 4 s sends it to safe hold and the scheduler counts it lost; when the
-/// link returns it is heard again and leaves its safe hold, no delivery is stale,
-/// the run ends with exit 0 and passes `teleop check`.
+/// A link cut across hosts is an outage like any other: slave 2's veth down for 2 s,
+/// 3 s after its processes are up, sends it to safe hold and the scheduler counts it
+/// lost; when the link returns it is heard again and leaves its safe hold, no
+/// delivery is stale, the run ends with exit 0 and passes `teleop check`.
+///
+/// Where the cut falls on the run's clock depends on how long the join took (CI's
+/// clean clone once put it at 1.9 s), so the outage is recognised by its length and
+/// by not being the start-up, not by a time of the test's guessing.
 #[test]
 fn a_link_cut_across_hosts_is_an_outage_and_heals() {
     if !root() {
@@ -365,20 +369,24 @@ fn a_link_cut_across_hosts_is_an_outage_and_heals() {
     run_in(dir, "teleop", &["check", "run"]).expect_code(0);
     let stats = teleop_tests::read_json(&out.join("slave2.stats.json"));
     let holds = stats["safe_holds"].as_array().expect("safe_holds");
+    // The cut lasts 2 s; it is well past start-up (> 0.5 s) and healed before the end.
+    let is_the_cut = |from: Option<f64>, to: Option<f64>, least: f64| match (from, to) {
+        (Some(f), Some(t)) => f > 0.5 && t < 13.0 && t - f >= least,
+        _ => false,
+    };
     assert!(
-        holds.iter().any(|h| {
-            let (from, to) = (h["from"].as_f64(), h["to"].as_f64());
-            from.is_some_and(|f| f > 2.0) && to.is_some_and(|t| t < 13.0)
-        }),
+        holds
+            .iter()
+            .any(|h| is_the_cut(h["from"].as_f64(), h["to"].as_f64(), 0.5)),
         "slave2 held safely during the cut and came back: {holds:?}"
     );
     assert_eq!(stats["stale_deliveries"], 0);
     let summary = teleop_tests::read_json(&out.join("summary.json"));
     let outages = summary["faults"]["outages"].as_array().expect("outages");
     assert!(
-        outages.iter().any(|o| o["robot"] == "slave2"
-            && o["from"].as_f64().is_some_and(|f| f > 2.0)
-            && o["to"].as_f64().is_some()),
+        outages.iter().any(
+            |o| o["robot"] == "slave2" && is_the_cut(o["from"].as_f64(), o["to"].as_f64(), 1.0)
+        ),
         "the scheduler counted slave2 lost, then back: {outages:?}"
     );
     assert!(left_by(launcher).is_empty(), "{:?}", left_by(launcher));
