@@ -19,6 +19,7 @@
 //! [`run_dir::RunDir`] reads them all back, typed.
 
 pub mod deliveries;
+pub mod float_text;
 pub mod grants;
 pub mod handoff;
 pub mod hdr;

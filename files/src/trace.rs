@@ -3,13 +3,12 @@
 //! their rows to.
 
 use crate::handoff::Handoff;
-use std::fmt::Write as _;
 use std::io::Write;
 use std::sync::mpsc;
 use teleop_common::trace::TraceLayout;
 
-/// Writes trace rows as CSV with Rust's shortest round-trip float format, so that
-/// equal files mean bit-equal values.
+/// Writes trace rows as CSV with Rust's shortest round-trip float format (`{}`'s
+/// text, by [`crate::float_text`]), so that equal files mean bit-equal values.
 pub struct TraceWriter<W: Write> {
     out: W,
     line: String,
@@ -43,8 +42,7 @@ impl FieldText {
         if v.to_bits() != self.bits {
             self.bits = v.to_bits();
             self.text.clear();
-            // Writing to a String cannot fail.
-            let _ = write!(self.text, "{v}");
+            crate::float_text::push(&mut self.text, v);
         }
         &self.text
     }

@@ -281,6 +281,9 @@ struct Merged {
     short: bool,
 }
 
+/// The merged rows gathered before a write: the size of trace.csv's `BufWriter`.
+const FLUSH_AT: usize = 1 << 20;
+
 /// Writes the full rows, step by step as the simulator does, until the last step or
 /// the first row that shows divergence (the simulator writes that row and stops
 /// there). A step at which some robot has no row (its process was dead, or had not
@@ -299,14 +302,16 @@ fn merge_rows<W: std::io::Write>(
     out: &mut W,
     summary: &mut SummaryBuilder,
 ) -> std::io::Result<Merged> {
-    use std::fmt::Write as _;
     let (dt_ns, total_steps) = (s.dt_ns(), s.total_steps());
     let gammas: Vec<&[f64]> = s.slaves.iter().map(|c| c.gamma.as_slice()).collect();
     let block = layout.robot_row_width() - 1;
     let missing = vec!["NaN"; block].join(",");
     let mut row = vec![0.0; layout.width()];
     let mut q_master = vec![0.0; layout.dof];
-    let mut text = String::with_capacity(32 * layout.width());
+    // Rows are gathered here and written a megabyte or more at a time: a write that
+    // large goes past `out`'s buffer straight to the file, one copy fewer of every
+    // byte of trace.csv.
+    let mut text = String::with_capacity(FLUSH_AT + 32 * layout.width());
     // e_i's columns, slave by slave: most of their values repeat from step to step.
     let mut errors = vec![FieldText::default(); layout.slaves * layout.dof];
     let mut merged = Merged {
@@ -317,9 +322,8 @@ fn merge_rows<W: std::io::Write>(
     for step in 0..=total_steps {
         let t = step_time(step, dt_ns);
         let mut all = true;
-        text.clear();
-        // Writing to a String cannot fail.
-        let _ = write!(text, "{t}");
+        let row_start = text.len();
+        teleop_files::float_text::push(&mut text, t);
         row[0] = t;
         for (r, robot) in robots.iter_mut().enumerate() {
             let off = robot.parts[0].offset;
@@ -350,17 +354,22 @@ fn merge_rows<W: std::io::Write>(
         if !all {
             merged.short = true;
             if robots.iter().all(RobotTraces::exhausted) {
+                text.truncate(row_start);
                 break;
             }
         }
         text.push('\n');
-        out.write_all(text.as_bytes())?;
+        if text.len() >= FLUSH_AT {
+            out.write_all(text.as_bytes())?;
+            text.clear();
+        }
         merged.steps = step + 1;
         if all && summary.push(&row) {
             merged.diverged = true;
             break;
         }
     }
+    out.write_all(text.as_bytes())?;
     Ok(merged)
 }
 
@@ -407,9 +416,9 @@ pub fn run(a: MergeArgs) -> Result<(), CliError> {
 
     let trace_path = dir.join("trace.csv");
     let file = fs::File::create(&trace_path).map_err(|e| io_failed(&trace_path, e))?;
-    // The header by the simulator's writer; the rows, spliced, straight into the
-    // buffer (see [`merge_rows`]).
-    let mut trace = TraceWriter::new(BufWriter::with_capacity(1 << 20, file), &layout)
+    // The header by the simulator's writer; the rows, spliced, a megabyte at a time
+    // (see [`merge_rows`]).
+    let mut trace = TraceWriter::new(BufWriter::with_capacity(FLUSH_AT, file), &layout)
         .and_then(TraceWriter::finish)
         .map_err(|e| io_failed(&trace_path, e))?;
     let mut summary = SummaryBuilder::new(layout, s.duration, s.dt);
