@@ -1,6 +1,6 @@
 //! The text every trace writes for an f64: exactly what `{}` (Rust's `Display`)
 //! writes — the shortest digits that read back to the same bits, never an exponent,
-//! `NaN`, `inf`, `-inf`, `-0` — made about three times faster.
+//! `NaN`, `inf`, `-inf`, `-0` — made faster.
 //!
 //! Why: formatting floats was a fifth of the CPU time of a lockstep N = 32 run (the
 //! robots' trace writers and `teleop merge`, perf on this VM), and that run is
@@ -11,11 +11,15 @@
 //!
 //! Both algorithms give the shortest digit string that rounds back to the value,
 //! and of several such strings the one closest to it, with the interval's ends
-//! included when the mantissa is even: they give the same digits. That is a tested
-//! claim (`same_text_as_display`, over bit patterns drawn at random, every power of
-//! two and of ten, sub-normals and the edges), not an assumption: a trace written
-//! with this function is byte for byte the one `{}` writes, so lockstep runs still
-//! equal `teleop sim` runs written by any earlier build.
+//! included when the mantissa is even. They part ways only on an exact tie between
+//! two closest strings, which only values of a short exact decimal can have; those
+//! go to `{}` itself (`exact_is_short`). That the text is `{}`'s is a tested
+//! claim (`same_text_as_display`: bit patterns drawn at random, trace-sized values,
+//! values with few bits after the point, every power of two and of ten, the edges),
+//! not an assumption: a trace written with this function is byte for byte the one
+//! `{}` writes, so lockstep runs still equal `teleop sim` runs of any earlier build.
+//! Whole runs: a lockstep N = 32 run spends 0.84× the wall time of the build
+//! before (README, "lockstep").
 
 /// Appends `{}` of `v` to `out`.
 pub fn push(out: &mut String, v: f64) {
