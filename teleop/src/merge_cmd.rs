@@ -376,6 +376,21 @@ fn merge_rows<W: std::io::Write>(
 /// Runs `teleop merge`.
 pub fn run(a: MergeArgs) -> Result<(), CliError> {
     let (run_dir, s) = read_scenario(&a.run_dir)?;
+    // The certificate of the run's scenario (a `teleop-certify` process, ~60 ms
+    // here) is asked for now and taken when the summary is written: it runs beside
+    // the merge, not after it. An error before then leaves it to end on its own.
+    let certifying = {
+        let s = s.clone();
+        std::thread::Builder::new()
+            .name("certify".into())
+            .spawn(move || {
+                crate::provenance::certification(
+                    "teleop merge",
+                    &s,
+                    crate::provenance::RanOn::Testbed,
+                )
+            })
+    };
     let dir = run_dir.path();
     let n = s.n_slaves();
     let layout = TraceLayout {
@@ -527,8 +542,15 @@ pub fn run(a: MergeArgs) -> Result<(), CliError> {
         // network's delay itself.
         faults.outside_certified |= d.outside_certified;
     }
-    let certification =
-        crate::provenance::certification("teleop merge", &s, crate::provenance::RanOn::Testbed);
+    let certification = match certifying {
+        Ok(handle) => handle
+            .join()
+            .unwrap_or(teleop_files::provenance::Certification::Unknown),
+        // No thread to spare: asked for here instead.
+        Err(_) => {
+            crate::provenance::certification("teleop merge", &s, crate::provenance::RanOn::Testbed)
+        }
+    };
     let run = RunSummary::new(&s, summary.finish(), GrantStats::of(&log, n), faults)
         .with_provenance(crate::provenance::of_testbed(
             processes
