@@ -3,6 +3,7 @@
 //! (support.rs). `cargo test --release -p teleop-tests faults::` runs one module.
 
 mod bad_input;
+mod bench_lockstep;
 mod bench_transport;
 mod check;
 mod compare;
