@@ -13,7 +13,7 @@ Times `scripts/run.sh --clock lockstep --no-report --quiet --uncertified --slave
 (default 5) after one warm-up, each run into a fresh directory; the previous run's
 directory is deleted before the clock starts. Prints each run's wall time, the median
 and the simulated seconds per wall second. `--uncertified` because N = 32 of the
-built-in scenario is not certified; the runs' provenance says `forced`.
+built-in scenario is not certified (such a run's provenance says `forced`).
 
   --vs TREE   another checkout of this repository (an older build, say): its
               scripts/run.sh runs in turn with this one's (A B A B ...), and the
