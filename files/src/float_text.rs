@@ -42,13 +42,6 @@ pub fn push(out: &mut String, v: f64) {
     }
 }
 
-/// `{}` of `v`, as a new string.
-pub fn text(v: f64) -> String {
-    let mut s = String::with_capacity(24);
-    push(&mut s, v);
-    s
-}
-
 /// Whether the exact decimal value of finite `v` has at most 18 significant digits.
 ///
 /// Only then can the digits differ: ryu and `{}` part ways on a tie, two shortest
@@ -121,10 +114,7 @@ fn lay_out(out: &mut String, text: &str) -> bool {
     };
     // D.DDD × 10^X with D one non-zero digit: the digits, and the point after
     // `point` of them.
-    let (lead, rest) = match mantissa.split_once('.') {
-        Some((lead, rest)) => (lead, rest),
-        None => (mantissa, ""),
-    };
+    let (lead, rest) = mantissa.split_once('.').unwrap_or((mantissa, ""));
     if lead.len() != 1 || lead == "0" {
         return false;
     }
@@ -164,7 +154,9 @@ mod tests {
     use rand::{Rng, SeedableRng};
 
     fn check(v: f64) {
-        assert_eq!(text(v), format!("{v}"), "bits {:#018x}", v.to_bits());
+        let mut text = String::new();
+        push(&mut text, v);
+        assert_eq!(text, format!("{v}"), "bits {:#018x}", v.to_bits());
     }
 
     /// The text is `{}`'s, byte for byte: for 2 million bit patterns drawn at

@@ -60,12 +60,26 @@ pub struct Event {
 
 /// The time of an ftrace line (`39284.561537:`) in ns, from its digits (no float).
 fn parse_ts(s: &str) -> Option<i64> {
-    let (secs, frac) = s.strip_suffix(':')?.split_once('.')?;
+    seconds_ns(s.strip_suffix(':')?)
+}
+
+/// ftrace's `seconds.fraction` (`39284.561537`, as in a line or in `per_cpu/*/stats`)
+/// in ns, from its digits (no float).
+pub fn seconds_ns(s: &str) -> Option<i64> {
+    let (secs, frac) = s.split_once('.')?;
     if frac.is_empty() || frac.len() > 9 || !frac.bytes().all(|b| b.is_ascii_digit()) {
         return None;
     }
     let scale = 10_i64.pow(9 - frac.len() as u32);
     Some(secs.parse::<i64>().ok()? * 1_000_000_000 + frac.parse::<i64>().ok()? * scale)
+}
+
+/// After the CPU column of `line` (at byte `at`): the flags, then the time (ns) and
+/// the rest (the event and its fields).
+fn time_and_rest(line: &str, at: usize) -> Option<(i64, &str)> {
+    let rest = line[at..].split_once("] ")?.1.trim_start();
+    let (ts, rest) = rest.split_once(' ')?.1.trim_start().split_once(' ')?;
+    Some((parse_ts(ts)?, rest))
 }
 
 /// The value of `key=` in `fields`, up to `until` (the next key, with its space) or
@@ -123,11 +137,7 @@ pub fn parse_line(line: &str) -> Option<Event> {
         pid: pid.parse().ok()?,
         tgid,
     };
-    // After the CPU: the flags, the time, the event and its fields.
-    let rest = line[at..].split_once("] ")?.1.trim_start();
-    let rest = rest.split_once(' ')?.1.trim_start();
-    let (ts, rest) = rest.split_once(' ')?;
-    let ts_ns = parse_ts(ts)?;
+    let (ts_ns, rest) = time_and_rest(line, at)?;
     let (name, fields) = rest.split_once(": ").unwrap_or((rest, ""));
     let kind = match name {
         "sched_switch" => {
@@ -308,11 +318,9 @@ impl Windows {
 
     /// Whether an ftrace line is an event in a window.
     pub fn keeps(&self, line: &str) -> bool {
-        let time = cpu_column(line).and_then(|(at, _)| {
-            let rest = line[at..].split_once("] ")?.1.trim_start();
-            parse_ts(rest.split_once(' ')?.1.trim_start().split_once(' ')?.0)
-        });
-        time.is_some_and(|t| self.contains(t))
+        cpu_column(line)
+            .and_then(|(at, _)| time_and_rest(line, at))
+            .is_some_and(|(t, _)| self.contains(t))
     }
 
     /// No window at all.

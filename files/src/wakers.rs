@@ -140,13 +140,7 @@ impl Cause {
     pub fn label(&self) -> String {
         match self {
             Cause::Ours(r) => format!("our process ({r})"),
-            Cause::SchedulerSpin => "scheduler spin".into(),
-            Cause::Load => "load".into(),
-            Cause::KernelThread => "kernel thread".into(),
-            Cause::Other => "other process".into(),
-            Cause::TimerVm => "timer/VM".into(),
-            Cause::Behind => "loop behind".into(),
-            Cause::Untraced => "untraced".into(),
+            c => c.family().into(),
         }
     }
 
@@ -408,8 +402,8 @@ impl Report {
         }
     }
 
-    /// Per family ([`FAMILIES`]) the share of the traced late wake-ups (%), `NaN`
-    /// with none traced.
+    /// Per family ([`FAMILIES`]) the share of every late wake-up (%), `NaN` with
+    /// none.
     pub fn family_shares(&self) -> [f64; FAMILIES.len()] {
         FAMILIES.map(|f| {
             let n = self

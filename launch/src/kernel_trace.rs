@@ -63,9 +63,7 @@ impl KernelTrace {
         if !root.join("instances").is_dir() {
             return Err(format!("{TRACEFS} is not mounted (tracefs)"));
         }
-        let dir = root
-            .join("instances")
-            .join(format!("{PREFIX}{}", std::process::id()));
+        let dir = instance_of(std::process::id());
         std::fs::create_dir(&dir)
             .map_err(|e| format!("cannot create the ftrace instance {}: {e}", dir.display()))?;
         // From here on, dropping it removes the instance.
@@ -117,10 +115,7 @@ impl KernelTrace {
             };
             let overrun = value("overrun:").and_then(|v| v.parse().ok()).unwrap_or(0);
             let oldest_ns = value("oldest event ts:")
-                .and_then(|v| {
-                    let (s, us) = v.split_once('.')?;
-                    Some(s.parse::<i64>().ok()? * 1_000_000_000 + us.parse::<i64>().ok()? * 1000)
-                })
+                .and_then(|v| teleop_files::sched_trace::seconds_ns(&v))
                 .unwrap_or(0);
             out.insert(cpu, Coverage { oldest_ns, overrun });
         }

@@ -251,8 +251,11 @@ fn write_loop<W: Write>(
             let start = std::time::Duration::from_nanos((interval_start - start_ns).max(0) as u64);
             if let Some(h) = watched.and_then(|i| set.get(i)) {
                 let interval = (start.as_nanos() / INTERVAL_NS as u128) as u64;
+                // Computed before the lock: the loop's `try_lock` finds it held only
+                // for the copy.
+                let figures = IntervalFigures::of(interval, h);
                 if let Ok(mut f) = slot.figures.lock() {
-                    *f = Some(IntervalFigures::of(interval, h));
+                    *f = Some(figures);
                 }
                 slot.seq.fetch_add(1, Ordering::Release);
             }

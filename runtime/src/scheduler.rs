@@ -492,7 +492,6 @@ impl Scheduler {
                 if let Some(j) = self.jitter.as_mut() {
                     j.tick(now);
                 }
-                self.take_reports();
                 if now >= next_line {
                     if !self.quiet {
                         line.print(self.log.records().len());
@@ -500,6 +499,11 @@ impl Scheduler {
                     next_line += 1_000_000_000;
                 }
                 if now >= next_telemetry {
+                    // Read once a second, just before they are published, not at
+                    // every event: a take locks the subscriber's state, and each
+                    // robot's connection keeps its latest reports (only the latest
+                    // counts).
+                    self.take_reports();
                     self.publish_telemetry(now, k);
                     next_telemetry += 1_000_000_000;
                 }

@@ -25,7 +25,7 @@ pub struct Certification {
 }
 
 /// The `teleop-certify` binary beside the running `teleop`.
-fn certify_binary() -> Result<PathBuf, CliError> {
+pub fn certify_binary() -> Result<PathBuf, CliError> {
     let exe = std::env::current_exe()
         .map_err(|e| CliError::Failed(format!("cannot locate the teleop binary: {e}")))?;
     Ok(exe.with_file_name("teleop-certify"))

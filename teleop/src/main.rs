@@ -94,9 +94,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
 /// output and exit code are the command's own.
 fn certify(args: Vec<OsString>) -> Result<(), CliError> {
     use std::os::unix::process::CommandExt;
-    let exe = std::env::current_exe()
-        .map_err(|e| CliError::Failed(format!("cannot locate the teleop binary: {e}")))?;
-    let path = exe.with_file_name("teleop-certify");
+    let path = teleop::certificate::certify_binary()?;
     let e = std::process::Command::new(&path).args(args).exec();
     Err(CliError::Failed(format!(
         "cannot run {}: {e} (build it with `cargo build --release -p teleop-certify`)",

@@ -379,17 +379,14 @@ pub fn run(a: MergeArgs) -> Result<(), CliError> {
     // The certificate of the run's scenario (a `teleop-certify` process, ~60 ms
     // here) is asked for now and taken when the summary is written: it runs beside
     // the merge, not after it. An error before then leaves it to end on its own.
+    let certify = |s: &Scenario| {
+        crate::provenance::certification("teleop merge", s, crate::provenance::RanOn::Testbed)
+    };
     let certifying = {
         let s = s.clone();
         std::thread::Builder::new()
             .name("certify".into())
-            .spawn(move || {
-                crate::provenance::certification(
-                    "teleop merge",
-                    &s,
-                    crate::provenance::RanOn::Testbed,
-                )
-            })
+            .spawn(move || certify(&s))
     };
     let dir = run_dir.path();
     let n = s.n_slaves();
@@ -547,9 +544,7 @@ pub fn run(a: MergeArgs) -> Result<(), CliError> {
             .join()
             .unwrap_or(teleop_files::provenance::Certification::Unknown),
         // No thread to spare: asked for here instead.
-        Err(_) => {
-            crate::provenance::certification("teleop merge", &s, crate::provenance::RanOn::Testbed)
-        }
+        Err(_) => certify(&s),
     };
     let run = RunSummary::new(&s, summary.finish(), GrantStats::of(&log, n), faults)
         .with_provenance(crate::provenance::of_testbed(

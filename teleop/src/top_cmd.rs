@@ -107,21 +107,16 @@ pub fn run(a: TopArgs) -> Result<(), CliError> {
             if live_node(&scheduler, None).is_none() {
                 // Our port goes with the reader: the service with the run.
                 drop(reader);
-                return match (shown, a.once) {
-                    (false, _) => Err(CliError::Failed(format!(
+                if !shown {
+                    return Err(CliError::Failed(format!(
                         "teleop top: the run on --prefix `{}` ended before its first second",
                         a.prefix
-                    ))),
-                    (true, _) => {
-                        if !a.json {
-                            teleop_cli::say!(
-                                "teleop top: the run on --prefix `{}` ended",
-                                a.prefix
-                            );
-                        }
-                        Ok(())
-                    }
-                };
+                    )));
+                }
+                if !a.json {
+                    teleop_cli::say!("teleop top: the run on --prefix `{}` ended", a.prefix);
+                }
+                return Ok(());
             }
         }
         if a.once && opened.elapsed() >= FIRST_WITHIN {

@@ -177,9 +177,7 @@ impl RobotPorts {
         )?);
         Ok(())
     }
-}
 
-impl RobotPorts {
     /// Opens (or creates) the run's services as `robot`.
     pub fn open(
         prefix: &str,

@@ -4,8 +4,7 @@
 //! renderer.
 
 use crate::report_cmd::data::Trace;
-use crate::report_cmd::figure::{Figure, Panel, Series, Style};
-use plotters::style::RGBColor;
+use crate::report_cmd::figure::{Figure, Panel, Series, protocol_look};
 
 /// One protocol's run, as the figures name and draw it.
 pub struct Curves<'a> {
@@ -13,16 +12,6 @@ pub struct Curves<'a> {
     pub name: String,
     /// Its trace.
     pub trace: &'a Trace,
-}
-
-/// A protocol's colour and line, by its place in the comparison: the first solid
-/// blue, the second dashed orange, so that where the curves coincide the dashes
-/// still show over the solid line.
-fn look(k: usize, width: u32) -> (RGBColor, Style) {
-    match k {
-        0 => (RGBColor(31, 119, 180), Style::Line(width)),
-        _ => (RGBColor(230, 110, 0), Style::Dashed(width)),
-    }
 }
 
 /// One panel per joint with, for each protocol, the curves `column(i, j)` of every
@@ -46,7 +35,7 @@ fn per_joint(
                 y_label.replace("{j}", &j.to_string()),
             );
             for (k, run) in runs.iter().enumerate() {
-                let (color, style) = look(k, 1);
+                let (color, style) = protocol_look(k, 1);
                 for i in 1..=run.trace.slaves {
                     p.series.push(Series {
                         label: (i == 1).then(|| format!("{}: {}", run.name, slave.1)),
@@ -56,7 +45,7 @@ fn per_joint(
                     });
                 }
                 if let Some((column, label)) = master {
-                    let (color, style) = look(k, 3);
+                    let (color, style) = protocol_look(k, 3);
                     p.series.push(Series::new(
                         format!("{}: {label}", run.name),
                         run.trace.series(&column(j)).to_vec(),

@@ -293,12 +293,7 @@ fn print_table(what: &str, f: &CompareFile) {
         "diverged"
     );
     for r in &f.runs {
-        let worst = r
-            .max_error_last_second
-            .iter()
-            .copied()
-            .filter(|e| !e.is_nan())
-            .reduce(f64::max);
+        let worst = markdown::worst(&r.max_error_last_second);
         teleop_cli::outln!(
             "  {:<9} {:>10} {:>14} {:>22} {:>9}",
             format!(

@@ -71,9 +71,9 @@ impl Scale {
         m.is_finite().then_some(m)
     }
 
-    /// The tick label of a mapped coordinate; empty between the decades of the
-    /// logarithmic scales.
-    fn label(self, x: f64) -> String {
+    /// The tick label of a mapped coordinate, without float noise; empty between
+    /// the decades of the logarithmic scales.
+    pub(crate) fn label(self, x: f64) -> String {
         let decade = x.round();
         let on_decade = (x - decade).abs() < 1e-9;
         match self {
@@ -616,6 +616,16 @@ fn draw_panel<DB: DrawingBackend>(
         }
     }
     Ok(())
+}
+
+/// A protocol's colour and line, by its place in a comparison (`teleop compare`,
+/// `teleop sweep`): the first solid blue, the second dashed orange, so that where
+/// the curves coincide the dashes still show over the solid line.
+pub(crate) fn protocol_look(k: usize, width: u32) -> (RGBColor, Style) {
+    match k {
+        0 => (RGBColor(31, 119, 180), Style::Line(width)),
+        _ => (RGBColor(230, 110, 0), Style::Dashed(width)),
+    }
 }
 
 #[cfg(test)]

@@ -87,9 +87,12 @@ fn settling(run: Option<&RunSummary>) -> String {
 
 /// The worst slave's max error over the last second (NaN, a non-finite one, left out).
 fn max_error(run: Option<&RunSummary>) -> Option<f64> {
-    run?.summary
-        .max_error_last_second
-        .iter()
+    worst(&run?.summary.max_error_last_second)
+}
+
+/// The largest of the slaves' errors `errs`, NaN left out; `None` with none.
+pub(crate) fn worst(errs: &[f64]) -> Option<f64> {
+    errs.iter()
         .copied()
         .filter(|e| !e.is_nan())
         .reduce(f64::max)

@@ -9,7 +9,7 @@
 
 use super::axis::Axis;
 use super::{Metric, Outcome};
-use crate::report_cmd::figure::{FONT, Figure, Panel, Series, Style};
+use crate::report_cmd::figure::{FONT, Figure, Panel, Scale, Series, Style, protocol_look};
 use crate::report_cmd::markdown::num;
 use plotters::coord::Shift;
 use plotters::prelude::*;
@@ -89,13 +89,6 @@ fn metric_label(m: Metric) -> &'static str {
     }
 }
 
-/// A tick label without float noise.
-fn tick(v: f64) -> String {
-    let s = format!("{v:.6}");
-    let s = s.trim_end_matches('0').trim_end_matches('.');
-    if s == "-0" { "0".into() } else { s.into() }
-}
-
 /// The span of grid cell `k` in cell coordinates.
 fn cell(k: usize) -> (f64, f64) {
     (k as f64 - 0.5, k as f64 + 0.5)
@@ -108,7 +101,9 @@ fn grid_label(values: &[f64], v: f64) -> String {
     if (v - k).abs() > 1e-6 || k < 0.0 {
         return String::new();
     }
-    values.get(k as usize).map_or(String::new(), |&x| tick(x))
+    values
+        .get(k as usize)
+        .map_or(String::new(), |&x| Scale::Linear.label(x))
 }
 
 /// Writes `sweep.svg` and `sweep.png` into `dir`.
@@ -166,16 +161,11 @@ fn line_figure(
         x.param.label(),
         metric_label(metric),
     );
-    let looks = [RGBColor(31, 119, 180), RGBColor(230, 110, 0)];
     for (k, &proto) in protocols.iter().enumerate() {
-        let color = looks[k % looks.len()];
+        let (color, style) = protocol_look(k, 3);
         let mine: Vec<&Outcome> = rows.iter().filter(|r| r.protocol == proto).collect();
         let at = |r: &Outcome| (r.values[0], r.metric(metric).unwrap_or(f64::NAN));
         let name = proto.as_str().to_uppercase();
-        let style = match k {
-            0 => Style::Line(3),
-            _ => Style::Dashed(3),
-        };
         p.series.push(Series::new(
             name.clone(),
             mine.iter().map(|r| at(r)).collect(),
