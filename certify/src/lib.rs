@@ -37,6 +37,7 @@ mod bound;
 pub mod closed_form;
 pub mod cmd;
 mod gains;
+mod law;
 mod lmi;
 pub mod map;
 mod problem;
@@ -48,6 +49,7 @@ mod verdict;
 pub use bisect::Search;
 pub use bound::{MadBound, MatiBound, MaxMadError, MaxMatiError};
 pub use gains::{GainKind, Gains, GainsError};
+pub use law::LawCheck;
 pub use problem::{
     BuildError, CertifyError, DEFAULT_MARGIN, DEFAULT_MAX_ITERATIONS, DEFAULT_TOLERANCE,
     DelayBounds, Problem, ProblemBuilder,

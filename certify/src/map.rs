@@ -170,7 +170,9 @@ pub struct MapCell {
     pub mad: f64,
     /// The solver's verdict: "feasible", "infeasible" or "inconclusive", or
     /// "inner-loop-unstable" where the theorem holds but a robot's sampled inner loop
-    /// at its dt does not (see [`crate::sampled`]).
+    /// at its dt does not (see [`crate::sampled`]), or "master-law-not-covered" where
+    /// it holds for the formation-corrected master law but the scenario uses the
+    /// printed one with unequal gains (see [`crate::LawCheck`]).
     pub verdict: &'static str,
     /// The certificate's slack when feasible.
     pub slack: Option<f64>,
@@ -315,6 +317,13 @@ pub fn run_map(
         t => t,
     }
     .clamp(1, points.len().max(1));
+    // A cell whose theorem holds is still not certified when a robot's sampled inner
+    // loop is unstable at its dt (`certify check` refuses it the same way); the loops
+    // do not depend on (h, MAD), so once for the grid.
+    let inner_stable = crate::sampled::scenario_loops(base)
+        .iter()
+        .all(|l| l.stable);
+    let law_covered = crate::law::LawCheck::of(base).covered;
     let next = AtomicUsize::new(0);
     let counts = Mutex::new(Progress {
         total: points.len(),
@@ -330,7 +339,8 @@ pub fn run_map(
                         let Some(&(h, mad)) = points.get(index) else {
                             break;
                         };
-                        let cell = one_cell(base, problem, h, mad, delay);
+                        let cell =
+                            one_cell(base, problem, h, mad, delay, (inner_stable, law_covered));
                         if let Ok(mut c) = counts.lock() {
                             c.done += 1;
                             if let Ok(cell) = &cell {
@@ -403,21 +413,18 @@ fn one_cell(
     h: f64,
     mad: f64,
     delay: CellDelay,
+    (inner_stable, law_covered): (bool, bool),
 ) -> Result<MapCell, MapError> {
     let verdict = problem
         .certify(h, mad)
         .map_err(|e| MapError::Solver(e.to_string()))?;
     let (sim, cost, final_error) = simulate(base, h, mad, delay);
-    // A cell whose theorem holds is still not certified when a robot's sampled inner
-    // loop is unstable at its dt (`certify check` refuses it the same way).
-    let inner_stable = crate::sampled::scenario_loops(base)
-        .iter()
-        .all(|l| l.stable);
     Ok(MapCell {
         sampling: h,
         mad,
         verdict: match verdict.name() {
             "feasible" if !inner_stable => "inner-loop-unstable",
+            "feasible" if !law_covered => "master-law-not-covered",
             name => name,
         },
         slack: match &verdict {

@@ -5,8 +5,10 @@
 //! but its proof's functional V₂ and its control objective use the error
 //! e_i = q_m − (q̂_si − γ_i). The two agree only when Σ_i K_i^p γ_i = 0, which
 //! Σ_i γ_i = 0 guarantees for equal gains and not otherwise: with K^p = 10/20/30 I the
-//! printed law settles with q_m offset from the formation centre. [`MasterLaw`] lets a
-//! run choose; the default is the formation-corrected law the proof analyses.
+//! printed law has no rest point, and the formation drifts for ever with the errors held
+//! off zero (`teleop-certify`'s `LawCheck` derives the drift and refuses to certify it).
+//! [`MasterLaw`] lets a run choose; the default is the formation-corrected law the proof
+//! analyses.
 
 use crate::model::Manipulator;
 use nalgebra::{DMatrix, DVector};

@@ -27,6 +27,7 @@ use super::bounds::{describe, matrix};
 use super::flags::{SolverArgs, build_problem};
 use super::print::{print_json, seconds, theorem};
 use crate::gains::Gains;
+use crate::law::LawCheck;
 use crate::problem::{DelayBounds, Problem};
 use crate::sampled::{InnerLoop, scenario_loops};
 use crate::verdict::Verdict;
@@ -92,6 +93,8 @@ struct Report {
     inner_loops: Vec<InnerLoop>,
     /// Whether every inner loop is stable.
     inner_loops_stable: bool,
+    /// The master's law against the law the theorems analyse.
+    master_law: LawCheck,
     /// With `--run`: the run's measured delays against MAD.
     #[serde(skip_serializing_if = "Option::is_none")]
     run: Option<RunDelays>,
@@ -265,7 +268,8 @@ pub(super) fn run(a: CheckArgs) -> Result<(), CliError> {
 
     let inner_loops = scenario_loops(&s);
     let inner_loops_stable = inner_loops.iter().all(|l| l.stable);
-    let certified = verdict.is_feasible() && inner_loops_stable;
+    let master_law = LawCheck::of(&s);
+    let certified = verdict.is_feasible() && inner_loops_stable && master_law.covered;
     let report = Report {
         command: "check",
         scenario: s.name.clone(),
@@ -284,6 +288,7 @@ pub(super) fn run(a: CheckArgs) -> Result<(), CliError> {
         weights_written,
         inner_loops,
         inner_loops_stable,
+        master_law,
         run: run_delays,
     };
     if a.json {
@@ -307,6 +312,12 @@ pub(super) fn run(a: CheckArgs) -> Result<(), CliError> {
     }
     if certified {
         return Ok(());
+    }
+    if let Some(why) = report.master_law.refusal() {
+        return Err(CliError::Failed(format!(
+            "scenario `{}` is not certified: {why}",
+            report.scenario
+        )));
     }
     if !report.inner_loops_stable {
         let reasons: Vec<String> = report
@@ -353,6 +364,10 @@ fn print_text(r: &Report) {
         ""
     };
     match &r.verdict {
+        Verdict::Feasible(_) if !r.master_law.covered => teleop_cli::outln!(
+            "  NOT CERTIFIED: {} holds{weights_note}, but for the formation-corrected master law, not this scenario's as-printed one (below)",
+            r.theorem
+        ),
         Verdict::Feasible(_) if !r.inner_loops_stable => teleop_cli::outln!(
             "  NOT CERTIFIED: {} holds{weights_note}, but a robot's sampled inner loop is unstable at its dt (below)",
             r.theorem
@@ -367,6 +382,9 @@ fn print_text(r: &Report) {
             r.theorem,
             describe(Some(other))
         ),
+    }
+    if let Some(why) = r.master_law.refusal() {
+        teleop_cli::outln!("  MASTER LAW: {why}");
     }
     print_inner_loops(&r.inner_loops);
     print_margins(&r.margins, r.sampling, r.mad);
@@ -432,8 +450,14 @@ fn print_inner_loops(loops: &[InnerLoop]) {
                 .iter()
                 .map(|l| l.kd_max / l.kd.max(f64::MIN_POSITIVE))
                 .fold(f64::INFINITY, f64::min);
+            let poses = loops.iter().map(|l| l.poses).max().unwrap_or(0);
+            let contact = loops.iter().map(|l| l.contact_poses).max().unwrap_or(0);
+            let wall = match contact {
+                0 => String::new(),
+                c => format!(", {c} of them against the wall"),
+            };
             teleop_cli::outln!(
-                "  sampled inner loops stable at dt: spectral radius ≤ {worst:.6} over q₂ ∈ [−π, π]; K^d may grow {margin:.2}× (K^d·dt < 2·λ_min(M))"
+                "  sampled inner loops stable at dt: spectral radius ≤ {worst:.6} over {poses} poses per robot (q₁ every 30°, q₂ every 0.5°{wall}; gravity's gradient and the environment's stiffness included); K^d·dt < 2·λ_min(M) leaves K^d room to grow at most {margin:.2}×"
             );
         }
         _ => {
