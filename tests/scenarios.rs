@@ -343,6 +343,36 @@ fn kd_40_diverges_by_the_oscillation_criterion() {
     assert!(!summary.diverged, "{summary:?}");
 }
 
+/// K^p = 200, K^d = 37.6 with h = MAD = 0.05 s, every slave started at q₂ = 0 (where
+/// M is smallest) at (20, −40) rad/s: the held damping torque is within 0.3 % of its
+/// edge (K^d < 37.7 at 1 ms), so the slaves' velocities alternate in sign from step to
+/// step above 1 rad/s for more than 100 steps, but the alternation decays (to half in
+/// the first 100 steps): the run is not called diverged, it goes on to its end and
+/// settles (before, it stopped at 0.1 s with `diverged: true`).
+#[test]
+fn a_decaying_step_to_step_oscillation_is_not_divergence() {
+    let mut s = scenario("free-motion", ProtocolKind::Rr);
+    s.duration = 5.0;
+    s.sampling = 0.05;
+    s.mad = 0.05;
+    s.delay = teleop_common::delay::DelayModel::Constant { value: 0.05 };
+    for c in &mut s.slaves {
+        c.kp = Gain::Scalar(200.0);
+        c.kd = Gain::Scalar(37.6);
+        c.q0 = vec![0.4, 0.0];
+        c.dq0 = vec![20.0, -40.0];
+    }
+    s.validate().expect("valid");
+    let summary = Simulation::new(&s).expect("sim").run(&mut ());
+    assert!(!summary.diverged, "{summary:?}");
+    assert_eq!(summary.end_time, 5.0);
+    assert!(summary.settling_time.is_some(), "{summary:?}");
+    assert!(
+        summary.max_error_last_second.iter().all(|e| *e < 1e-6),
+        "{summary:?}"
+    );
+}
+
 /// K^p = 100, K^d = 5 with delays up to 0.5 s is unstable, but more slowly than a
 /// step: for 30 s its velocities stay at 10–800 rad/s and its error at 1–90 rad
 /// without reaching the bounds (before, `diverged: false`). The stall criterion

@@ -133,9 +133,13 @@ pub const DIVERGED_ERROR: f64 = 100.0;
 pub const DIVERGED_VELOCITY: f64 = 1000.0;
 
 /// … or some joint velocity alternates in sign from step to step for this many
-/// consecutive steps, above [`OSCILLATION_VELOCITY`] at each: the signature of a held
-/// torque that overshoots every step (K^d·dt ≥ 2·λ_min(M), see `certify check`), a
-/// non-decaying oscillation that neither of the bounds above catches.
+/// consecutive steps, above [`OSCILLATION_VELOCITY`] at each, and the alternation's
+/// amplitude |q̇_k − q̇_{k−1}|/2 at the window's end is no smaller than at its start:
+/// the signature of a held torque that overshoots every step (K^d·dt ≥ 2·λ_min(M), see
+/// `certify check`), a non-decaying oscillation that neither of the bounds above
+/// catches. An alternation that decays is a stable step-to-step mode (|z| = 0.995 loses
+/// 40 % in 100 steps), not divergence: its window restarts, and it is judged again
+/// 100 steps later.
 pub const OSCILLATION_STEPS: u32 = 100;
 /// The speed (rad/s) above which a sign alternation counts towards
 /// [`OSCILLATION_STEPS`].
@@ -220,10 +224,74 @@ impl StallWindow {
     }
 }
 
+/// max |e_i|∞ per slave over the last second of the rows fed, whenever the rows end
+/// (a diverged run, a robot that ended early), not over the requested duration's.
+///
+/// A ring of per-bucket maxima, one bucket per max(dt, 1 ms) of run time, covering a
+/// second: exact when dt ≥ 1 ms (a bucket is a step); for a smaller dt the window
+/// starts at the bucket boundary at or before end − 1 s (up to 1 ms longer). Its size
+/// is fixed at start: at most 1001 buckets per slave.
+#[derive(Debug, Clone)]
+struct LastSecond {
+    slaves: usize,
+    /// Bucket length (ns).
+    bucket_ns: i64,
+    /// Bucket index held by each slot (i64::MIN: none yet).
+    ids: Vec<i64>,
+    /// Per slot, per slave, the bucket's max.
+    max: Vec<f64>,
+}
+
+impl LastSecond {
+    fn new(slaves: usize, dt: f64) -> Self {
+        let bucket_ns = secs_to_ns(dt).max(1_000_000);
+        let slots = (1_000_000_000 / bucket_ns + 1) as usize;
+        LastSecond {
+            slaves,
+            bucket_ns,
+            ids: vec![i64::MIN; slots],
+            max: vec![0.0; slots * slaves],
+        }
+    }
+
+    /// The per-slave maxima of the bucket of time `t`, to raise (cleared when the
+    /// bucket is new).
+    fn row(&mut self, t: f64) -> &mut [f64] {
+        let id = secs_to_ns(t).div_euclid(self.bucket_ns);
+        let slot = id.rem_euclid(self.ids.len() as i64) as usize;
+        let maxima = &mut self.max[slot * self.slaves..][..self.slaves];
+        if self.ids[slot] != id {
+            self.ids[slot] = id;
+            maxima.fill(0.0);
+        }
+        maxima
+    }
+
+    /// The per-slave maxima over the buckets within a second of `end` (s).
+    fn max(&self, end: f64) -> Vec<f64> {
+        let end_ns = secs_to_ns(end);
+        let (first, last) = (
+            (end_ns - 1_000_000_000).div_euclid(self.bucket_ns),
+            end_ns.div_euclid(self.bucket_ns),
+        );
+        let mut out = vec![0.0_f64; self.slaves];
+        for (slot, id) in self.ids.iter().enumerate() {
+            if (first..=last).contains(id) {
+                let maxima = &self.max[slot * self.slaves..][..self.slaves];
+                for (o, m) in out.iter_mut().zip(maxima) {
+                    *o = o.max(*m);
+                }
+            }
+        }
+        out
+    }
+}
+
 /// What `summary.json` reports of a run.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Summary {
-    /// Per slave, max over the last second of |e_i|∞ (rad).
+    /// Per slave, max of |e_i|∞ over the run's last second, the second before its
+    /// last row (rad).
     pub max_error_last_second: Vec<f64>,
     /// Time from which max_i |e_i|∞ stays below [`SETTLING_THRESHOLD`] to the end,
     /// `None` if it is above at the end.
@@ -254,15 +322,17 @@ pub struct SummaryBuilder {
     layout: TraceLayout,
     duration: f64,
     dt: f64,
-    max_last: Vec<f64>,
     last_above: Option<f64>,
     first_t: Option<f64>,
     cost: f64,
     last_row: Vec<f64>,
     diverged_at: Option<f64>,
     /// Per joint velocity column (master, then slaves): consecutive steps of sign
-    /// alternation above [`OSCILLATION_VELOCITY`].
-    alternations: Vec<u32>,
+    /// alternation above [`OSCILLATION_VELOCITY`] in the current window, and the
+    /// alternation's amplitude at the window's first step.
+    alternations: Vec<(u32, f64)>,
+    /// max |e_i|∞ per slave over the last second of the rows fed ([`LastSecond`]).
+    last_second: LastSecond,
     /// The stall criterion's window.
     stall: StallWindow,
     /// Which criterion declared divergence, once one has.
@@ -276,13 +346,13 @@ impl SummaryBuilder {
             layout,
             duration,
             dt,
-            max_last: vec![0.0; layout.slaves],
             last_above: None,
             first_t: None,
             cost: 0.0,
             last_row: vec![0.0; layout.width()],
             diverged_at: None,
-            alternations: vec![0; layout.dof * (layout.slaves + 1)],
+            alternations: vec![(0, 0.0); layout.dof * (layout.slaves + 1)],
+            last_second: LastSecond::new(layout.slaves, dt),
             stall: StallWindow::new(dt),
             criterion: None,
         }
@@ -294,7 +364,6 @@ impl SummaryBuilder {
         let l = self.layout;
         let t = row[0];
         self.first_t.get_or_insert(t);
-        let in_last_second = t >= self.duration - 1.0 - 1e-9;
         let mut worst: f64 = 0.0;
         let mut sq = 0.0;
         // Non-short-circuiting folds: every row is scanned whole anyway (it is almost
@@ -307,7 +376,8 @@ impl SummaryBuilder {
         let speed_sq = |dq: &[f64]| dq.iter().map(|v| v * v).sum::<f64>();
         let mut v_sq = speed_sq(&row[l.master() + l.dq()..][..l.dof]);
         let slaves = row[l.slave(0)..].chunks_exact(l.slave_width());
-        for (block, max_last) in slaves.zip(&mut self.max_last) {
+        let errors = self.last_second.row(t);
+        for (block, max_last) in slaves.zip(errors) {
             let (mut e_inf, mut e_sq) = (0.0_f64, 0.0);
             for x in &block[l.error()..][..l.dof] {
                 e_inf = e_inf.max(x.abs());
@@ -315,9 +385,7 @@ impl SummaryBuilder {
             }
             sq += e_sq;
             worst = worst.max(e_inf);
-            if in_last_second {
-                *max_last = max_last.max(e_inf);
-            }
+            *max_last = max_last.max(e_inf);
             bad |= too_fast(&block[l.dq()..][..l.dof]);
             v_sq += speed_sq(&block[l.dq()..][..l.dof]);
         }
@@ -360,13 +428,24 @@ impl SummaryBuilder {
             for j in 0..l.dof {
                 let c = off + l.dq() + j;
                 let (now, before) = (row[c], self.last_row[c]);
-                let n = &mut self.alternations[b * l.dof + j];
+                let (n, start) = &mut self.alternations[b * l.dof + j];
                 let flips = self.first_t != Some(row[0])
                     && now * before < 0.0
                     && now.abs() > OSCILLATION_VELOCITY
                     && before.abs() > OSCILLATION_VELOCITY;
+                let amplitude = 0.5 * (now - before).abs();
                 *n = if flips { *n + 1 } else { 0 };
-                hit |= *n >= OSCILLATION_STEPS;
+                if *n == 1 {
+                    *start = amplitude;
+                }
+                if *n >= OSCILLATION_STEPS {
+                    if amplitude >= *start {
+                        hit = true;
+                    } else {
+                        // Decaying: a new window from the next alternation on.
+                        *n = 0;
+                    }
+                }
             }
         }
         hit
@@ -393,7 +472,7 @@ impl SummaryBuilder {
             *r = row[l.master() + l.force() + j] + fs;
         }
         Summary {
-            max_error_last_second: self.max_last.clone(),
+            max_error_last_second: self.last_second.max(end_time),
             settling_time: if self.diverged_at.is_some() {
                 None
             } else {
@@ -410,7 +489,7 @@ impl SummaryBuilder {
             diverged_at: self.diverged_at,
             divergence_criterion: match self.criterion {
                 Some(Criterion::Alternation) => format!(
-                    "a non-decaying oscillation: a joint velocity alternated in sign from step to step for {OSCILLATION_STEPS} consecutive steps above {OSCILLATION_VELOCITY} rad/s"
+                    "a non-decaying oscillation: a joint velocity alternated in sign from step to step for {OSCILLATION_STEPS} consecutive steps above {OSCILLATION_VELOCITY} rad/s, its amplitude no smaller at the end than at the start"
                 ),
                 Some(Criterion::Stall) => format!(
                     "a non-decaying motion: for {STALL_WINDOWS} consecutive {STALL_WINDOW} s windows the joint velocities' RMS stayed above {STALL_VELOCITY} rad/s and max_i |e_i|∞ did not decrease from one window to the next"
@@ -521,5 +600,66 @@ mod tests {
         // Just below the speed threshold: 4.9 rad/s RMS.
         let s = feed(10.0, |_| 4.9 / 3f64.sqrt(), |t| 1.0 + t);
         assert!(!s.diverged, "{s:?}");
+    }
+
+    /// A step-to-step alternation of 50 rad/s around a slow motion: growing by 0.1 %
+    /// a step or holding its amplitude it is divergence by the alternation criterion
+    /// after its first window; decaying by 0.5 % a step (|z| = 0.995: 40 % lost over a
+    /// window) it is not, however long it stays above the speed threshold.
+    #[test]
+    fn an_alternation_diverges_only_if_it_does_not_decay() {
+        let alternating = |z: f64| {
+            move |t: f64| {
+                let k = (t / 0.001).round();
+                let sign = if k as i64 % 2 == 0 { 1.0 } else { -1.0 };
+                0.2 * t + sign * 50.0 * z.powf(k)
+            }
+        };
+        for z in [1.001, 1.0] {
+            let s = feed(2.0, alternating(z), |_| 0.5);
+            assert!(s.diverged, "z = {z}: {s:?}");
+            assert!(
+                s.divergence_criterion
+                    .starts_with("a non-decaying oscillation")
+            );
+            assert_eq!(s.diverged_at, Some(0.1), "z = {z}");
+        }
+        let s = feed(2.0, alternating(0.995), |_| 0.5);
+        assert!(!s.diverged, "{s:?}");
+    }
+
+    /// max_error_last_second is the maximum over the second before the last row fed,
+    /// not over the last second of the requested duration: a run that stops at 4 s of
+    /// 10 reports its errors of 3–4 s.
+    #[test]
+    fn the_last_second_is_the_rows_last_second() {
+        let l = TraceLayout {
+            dof: 1,
+            slaves: 2,
+            task: 1,
+        };
+        let dt = 0.001;
+        let mut b = SummaryBuilder::new(l, 10.0, dt);
+        for k in 0..=4000 {
+            let t = k as f64 * dt;
+            let mut row = vec![0.0; l.width()];
+            row[0] = t;
+            // Slave 1's error is 0.3 until 3 s and 0.004 after; slave 2's 0.02 at 3.5 s.
+            row[l.slave(0) + l.error()] = if t < 2.9995 { 0.3 } else { 0.004 };
+            row[l.slave(1) + l.error()] = if k == 3500 { -0.02 } else { 0.001 };
+            b.push(&row);
+        }
+        let s = b.finish();
+        assert_eq!(s.max_error_last_second, vec![0.004, 0.02]);
+        // With a step below a millisecond the buckets are 1 ms long.
+        let mut b = SummaryBuilder::new(l, 10.0, 0.0001);
+        for k in 0..=40000 {
+            let t = k as f64 * 0.0001;
+            let mut row = vec![0.0; l.width()];
+            row[0] = t;
+            row[l.slave(0) + l.error()] = if k < 29990 { 0.3 } else { 0.004 };
+            b.push(&row);
+        }
+        assert_eq!(b.finish().max_error_last_second, vec![0.004, 0.0]);
     }
 }

@@ -43,9 +43,16 @@ pub fn print_summary(s: &Scenario, r: &RunSummary, source: Source) {
         s.sampling,
         s.mad,
     );
-    let settle = m
-        .settling_time
-        .map_or("not settled".to_string(), |t| format!("{t:.3} s"));
+    let last = m.max_error_last_second.iter().copied().fold(0.0, f64::max);
+    let settle = match (m.settling_time, m.diverged) {
+        (Some(t), _) => format!("{t:.3} s"),
+        (None, true) => "not settled (diverged)".to_string(),
+        // Not settled by the end: say how far off, so that an offset (the printed
+        // master law, a wall) is not read as a slow convergence.
+        (None, false) => {
+            format!("not settled: max_i |e_i|∞ = {last:.4} rad over the run's last second")
+        }
+    };
     let tail = match source {
         Source::Simulated { .. } => format!(
             "cost ∫Σ|e_i|² dt = {:.6}; force residual = {:.4} N·m; diverged: {}",
