@@ -32,6 +32,7 @@
 // crate pulls in the system OpenBLAS.
 extern crate openblas_src as _;
 
+mod assess;
 mod bisect;
 mod bound;
 pub mod closed_form;
@@ -46,6 +47,7 @@ mod tables;
 mod theorems;
 mod verdict;
 
+pub use assess::Assessment;
 pub use bisect::Search;
 pub use bound::{MadBound, MatiBound, MaxMadError, MaxMatiError};
 pub use gains::{GainKind, Gains, GainsError};

@@ -567,22 +567,10 @@ pub fn scenario_loops(s: &Scenario) -> Vec<InnerLoop> {
         )
     }));
     let mut poses: Vec<(&ArmModel, &RobotEnvironment, Poses)> = Vec::new();
-    let mut done: Vec<(
-        &ArmModel,
-        &RobotEnvironment,
-        DMatrix<f64>,
-        DMatrix<f64>,
-        InnerLoop,
-    )> = Vec::new();
-    let mut loops = Vec::new();
+    // (poses' index, K^p, K^d) of each loop computed, by the loop's index.
+    let mut computed: Vec<(usize, DMatrix<f64>, DMatrix<f64>)> = Vec::new();
+    let mut loops: Vec<InnerLoop> = Vec::new();
     for (robot, arm, env, kp, kd) in robots {
-        if let Some((.., l)) = done
-            .iter()
-            .find(|(a, e, p, d, _)| *a == arm && *e == env && *p == kp && *d == kd)
-        {
-            loops.push(InnerLoop { robot, ..l.clone() });
-            continue;
-        }
         let at = match poses.iter().position(|(a, e, _)| *a == arm && *e == env) {
             Some(at) => at,
             None => {
@@ -590,8 +578,17 @@ pub fn scenario_loops(s: &Scenario) -> Vec<InnerLoop> {
                 poses.len() - 1
             }
         };
-        let l = inner_loop_over(robot, &poses[at].2, &kp, &kd, s.dt, s.control_update);
-        done.push((arm, env, kp, kd, l.clone()));
+        let same = computed
+            .iter()
+            .position(|(p, kp_o, kd_o)| *p == at && *kp_o == kp && *kd_o == kd);
+        let l = match same {
+            Some(j) => InnerLoop {
+                robot,
+                ..loops[j].clone()
+            },
+            None => inner_loop_over(robot, &poses[at].2, &kp, &kd, s.dt, s.control_update),
+        };
+        computed.push((at, kp, kd));
         loops.push(l);
     }
     loops
