@@ -228,6 +228,12 @@ fn cases() -> Vec<Case> {
             "teleop: invalid scenario: `mad` = -0.1: a finite delay bound ≥ 0 s",
         ),
         sim(
+            "mad-off-dt-grid",
+            FILE,
+            Some(|t| sub(t, "mad = 0.1\n", "mad = 0.1005\n")),
+            "teleop: invalid scenario: `mad` = 0.1005: a whole multiple of dt = 0.001 s (e.g. 0.1 s or 0.101 s)",
+        ),
+        sim(
             "delay-exceeds-mad",
             FILE,
             Some(|t| sub(t, "mad = 0.1\n", "mad = 0.05\n")),

@@ -221,4 +221,19 @@ fn counterfactuals_keep_the_timing_and_change_one_thing() {
     let bad = run_in(dir, "teleop", &["replay", "run", "--kp", "-1"]);
     assert_eq!(bad.code(), 2, "{}", bad.describe());
     assert!(bad.stderr().contains("kp"), "{}", bad.describe());
+    // A cap between two steps is one the loop cannot keep.
+    let bad = run_in(
+        dir,
+        "teleop",
+        &["replay", "run", "--mad", "0.1005", "--out", "off-grid"],
+    );
+    assert_eq!(bad.code(), 2, "{}", bad.describe());
+    assert!(
+        bad.stderr().contains(
+            "--mad 0.1005: allowed is a whole multiple of dt = 0.001 s (e.g. 0.1 s or 0.101 s)"
+        ),
+        "{}",
+        bad.describe()
+    );
+    assert!(!dir.join("off-grid").exists());
 }

@@ -135,3 +135,66 @@ fn bad_input_exits_2_and_writes_nothing() {
         assert!(!dir.path().join("out").exists(), "{}", r.describe());
     }
 }
+
+/// A MAD between two steps of dt (0.1005 s at dt = 1 ms: a delivery within it takes
+/// effect at 0.101 s, past the bound) is refused at input by every command that
+/// takes a scenario, with exit 2 naming the field, the value and what is allowed,
+/// and nothing written; every built-in scenario's MAD is on its grid.
+#[test]
+fn a_mad_off_the_dt_grid_is_refused_by_every_command() {
+    let dir = TempDir::new("sim-mad-grid");
+    let shown = run_in(dir.path(), "teleop", &["scenarios", "show", "free-motion"]).expect_code(0);
+    let text = shown.stdout();
+    assert!(text.contains("mad = 0.1\n"), "{text}");
+    std::fs::write(
+        dir.path().join("off.toml"),
+        text.replacen("mad = 0.1\n", "mad = 0.1005\n", 1),
+    )
+    .expect("write scenario");
+    let expect = "invalid scenario: `mad` = 0.1005: a whole multiple of dt = 0.001 s (e.g. 0.1 s or 0.101 s)";
+    let prefix = format!("mad-grid-{}", std::process::id());
+    let cases: [(&str, Vec<&str>); 5] = [
+        (
+            "teleop",
+            vec!["sim", "--scenario", "off.toml", "--out", "out"],
+        ),
+        ("teleop", vec!["certify", "check", "--scenario", "off.toml"]),
+        (
+            "teleop",
+            vec![
+                "sweep",
+                "--scenario",
+                "off.toml",
+                "--vary",
+                "kd=10:20:2",
+                "--out",
+                "out",
+            ],
+        ),
+        (
+            "teleop",
+            vec!["compare", "--scenario", "off.toml", "--out", "out"],
+        ),
+        (
+            "teleop-launch",
+            vec![
+                "run",
+                "--scenario",
+                "off.toml",
+                "--prefix",
+                &prefix,
+                "--out",
+                "out",
+            ],
+        ),
+    ];
+    for (bin, args) in &cases {
+        let r = run_in(dir.path(), bin, args);
+        assert_eq!(r.code(), 2, "{}", r.describe());
+        assert!(r.stderr().contains(expect), "{}", r.describe());
+        assert!(!dir.path().join("out").exists(), "{}", r.describe());
+    }
+    for name in ["free-motion", "bounded-force", "wall-contact"] {
+        run_in(dir.path(), "teleop", &["scenarios", "show", name]).expect_code(0);
+    }
+}

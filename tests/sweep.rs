@@ -150,6 +150,10 @@ fn sweep_bad_flags_exit_2_and_write_nothing() {
             "--vary at mad = 0: invalid scenario: `delay`",
         ),
         (
+            &["--vary", "mad=0.1:0.1005:2"][..],
+            "--vary at mad = 0.1005: invalid scenario: `mad` = 0.1005: a whole multiple of dt = 0.001 s",
+        ),
+        (
             &["--vary", "delay.lo=0:0.1:2"][..],
             "delay model is `paper`, which has parameters delay.offset, delay.amplitude",
         ),

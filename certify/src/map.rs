@@ -66,7 +66,9 @@ impl std::error::Error for MapError {}
 impl Grid {
     /// `count_h` sampling intervals evenly up to `h_max` (the first at h_max/count_h),
     /// each rounded to a whole multiple of `dt` (at least dt, duplicates dropped), and
-    /// `count_mad` delay bounds evenly in [0, mad_max] (just 0 when count_mad = 1).
+    /// `count_mad` delay bounds evenly in [0, mad_max] (just 0 when count_mad = 1),
+    /// each rounded to a whole multiple of `dt` too (duplicates dropped): a scenario's
+    /// MAD must be one (`Scenario::validate`).
     pub fn new(
         h_max: f64,
         count_h: usize,
@@ -102,13 +104,17 @@ impl Grid {
             })
             .collect();
         sampling.dedup();
-        let mad = if count_mad == 1 {
+        let mut mad: Vec<f64> = if count_mad == 1 {
             vec![0.0]
         } else {
             (0..count_mad)
-                .map(|k| mad_max * k as f64 / (count_mad - 1) as f64)
+                .map(|k| {
+                    let steps = (mad_max * k as f64 / (count_mad - 1) as f64 / dt).round();
+                    (steps * dt * 1e9).round() / 1e9
+                })
                 .collect()
         };
+        mad.dedup();
         Ok(Grid { sampling, mad })
     }
 }

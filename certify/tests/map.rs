@@ -28,6 +28,9 @@ fn grid_snaps_sampling_to_the_step() {
     let g = Grid::new(1.0, 3, 0.4, 3, 0.001).expect("grid");
     assert_eq!(g.sampling, vec![0.333, 0.667, 1.0]);
     assert_eq!(g.mad, vec![0.0, 0.2, 0.4]);
+    // MAD too: 0.1/3 s is no whole number of 1 ms steps.
+    let g = Grid::new(1.0, 1, 0.1, 4, 0.001).expect("grid");
+    assert_eq!(g.mad, vec![0.0, 0.033, 0.067, 0.1]);
     assert!(matches!(
         Grid::new(-1.0, 3, 0.4, 3, 0.001),
         Err(MapError::Grid(_))

@@ -635,6 +635,13 @@ impl Scenario {
                 format!("a whole multiple of dt = {} s", self.dt),
             ));
         }
+        // MAD on the dt grid: a delivery takes effect at the first step at or after
+        // t_k ≤ s_k + MAD, so with s_k and MAD both whole steps the effective delay the
+        // loop sees stays ≤ MAD; a MAD between steps (0.1005 s at dt = 1 ms) would let
+        // a delay the certificate admits take effect at 0.101 s, past its own bound.
+        if let Some(allowed) = off_dt_grid(self.mad, self.dt) {
+            return Err(invalid("mad", self.mad, allowed));
+        }
         let ns = self.n_slaves();
         if ns < 2 {
             return Err(invalid(
@@ -836,6 +843,23 @@ fn too_many_slaves() -> String {
     )
 }
 
+/// `None` when `secs` (finite, ≥ 0) is a whole number of steps of `dt` to the
+/// nanosecond, as the loops count time; else what is allowed instead, with the two
+/// nearest values on the grid. For a delay bound: a bound between steps is one the
+/// loop cannot keep, since a delivery takes effect at a step.
+pub fn off_dt_grid(secs: f64, dt: f64) -> Option<String> {
+    let (ns, dt_ns) = (secs_to_ns(secs), secs_to_ns(dt).max(1));
+    if (secs * 1e9 - ns as f64).abs() <= 0.5 && ns % dt_ns == 0 {
+        return None;
+    }
+    let below = ns / dt_ns * dt_ns;
+    Some(format!(
+        "a whole multiple of dt = {dt} s (e.g. {} s or {} s)",
+        crate::time::ns_to_secs(below),
+        crate::time::ns_to_secs(below + dt_ns)
+    ))
+}
+
 fn positive(field: &str, v: f64) -> Result<(), ConfigError> {
     if v.is_finite() && v > 0.0 {
         Ok(())
@@ -963,6 +987,10 @@ mod tests {
             (|s| s.dt = 0.0, "`dt` = 0.0"),
             (|s| s.duration = f64::NAN, "`duration` = NaN"),
             (|s| s.mad = -1.0, "`mad` = -1.0"),
+            (
+                |s| s.mad = 0.1005,
+                "`mad` = 0.1005: a whole multiple of dt = 0.001 s (e.g. 0.1 s or 0.101 s)",
+            ),
             (|s| s.mad = 0.05, "`delay` ="),
             (
                 |s| s.slaves[1].kp = Gain::Scalar(-20.0),

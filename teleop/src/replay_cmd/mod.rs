@@ -657,6 +657,13 @@ fn counterfactual_run(
             "--mad {m}: allowed is a finite number of seconds ≥ 0"
         )));
     }
+    if let Some(m) = a.mad
+        && let Some(allowed) = teleop_common::config::off_dt_grid(m, s.dt)
+    {
+        return Err(CliError::BadInput(format!(
+            "--mad {m}: allowed is {allowed}: a delivery takes effect at a step, so a cap between steps is one the loop cannot keep"
+        )));
+    }
     // The run as its records replay it: the run itself when they explain it, and
     // computed at every step (a soak's trace may hold every K-th only).
     let recorded = {
