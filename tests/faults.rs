@@ -41,6 +41,37 @@ fn lost_instants(g: &GrantLog, who: RobotId) -> Vec<u64> {
         .collect()
 }
 
+/// `summary.json`'s `certificate_assumptions` as (kind, count) pairs, in order.
+fn broken(s: &serde_json::Value) -> Vec<(String, u64)> {
+    s["certificate_assumptions"]
+        .as_array()
+        .unwrap_or_else(|| panic!("no certificate_assumptions list: {s}"))
+        .iter()
+        .map(|b| {
+            (
+                b["kind"].as_str().unwrap_or("?").to_string(),
+                b["count"].as_u64().unwrap_or(0),
+            )
+        })
+        .collect()
+}
+
+/// The count of `kind` in [`broken`]'s list, 0 when it is not there.
+fn count_of(list: &[(String, u64)], kind: &str) -> u64 {
+    list.iter().find(|(k, _)| k == kind).map_or(0, |(_, c)| *c)
+}
+
+/// The sum of `field` over every robot process's stats (restarts included).
+fn robots_sum(run: &Path, field: &str) -> u64 {
+    std::fs::read_dir(run)
+        .expect("run directory")
+        .filter_map(Result::ok)
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.ends_with(".stats.json") && !n.starts_with("scheduler"))
+        .map(|n| read_json(&run.join(n))[field].as_u64().unwrap_or(0))
+        .sum()
+}
+
 /// The slave granted at this instant (1-based), 0 when no slave was live.
 fn granted(r: &GrantRecord) -> usize {
     r.slave_number().unwrap_or(0)
@@ -48,7 +79,9 @@ fn granted(r: &GrantRecord) -> usize {
 
 /// A slave killed mid-run is lost within the timeout, never granted while lost,
 /// and a restarted `slave --id 2` rejoins and is granted again within one RR cycle;
-/// the others and the run finish normally, and `teleop check` holds.
+/// the others and the run finish normally, and `teleop check` holds; the merged
+/// summary lists the death, the restart, the outage and the robots' overruns among
+/// the broken assumptions, and `teleop check --require-certified` exits 1 on them.
 #[test]
 fn killed_slave_is_lost_then_rejoins_within_one_cycle() {
     let tmp = TempDir::new("fault-kill");
@@ -165,10 +198,59 @@ fn killed_slave_is_lost_then_rejoins_within_one_cycle() {
             .all(|r| r[col("qm_1")].is_finite() && r[col("qs1_1")].is_finite())
     );
     assert!(merged[8000][col("e2_1")].is_finite());
-    let outages = read_json(&dir.join("run/summary.json"))["faults"]["outages"].clone();
+    let summary = read_json(&dir.join("run/summary.json"));
+    let outages = summary["faults"]["outages"].clone();
     assert_eq!(outages[0]["robot"], "slave2", "{outages}");
     assert_eq!(outages[0]["from_k"], first);
     assert_eq!(outages[0]["to_k"], last + 1);
+    // The assumptions it broke: slave 2's death (it left no stats), its restart,
+    // its outage, and every overrun the robots counted (none on an idle machine,
+    // some on a busy one).
+    let list = broken(&summary);
+    assert_eq!(count_of(&list, "process-death"), 1, "{list:?}");
+    assert_eq!(count_of(&list, "process-restart"), 1, "{list:?}");
+    assert_eq!(
+        count_of(&list, "outage"),
+        outages.as_array().map_or(0, |o| o.len() as u64),
+        "{list:?}"
+    );
+    assert_eq!(
+        count_of(&list, "overrun"),
+        robots_sum(&dir.join("run"), "overruns"),
+        "{list:?}"
+    );
+    assert_eq!(summary["faults"]["outside_certified"], true);
+    let death = &summary["certificate_assumptions"]
+        .as_array()
+        .and_then(|l| l.iter().find(|b| b["kind"] == "process-death").cloned())
+        .unwrap_or_default();
+    assert!(
+        death["text"]
+            .as_str()
+            .is_some_and(|t| t.ends_with(": slave2")),
+        "{death}"
+    );
+    // `teleop check` prints the same list; --require-certified makes it exit 1.
+    let check = run_in(dir, "teleop", &["check", "run"]);
+    assert!(
+        check
+            .stdout()
+            .contains("  process-death: 1 process left no stats file")
+            && check
+                .stdout()
+                .contains("  process-restart: 1 robot restarted"),
+        "{}",
+        check.describe()
+    );
+    let strict = run_in(dir, "teleop", &["check", "--require-certified", "run"]);
+    assert_eq!(strict.code(), 1, "{}", strict.describe());
+    assert!(
+        strict
+            .stderr()
+            .contains("process-death (1), process-restart (1)"),
+        "{}",
+        strict.describe()
+    );
 }
 
 /// Under TOD, a slave stalled by SIGSTOP for 2 s is lost while stalled (TOD leaves
@@ -228,7 +310,8 @@ fn stalled_slave_is_lost_while_stopped_and_back_after() {
 
 /// The scheduler killed: every robot holds safely after the link timeout, records
 /// when, and exits with code 3 once the 1 s grace period is over, long before the
-/// run's end; its trace and stats are written.
+/// run's end; its trace and stats are written; `teleop check` lists the scheduler's
+/// death and the robots' safe holds among the broken assumptions.
 #[test]
 fn killed_scheduler_sends_robots_to_safe_hold_then_exit() {
     let tmp = TempDir::new("fault-scheduler");
@@ -296,6 +379,17 @@ fn killed_scheduler_sends_robots_to_safe_hold_then_exit() {
         "{}",
         check.describe()
     );
+    // Not merged: the list comes from the files, the scheduler's death and every
+    // robot's safe hold among it.
+    assert!(
+        check.stdout().contains(
+            "  process-death: 1 process left no stats file (killed, or never started): scheduler"
+        ) && check
+            .stdout()
+            .contains("  safe-hold: 3 safe holds (master, slave1, slave2)"),
+        "{}",
+        check.describe()
+    );
     let path = dir.join("run/grants.csv");
     let text = std::fs::read_to_string(&path).expect("grants.csv");
     std::fs::write(&path, &text[..text.len() - 7]).expect("cut grants.csv");
@@ -349,7 +443,7 @@ fn killed_master_sends_slaves_to_safe_hold_and_scheduler_gives_up() {
 
 /// With faults injected (an outage of slave 2, 5 % loss, 2 % delay spikes past MAD)
 /// the lockstep testbed still equals `teleop sim` bit for bit: the faults are drawn
-/// and applied identically.
+/// and applied identically, and both summaries list the same broken assumptions.
 #[test]
 fn lockstep_with_faults_equals_sim() {
     let tmp = TempDir::new("fault-lockstep");
@@ -385,6 +479,16 @@ fn lockstep_with_faults_equals_sim() {
     let b = read_json(&dir.join("run/summary.json"));
     assert_eq!(a["faults"], b["faults"]);
     assert!(a["faults"]["lost_packets"].as_u64().is_some_and(|n| n > 0));
+    // The merged run broke the assumptions the simulator's did, counted alike (no
+    // death, restart or overrun in lockstep).
+    assert_eq!(a["certificate_assumptions"], b["certificate_assumptions"]);
+    let list = broken(&b);
+    assert_eq!(
+        count_of(&list, "lost-packet"),
+        b["faults"]["lost_packets"].as_u64().unwrap_or(0)
+    );
+    assert_eq!(count_of(&list, "outage"), 1, "{list:?}");
+    assert_eq!(b["faults"]["outside_certified"], true);
     assert!(
         a["faults"]["safe_holds"][0]["robot"] == "slave2",
         "{}",
@@ -394,7 +498,8 @@ fn lockstep_with_faults_equals_sim() {
 
 /// The simulator with an outage of slave 2 on [5, 8) s: slave 2 is lost three
 /// instants in and never granted while lost, holds safely from the link timeout on
-/// until the link is back, and the formation converges again afterwards.
+/// until the link is back, and the formation converges again afterwards; the run
+/// is outside the certificate, listing exactly the outage (2.8 s) and the hold.
 #[test]
 fn sim_outage_drops_the_slave_and_the_team_reconverges() {
     let tmp = TempDir::new("fault-sim-outage");
@@ -427,13 +532,26 @@ fn sim_outage_drops_the_slave_and_the_team_reconverges() {
         (5.3..5.5).contains(&from) && (8.0..8.11).contains(&to),
         "{from}..{to}"
     );
-    assert_eq!(s["faults"]["outside_certified"], false);
-    // The report lists the outage and the hold.
+    // An outage and a safe hold: outside the certificate, with their times.
+    assert_eq!(
+        broken(&s),
+        [("outage".to_string(), 1), ("safe-hold".to_string(), 1)]
+    );
+    assert_eq!(s["certificate_assumptions"][0]["total_time"], 2.8);
+    let held = s["certificate_assumptions"][1]["total_time"].as_f64();
+    assert!(
+        held.is_some_and(|h| (h - (to - from)).abs() < 1e-6),
+        "{held:?}"
+    );
+    assert_eq!(s["faults"]["outside_certified"], true);
+    // The report lists the outage and the hold, and the assumptions they broke.
     run_in(dir, "teleop", &["report", "run"]).expect_code(0);
     let md = std::fs::read_to_string(dir.join("run/report.md")).expect("report.md");
     assert!(
         md.contains("| slave2 lost (instants 52 to 80) | 5.2 s to 8 s |")
-            && md.contains("| slave2 in safe hold |"),
+            && md.contains("| slave2 in safe hold |")
+            && md.contains("**Outside the certificate**")
+            && md.contains("| `outage` | 1 | 2.8 | 1 outage (slave2), 2.8 s in all"),
         "{md}"
     );
     let max_err = s["max_error_last_second"].as_array().expect("errors");
@@ -445,7 +563,9 @@ fn sim_outage_drops_the_slave_and_the_team_reconverges() {
 
 /// Loss and spikes in the simulator: a lost packet is never applied, a spike past
 /// MAD flags the run as outside the certified assumptions, and arrivals still keep
-/// their order.
+/// their order; `certificate_assumptions` counts every lost packet and every instant
+/// past MAD, `teleop check` prints them and exits 0, and with `--require-certified`
+/// `teleop check` and `teleop sim` exit 1 naming them.
 #[test]
 fn sim_loss_and_spikes_are_counted_and_keep_order() {
     let tmp = TempDir::new("fault-sim-loss");
@@ -487,6 +607,126 @@ fn sim_loss_and_spikes_are_counted_and_keep_order() {
         s["grants"]["max_effective_delay"]
             .as_f64()
             .is_some_and(|d| d >= 0.3)
+    );
+    // Listed with their counts: every lost packet, and every instant that took
+    // effect past MAD (a spike, or one queued behind it), counted here from grants.csv.
+    let past_mad = grants
+        .records()
+        .iter()
+        .filter(|r| r.grant.fault != Fault::Loss)
+        .filter(|r| r.sent_ns.unwrap_or(r.grant.arrival_ns) - r.grant.s_k_ns > 100_000_000)
+        .count() as u64;
+    assert!(
+        past_mad >= spikes as u64,
+        "{past_mad} past MAD, {spikes} spikes"
+    );
+    let list = broken(&s);
+    assert_eq!(count_of(&list, "lost-packet"), lost as u64, "{list:?}");
+    assert_eq!(count_of(&list, "delay-past-mad"), past_mad, "{list:?}");
+    // Exit 0 with the list printed; --require-certified turns it into exit 1, each
+    // assumption named.
+    let check = run_in(dir, "teleop", &["check", "run"]).expect_code(0);
+    assert!(
+        check
+            .stdout()
+            .contains(&format!("  lost-packet: {lost} transmissions lost")),
+        "{}",
+        check.describe()
+    );
+    let strict = run_in(dir, "teleop", &["check", "--require-certified", "run"]);
+    assert_eq!(strict.code(), 1, "{}", strict.describe());
+    assert!(
+        strict.stderr().contains(&format!(
+            "delay-past-mad ({past_mad}), lost-packet ({lost})"
+        )),
+        "{}",
+        strict.describe()
+    );
+    let sim = run_in(
+        dir,
+        "teleop",
+        &[
+            "sim",
+            "--loss",
+            "0.1",
+            "--out",
+            "again",
+            "--quiet",
+            "--require-certified",
+        ],
+    );
+    assert_eq!(sim.code(), 1, "{}", sim.describe());
+    assert!(
+        sim.stderr()
+            .contains("teleop sim --require-certified: the run broke"),
+        "{}",
+        sim.describe()
+    );
+    assert!(
+        dir.join("again/summary.json").is_file(),
+        "written all the same"
+    );
+}
+
+/// A clean run breaks no assumption: the list is empty, `outside_certified` false,
+/// `teleop check` prints "none", and with `--require-certified` `teleop check` and
+/// `teleop sim` exit 0.
+#[test]
+fn a_clean_run_breaks_no_assumption() {
+    let tmp = TempDir::new("fault-sim-clean");
+    let dir = tmp.path();
+    run_in(
+        dir,
+        "teleop",
+        &["sim", "--out", "run", "--quiet", "--require-certified"],
+    )
+    .expect_code(0);
+    let s = read_json(&dir.join("run/summary.json"));
+    assert_eq!(broken(&s), []);
+    assert_eq!(s["faults"]["outside_certified"], false);
+    let check = run_in(dir, "teleop", &["check", "--require-certified", "run"]).expect_code(0);
+    assert!(
+        check
+            .stdout()
+            .contains("\ncertificate assumptions broken: none\ncertification: certified\n"),
+        "{}",
+        check.describe()
+    );
+    // A configuration that is not certified (h = 2 s, past the largest certified
+    // 0.45 s) fails --require-certified whatever the run broke.
+    let sim = run_in(
+        dir,
+        "teleop",
+        &[
+            "sim",
+            "--sampling",
+            "2",
+            "--out",
+            "uncertified",
+            "--quiet",
+            "--require-certified",
+        ],
+    );
+    assert_eq!(sim.code(), 1, "{}", sim.describe());
+    assert!(
+        sim.stderr()
+            .contains("its configuration is not certified (simulated anyway)"),
+        "{}",
+        sim.describe()
+    );
+    let check = run_in(
+        dir,
+        "teleop",
+        &["check", "--require-certified", "uncertified"],
+    );
+    assert_eq!(check.code(), 1, "{}", check.describe());
+    assert!(
+        check.stdout().contains("\ncertification: not-certified\n")
+            && check
+                .stderr()
+                .contains("its configuration is not certified (simulated anyway)"),
+        "{}",
+        check.describe()
     );
 }
 
@@ -639,7 +879,8 @@ fn run_sh_interrupted_leaves_nothing_behind() {
 }
 
 /// A slave SIGKILLed under `scripts/run.sh`: the run goes on without it, run.sh
-/// names the dead process, exits 1, and still merges what the others recorded.
+/// names the dead process, exits 1, and still merges what the others recorded; its
+/// last lines list the death among the certificate's broken assumptions.
 #[test]
 fn run_sh_names_a_dead_slave_and_gathers_the_rest() {
     let tmp = TempDir::new("fault-run-sh-kill");
@@ -671,6 +912,17 @@ fn run_sh_names_a_dead_slave_and_gathers_the_rest() {
     assert_eq!(
         summary["faults"]["outages"][0]["robot"], "slave2",
         "{summary}"
+    );
+    // Its last lines say which assumptions the run broke: slave 2's death among them.
+    let list = broken(&summary);
+    assert_eq!(count_of(&list, "process-death"), 1, "{list:?}");
+    assert!(
+        run.stdout().contains("  certificate assumptions broken: ")
+            && run.stdout().contains(
+                "    process-death: 1 process left no stats file (killed, or never started): slave2"
+            ),
+        "{}",
+        run.describe()
     );
     assert_no_leftovers(&prefix);
 }

@@ -198,3 +198,50 @@ fn a_mad_off_the_dt_grid_is_refused_by_every_command() {
         run_in(dir.path(), "teleop", &["scenarios", "show", name]).expect_code(0);
     }
 }
+
+/// `teleop certify check` with injected faults: the verdict stays the theorem's
+/// (about the system without them), and each fault that a run will leave the
+/// certificate by is named on stderr and in the JSON's
+/// `faults_outside_certificate`; without faults the list is empty.
+#[test]
+fn certify_check_says_faults_leave_the_certificate() {
+    let dir = TempDir::new("sim-certify-faults");
+    let r = run_in(
+        dir.path(),
+        "teleop",
+        &[
+            "certify", "check", "--loss", "0.5", "--spike", "0.1:0.3", "--json",
+        ],
+    )
+    .expect_code(0);
+    let j: serde_json::Value = serde_json::from_str(&r.stdout()).expect("JSON");
+    assert_eq!(j["certified"], true, "{j}");
+    let kinds: Vec<&str> = j["faults_outside_certificate"]
+        .as_array()
+        .expect("faults_outside_certificate")
+        .iter()
+        .filter_map(|f| f["kind"].as_str())
+        .collect();
+    assert_eq!(kinds, ["lost-packet", "delay-past-mad"], "{j}");
+    assert!(
+        r.stderr().contains(
+            "teleop certify check: note: faults.loss = 0.5: the certificate assumes a transmission at every sampling instant s_k"
+        ) && r.stderr().contains("whose verdict above is for the same configuration without the fault"),
+        "{}",
+        r.describe()
+    );
+    // A spike within MAD breaks nothing.
+    let r = run_in(
+        dir.path(),
+        "teleop",
+        &["certify", "check", "--spike", "0.1:0.05", "--json"],
+    )
+    .expect_code(0);
+    let j: serde_json::Value = serde_json::from_str(&r.stdout()).expect("JSON");
+    assert_eq!(
+        j["faults_outside_certificate"],
+        serde_json::json!([]),
+        "{j}"
+    );
+    assert!(!r.stderr().contains("note:"), "{}", r.describe());
+}

@@ -21,7 +21,7 @@
 
 use crate::grants::GrantFieldError;
 use serde::{Deserialize, Serialize};
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 
 /// The header of `<role>.deliveries.csv`.
 pub const DELIVERIES_HEADER: [&str; 6] =
@@ -137,8 +137,17 @@ pub struct ReceiverDeliveries {
 pub struct DeliveriesReport {
     /// Per receiver process.
     pub receivers: BTreeMap<String, ReceiverDeliveries>,
-    /// Whether some receiver applied a delivery more than MAD after its s_k.
+    /// Whether some receiver applied a delivery more than MAD after its s_k: the
+    /// deliveries' part of the verdict only (their `delay-past-mad`). Whether the
+    /// run as a whole stayed inside the certificate is `faults.outside_certified`,
+    /// true whenever `certificate_assumptions` lists anything
+    /// ([`crate::assumptions`]).
     pub outside_certified: bool,
+    /// The sampling instants k some receiver applied more than MAD after s_k (not
+    /// written: `certificate_assumptions` counts them once per instant, whatever
+    /// the number of receivers).
+    #[serde(skip)]
+    pub over_mad_k: BTreeSet<u64>,
 }
 
 impl DeliveriesReport {
@@ -155,6 +164,7 @@ impl DeliveriesReport {
             if delay > mad_ns {
                 r.over_mad += 1;
                 self.outside_certified = true;
+                self.over_mad_k.insert(d.k);
             }
         }
     }

@@ -8,7 +8,7 @@
 //! | `grants.csv` | [`grants`] |
 //! | `<role>.deliveries.csv`, `deliveries.csv` | [`deliveries`] |
 //! | `samples.csv`, `<role>.held.csv` | [`replay`] |
-//! | `summary.json` | [`summary`] (its `provenance`: [`provenance`]) |
+//! | `summary.json` | [`summary`] (its `provenance`: [`provenance`]; its `certificate_assumptions`: [`assumptions`]) |
 //! | `<role>.stats.json`, `scheduler.stats.json` | [`stats`] |
 //! | `machine` of `scheduler.stats.json`, `teleop doctor --json` | [`machine`] |
 //! | `<role>.<metric>.hgrm`, `<role>.hlog`, `<role>.cyclictest` | [`hdr`] |
@@ -18,6 +18,7 @@
 //!
 //! [`run_dir::RunDir`] reads them all back, typed.
 
+pub mod assumptions;
 pub mod deliveries;
 pub mod float_text;
 pub mod grants;

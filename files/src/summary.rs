@@ -1,5 +1,6 @@
 //! `summary.json`: what `teleop sim` and `teleop merge` conclude of a run.
 
+use crate::assumptions::BrokenAssumption;
 use crate::grants::{GrantLog, OutageSpan};
 use crate::provenance::Provenance;
 use crate::stats::{RobotStats, SchedulerStats};
@@ -10,7 +11,6 @@ use std::path::Path;
 use teleop_common::config::Scenario;
 use teleop_common::fault::Fault;
 use teleop_common::link::RobotSafeHolds;
-use teleop_common::time::secs_to_ns;
 use teleop_common::trace::Summary;
 
 /// The faults of a run in `summary.json`: what was injected and what the links did.
@@ -20,8 +20,11 @@ pub struct FaultReport {
     pub lost_packets: usize,
     /// Delays replaced by a spike.
     pub delay_spikes: usize,
-    /// Whether some effective delay exceeded MAD (a spike, or the queue behind one):
-    /// the run left the assumptions the stability certificate rests on.
+    /// Whether the run left an assumption the stability certificate rests on:
+    /// true exactly when `summary.json`'s `certificate_assumptions` is not empty
+    /// (set by [`RunSummary::new`]; a delay past MAD, a lost packet, an ungranted
+    /// instant, an outage, a safe hold, a process death or restart, an overrun). In
+    /// the files of builds before the list: some effective delay exceeded MAD.
     pub outside_certified: bool,
     /// When the network counted a robot as lost.
     pub outages: Vec<OutageSpan>,
@@ -30,16 +33,15 @@ pub struct FaultReport {
 }
 
 impl FaultReport {
-    /// The report of a grant log and the robots' safe-hold spans.
+    /// The report of a grant log and the robots' safe-hold spans;
+    /// `outside_certified` is left false for [`RunSummary::new`] to set from the
+    /// list of broken assumptions.
     pub fn new(s: &Scenario, log: &GrantLog, safe_holds: Vec<RobotSafeHolds>) -> Self {
         let r = log.records();
-        let mad_ns = secs_to_ns(s.mad);
         FaultReport {
             lost_packets: r.iter().filter(|x| x.grant.fault == Fault::Loss).count(),
             delay_spikes: r.iter().filter(|x| x.grant.fault == Fault::Spike).count(),
-            outside_certified: r.iter().any(|x| {
-                x.grant.fault != Fault::Loss && x.grant.arrival_ns - x.grant.s_k_ns > mad_ns
-            }),
+            outside_certified: false,
             outages: log.outages(s.sampling_ns()),
             safe_holds: safe_holds
                 .into_iter()
@@ -113,6 +115,11 @@ pub struct RunSummary {
     pub grants: GrantStats,
     /// Injected faults, lost links and safe holds.
     pub faults: FaultReport,
+    /// Every assumption of Theorems 1–2 the run broke ([`crate::assumptions`]):
+    /// empty for a run inside its certificate; absent (read as empty) in the files
+    /// of older builds, whose `faults.outside_certified` is the delays' alone.
+    #[serde(default)]
+    pub certificate_assumptions: Vec<BrokenAssumption>,
     /// What produced the run: transport, clock, real-time set-up, certification,
     /// build; `None` in the files of older builds.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -120,8 +127,16 @@ pub struct RunSummary {
 }
 
 impl RunSummary {
-    /// Assembles the summary of a run of `s`.
-    pub fn new(s: &Scenario, summary: Summary, grants: GrantStats, faults: FaultReport) -> Self {
+    /// Assembles the summary of a run of `s` that broke `assumptions`:
+    /// `faults.outside_certified` is whether it broke any.
+    pub fn new(
+        s: &Scenario,
+        summary: Summary,
+        grants: GrantStats,
+        mut faults: FaultReport,
+        assumptions: Vec<BrokenAssumption>,
+    ) -> Self {
+        faults.outside_certified = !assumptions.is_empty();
         RunSummary {
             scenario: s.name.clone(),
             protocol: s.protocol.to_string(),
@@ -135,6 +150,7 @@ impl RunSummary {
             summary,
             grants,
             faults,
+            certificate_assumptions: assumptions,
             provenance: None,
         }
     }

@@ -35,9 +35,22 @@
 //! is checked up to its last whole line, and a note says so.
 //!
 //! The closing line counts every line of `grants.csv` by kind, failed checks or not.
+//! After it come the assumptions of Theorems 1–2 the run broke (or "none"), as
+//! `summary.json`'s `certificate_assumptions` lists them (`teleop_files::assumptions`):
+//! computed from the files for a testbed run (the grants, every process's stats,
+//! the receivers' deliveries), so a run not merged yet has them too; for a
+//! simulator's run (no process stats) read from its `summary.json`. Then the
+//! configuration's certification, from `summary.json`'s provenance.
 //!
-//! Exit codes: 0 every check holds; 1 some check fails; 2 the run directory cannot be
-//! read (no or invalid `scenario.toml` or `grants.csv` header).
+//! A broken assumption is not a failed invariant: the run is what the testbed
+//! should do under it. With `--require-certified` (for CI) it is one: a non-empty
+//! list, or a configuration that is not `certified` (not certified, forced, or
+//! unknown: no `summary.json` to say), makes the exit code 1, naming each.
+//!
+//! Exit codes: 0 every check holds (and, with `--require-certified`, no assumption
+//! broken and the configuration certified); 1 some check fails (or the
+//! `--require-certified` condition); 2 the run directory cannot be read (no or
+//! invalid `scenario.toml` or `grants.csv` header).
 
 use crate::merge_cmd::{read_grants, read_scenario};
 use std::path::PathBuf;
@@ -45,7 +58,9 @@ use teleop_cli::CliError;
 use teleop_common::RobotId;
 use teleop_common::config::ProtocolKind;
 use teleop_common::fault::Fault;
+use teleop_files::assumptions::BrokenAssumption;
 use teleop_files::grants::{GrantLog, GrantRecord};
+use teleop_files::provenance::Certification;
 use teleop_files::run_dir::{Process, RunDir, RunDirError};
 
 /// Arguments of `teleop check`.
@@ -54,6 +69,78 @@ pub struct CheckArgs {
     /// Run directory written by the testbed's processes.
     #[arg(value_name = "RUN_DIR")]
     run_dir: PathBuf,
+    /// Exit 1 when the run broke an assumption of the certificate or its
+    /// configuration is not certified (each named), not only when a check fails.
+    #[arg(long)]
+    require_certified: bool,
+}
+
+/// `--require-certified`: `Err` (exit 1) naming each broken assumption, and the
+/// verdict when the configuration is not `certified` (`None`: nothing says).
+pub fn require_certified(
+    who: &str,
+    list: &[BrokenAssumption],
+    certification: Option<Certification>,
+) -> Result<(), CliError> {
+    let mut why = Vec::new();
+    if !list.is_empty() {
+        let kinds: Vec<String> = list
+            .iter()
+            .map(|b| format!("{} ({})", b.kind, b.count))
+            .collect();
+        why.push(format!(
+            "the run broke {} of the certificate's assumptions: {}",
+            list.len(),
+            kinds.join(", ")
+        ));
+    }
+    match certification {
+        Some(Certification::Certified) => {}
+        Some(Certification::NotCertified) => {
+            why.push("its configuration is not certified (simulated anyway)".into())
+        }
+        Some(Certification::Forced) => {
+            why.push("its configuration is not certified (run anyway with --uncertified)".into())
+        }
+        Some(Certification::Unknown) => {
+            why.push("its certification is unknown (the check could not be run)".into())
+        }
+        None => why.push("its certification is unknown (no summary.json)".into()),
+    }
+    if why.is_empty() {
+        Ok(())
+    } else {
+        Err(CliError::Failed(format!(
+            "{who} --require-certified: {}",
+            why.join("; and ")
+        )))
+    }
+}
+
+/// The assumptions the run broke and its certification: for a testbed run (it has
+/// process stats) computed from its files, for a simulator's read from its
+/// `summary.json` (`None` when there is none to read).
+fn assumptions(
+    dir: &RunDir,
+    s: &teleop_common::config::Scenario,
+    log: &GrantLog,
+) -> (Option<Vec<BrokenAssumption>>, Option<Certification>) {
+    let summary = dir.summary().ok();
+    let certification = summary
+        .as_ref()
+        .and_then(|f| f.run.provenance.as_ref())
+        .map(|p| p.certification);
+    let testbed = summary.as_ref().is_some_and(|f| f.processes.is_some())
+        || !dir.robot_stats_files().is_empty()
+        || ["scheduler.stats.json", "master.trace.csv"]
+            .iter()
+            .any(|f| dir.file(f).exists());
+    let list = if testbed {
+        Some(teleop_files::assumptions::of_testbed(dir, s, log))
+    } else {
+        summary.map(|f| f.run.certificate_assumptions)
+    };
+    (list, certification)
 }
 
 /// Runs `teleop check`.
@@ -260,11 +347,38 @@ pub fn run(a: CheckArgs) -> Result<(), CliError> {
         robots,
         rejoins.len()
     );
-    if failures.is_empty() {
-        Ok(())
-    } else {
-        Err(CliError::Failed(format!("failed: {}", failures.join(", "))))
+    let (broken, certification) = assumptions(&dir, &s, &grants.log);
+    match &broken {
+        Some(list) => {
+            for line in crate::summary_print::assumption_lines(list) {
+                teleop_cli::outln!("{}", line.strip_prefix("  ").unwrap_or(&line));
+            }
+        }
+        None => teleop_cli::outln!(
+            "certificate assumptions broken: unknown (no process stats and no summary.json)"
+        ),
     }
+    teleop_cli::outln!(
+        "certification: {}",
+        certification.map_or("unknown (no summary.json: teleop merge writes it)", |c| c
+            .name())
+    );
+    if !failures.is_empty() {
+        return Err(CliError::Failed(format!("failed: {}", failures.join(", "))));
+    }
+    if a.require_certified {
+        if broken.is_none() {
+            return Err(CliError::Failed(
+                "teleop check --require-certified: which assumptions the run broke is unknown (no process stats and no summary.json)".into(),
+            ));
+        }
+        require_certified(
+            "teleop check",
+            broken.as_deref().unwrap_or_default(),
+            certification,
+        )?;
+    }
+    Ok(())
 }
 
 /// What one line of `grants.csv` is, for the `accounted` check and the counts.

@@ -7,7 +7,9 @@
 //! `grants.csv`, and one `<role>.stats.json` per process. This command writes
 //! `trace.csv` (the full rows, e_i computed with [`write_error`], the simulator's own
 //! function) and `summary.json` (as `teleop sim` does, plus `complete`, `incomplete`
-//! and `processes`).
+//! and `processes`; its `certificate_assumptions` from the whole run's files,
+//! [`teleop_files::assumptions::of_testbed`]), and prints them, the broken
+//! assumptions last (or "none"): what `scripts/run.sh` ends with.
 //!
 //! Values are never reformatted through another precision: a robot's fields are
 //! copied into the row as its [`TraceWriter`] wrote them, Rust's shortest round-trip
@@ -532,13 +534,11 @@ pub fn run(a: MergeArgs) -> Result<(), CliError> {
     let holds = processes.safe_holds();
     // Faults are the whole run's, not only the merged span's: a run cut short by a
     // dead robot is exactly the one whose outages matter.
-    let mut faults = FaultReport::new(&s, &grants.log, holds);
+    let faults = FaultReport::new(&s, &grants.log, holds);
     let deliveries = merge_deliveries(&run_dir, &s, &mut incomplete)?;
-    if let Some(d) = &deliveries {
-        // The receivers measured what the loop saw: with the `network` model, the
-        // network's delay itself.
-        faults.outside_certified |= d.outside_certified;
-    }
+    // Also the receivers' delays (what the loop saw: with the `network` model, the
+    // network's delay itself), every process's death, restart and overruns.
+    let broken = teleop_files::assumptions::of_testbed(&run_dir, &s, &grants.log);
     let certification = match certifying {
         Ok(handle) => handle
             .join()
@@ -546,14 +546,20 @@ pub fn run(a: MergeArgs) -> Result<(), CliError> {
         // No thread to spare: asked for here instead.
         Err(_) => certify(&s),
     };
-    let run = RunSummary::new(&s, summary.finish(), GrantStats::of(&log, n), faults)
-        .with_provenance(crate::provenance::of_testbed(
-            processes
-                .0
-                .iter()
-                .filter_map(|p| p.whole.as_ref().map(|w| (p.process.stem(), w))),
-            certification,
-        ));
+    let run = RunSummary::new(
+        &s,
+        summary.finish(),
+        GrantStats::of(&log, n),
+        faults,
+        broken,
+    )
+    .with_provenance(crate::provenance::of_testbed(
+        processes
+            .0
+            .iter()
+            .filter_map(|p| p.whole.as_ref().map(|w| (p.process.stem(), w))),
+        certification,
+    ));
     let hosts = fs::read_to_string(dir.join("hosts.json"))
         .ok()
         .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok());
@@ -627,4 +633,5 @@ fn print_table(s: &Scenario, r: &RunSummary, p: &Processes, rows: i64) {
             show(stats.map(|x| x.missed_steps))
         );
     }
+    crate::summary_print::print_assumptions(&r.certificate_assumptions);
 }

@@ -9,6 +9,7 @@ use teleop_common::config::{BUILTIN_NAMES, Scenario};
 use teleop_common::network::Grant;
 use teleop_common::sim::{Observer, Simulation};
 use teleop_common::trace::TraceLayout;
+use teleop_files::assumptions;
 use teleop_files::grants::GrantLog;
 use teleop_files::provenance::Provenance;
 use teleop_files::summary::{FaultReport, GrantStats, RunSummary};
@@ -33,6 +34,10 @@ pub struct SimArgs {
     /// delay model: the scenario must have the run's N, n, dt and h.
     #[arg(long, value_name = "RUN_DIR")]
     timing: Option<PathBuf>,
+    /// Exit 1 (everything still written) when the run broke an assumption of the
+    /// certificate or its configuration is not certified, each named.
+    #[arg(long)]
+    require_certified: bool,
 }
 
 /// Arguments of `teleop scenarios`.
@@ -101,7 +106,19 @@ pub fn run_sim(a: SimArgs) -> Result<(), CliError> {
         print_summary(&s, &run, wall);
         teleop_cli::outln!("wrote {}", out.display());
     }
-    Ok(())
+    required(&a, &run)
+}
+
+/// `--require-certified` on the summary written.
+fn required(a: &SimArgs, r: &RunSummary) -> Result<(), CliError> {
+    if !a.require_certified {
+        return Ok(());
+    }
+    crate::check_cmd::require_certified(
+        "teleop sim",
+        &r.certificate_assumptions,
+        r.provenance.as_ref().map(|p| p.certification),
+    )
 }
 
 /// Simulates a validated scenario and writes what `teleop sim` writes into `out`
@@ -141,6 +158,7 @@ pub fn simulate_into(
         .write_csv(&grants_path)
         .map_err(|e| io_failed(&grants_path, e))?;
     let faults = FaultReport::new(s, &rec.grants, sim.safe_holds());
+    let broken = assumptions::of_simulation(s, &rec.grants, &faults.safe_holds, summary.end_time);
     // The effective scenario, as the testbed's run directories hold it: what
     // `teleop export`, `check` and `certify check --run` read.
     let scenario_path = out.join("scenario.toml");
@@ -150,6 +168,7 @@ pub fn simulate_into(
         summary,
         GrantStats::of(&rec.grants, s.n_slaves()),
         faults,
+        broken,
     )
     .with_provenance(provenance);
     let summary_path = out.join("summary.json");
@@ -190,10 +209,17 @@ fn timed(a: &SimArgs, s: &Scenario, run: &Path, out: &Path) -> Result<(), CliErr
         .write_csv(&grants_path)
         .map_err(|e| io_failed(&grants_path, e))?;
     let faults = FaultReport::new(s, &grants, Vec::new());
+    let broken = assumptions::of_simulation(s, &grants, &[], summary.end_time);
     let scenario_path = out.join("scenario.toml");
     fs::write(&scenario_path, s.standalone_toml()).map_err(|e| io_failed(&scenario_path, e))?;
-    let r = RunSummary::new(s, summary, GrantStats::of(&grants, s.n_slaves()), faults)
-        .with_provenance(sim_provenance(s));
+    let r = RunSummary::new(
+        s,
+        summary,
+        GrantStats::of(&grants, s.n_slaves()),
+        faults,
+        broken,
+    )
+    .with_provenance(sim_provenance(s));
     let summary_path = out.join("summary.json");
     r.write(&summary_path)
         .map_err(|e| io_failed(&summary_path, e))?;
@@ -201,7 +227,7 @@ fn timed(a: &SimArgs, s: &Scenario, run: &Path, out: &Path) -> Result<(), CliErr
         print_summary(s, &r, wall);
         teleop_cli::outln!("wrote {} (timing of {})", out.display(), run.display());
     }
-    Ok(())
+    required(a, &r)
 }
 
 fn print_summary(s: &Scenario, r: &RunSummary, wall: f64) {
@@ -213,6 +239,7 @@ fn print_summary(s: &Scenario, r: &RunSummary, wall: f64) {
             r.grants.per_slave[i]
         );
     }
+    crate::summary_print::print_assumptions(&r.certificate_assumptions);
 }
 
 /// Runs `teleop scenarios`.

@@ -1,7 +1,8 @@
 //! The first two lines `teleop sim` and `teleop merge` print of a run: what ran, and
-//! how it settled.
+//! how it settled; and the last: which of the certificate's assumptions it broke.
 
 use teleop_common::config::Scenario;
+use teleop_files::assumptions::BrokenAssumption;
 use teleop_files::summary::RunSummary;
 
 /// Where the summary came from, which decides the details each line carries.
@@ -62,4 +63,25 @@ pub fn print_summary(s: &Scenario, r: &RunSummary, source: Source) {
         "  settling (max |e_i| < {} rad): {settle}; {tail}",
         m.settling_threshold
     );
+}
+
+/// The assumptions of Theorems 1–2 the run broke, one per line, or "none": what
+/// `teleop sim`, `teleop merge` (so `scripts/run.sh`) and `teleop check` end with.
+pub fn print_assumptions(list: &[BrokenAssumption]) {
+    for line in assumption_lines(list) {
+        teleop_cli::outln!("{line}");
+    }
+}
+
+/// [`print_assumptions`]'s lines.
+pub fn assumption_lines(list: &[BrokenAssumption]) -> Vec<String> {
+    if list.is_empty() {
+        return vec!["  certificate assumptions broken: none".into()];
+    }
+    let mut lines = vec![format!(
+        "  certificate assumptions broken: {} (outside the certificate; summary.json's certificate_assumptions)",
+        list.len()
+    )];
+    lines.extend(list.iter().map(|b| format!("    {b}")));
+    lines
 }

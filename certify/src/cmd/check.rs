@@ -12,6 +12,12 @@
 //! delay model, the network's own delay) or, without those, `grants.csv`'s
 //! t_k − s_k, at most MAD.
 //!
+//! Injected faults (`--loss`, `--spike` past MAD, `--outage`) do not change the
+//! verdict, which is about the system the theorems model: a transmission at every
+//! s_k, each within MAD. Each is named on stderr and in the JSON's
+//! `faults_outside_certificate`: a run with it leaves the certificate, and its
+//! `summary.json` lists how (`certificate_assumptions`).
+//!
 //! Exit codes: 0 certified (and, with `--run`, the run inside it); 1 not certified,
 //! undecided, or the run outside it (the report says which); 2 bad input.
 
@@ -95,6 +101,58 @@ struct Report {
     /// With `--run`: the run's measured delays against MAD.
     #[serde(skip_serializing_if = "Option::is_none")]
     run: Option<RunDelays>,
+    /// The scenario's injected faults (`--loss`, `--spike`, `--outage`, `[faults]`)
+    /// that take its runs outside the theorems' assumptions (empty without any):
+    /// `certified` is the verdict for the same configuration without them.
+    faults_outside_certificate: Vec<FaultOutside>,
+}
+
+/// An injected fault that a run will break an assumption by.
+#[derive(Debug, Serialize)]
+struct FaultOutside {
+    /// The assumption it breaks, as `summary.json`'s `certificate_assumptions`
+    /// names it.
+    kind: teleop_files::assumptions::AssumptionKind,
+    /// What and why.
+    text: String,
+}
+
+/// The faults of `s` that its runs will leave the certificate by: Theorems 1–2
+/// assume a transmission at every sampling instant, delivered within MAD, to N
+/// robots that are always in the loop.
+fn faults_outside(s: &Scenario) -> Vec<FaultOutside> {
+    use teleop_files::assumptions::AssumptionKind;
+    let f = &s.faults;
+    let mut out = Vec::new();
+    if f.loss > 0.0 {
+        out.push(FaultOutside {
+            kind: AssumptionKind::LostPacket,
+            text: format!(
+                "faults.loss = {}: the certificate assumes a transmission at every sampling instant s_k; a run will lose about {:.0} % of them",
+                f.loss,
+                f.loss * 100.0
+            ),
+        });
+    }
+    if f.max_delay(s.mad) > s.mad {
+        out.push(FaultOutside {
+            kind: AssumptionKind::DelayPastMad,
+            text: format!(
+                "faults.spike_delay = {} s (probability {}) exceeds MAD = {} s: the certificate assumes every delay T_k ≤ MAD",
+                f.spike_delay, f.spike_probability, s.mad
+            ),
+        });
+    }
+    if let Some(o) = &f.outage {
+        out.push(FaultOutside {
+            kind: AssumptionKind::Outage,
+            text: format!(
+                "faults.outage: slave {} cut off for s_k in [{}, {}) s: the certificate assumes a transmission at every sampling instant to N robots in the loop",
+                o.slave, o.from, o.to
+            ),
+        });
+    }
+    out
 }
 
 /// A run's effective delays against the certificate's MAD (`--run`).
@@ -285,16 +343,18 @@ pub(super) fn run(a: CheckArgs) -> Result<(), CliError> {
         inner_loops,
         inner_loops_stable,
         run: run_delays,
+        faults_outside_certificate: faults_outside(&s),
     };
     if a.json {
         print_json(&report)?;
     } else {
         print_text(&report);
     }
-    if s.faults.max_delay(mad) > mad {
+    for f in &report.faults_outside_certificate {
         teleop_cli::say!(
-            "teleop certify check: warning: faults.spike_delay = {} s exceeds MAD = {mad} s: the delay spikes it injects are outside what this certificate covers",
-            s.faults.spike_delay
+            "teleop certify check: note: {}; a run with it leaves the certificate ({}), whose verdict above is for the same configuration without the fault",
+            f.text,
+            f.kind
         );
     }
     if let Some(r) = report.run.as_ref().filter(|r| !r.inside) {

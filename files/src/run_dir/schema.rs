@@ -6,6 +6,7 @@
 //! the value a well-formed file has there, does the file still fail the same way?
 //! If not, the fault is at that place or inside it, and the search goes on inside.
 
+use crate::assumptions::{AssumptionKind, BrokenAssumption};
 use crate::grants::OutageSpan;
 use crate::hdr::LatencySummary;
 use crate::machine::MachineReport;
@@ -160,6 +161,12 @@ pub(super) fn summary_template() -> Value {
                 }],
                 ..FaultReport::default()
             },
+            certificate_assumptions: vec![BrokenAssumption {
+                kind: AssumptionKind::Outage,
+                count: 0,
+                total_time: Some(0.0),
+                text: String::new(),
+            }],
             provenance: Some(Provenance {
                 transport: String::new(),
                 clock: String::new(),

@@ -708,11 +708,15 @@ fn counterfactual_run(
     log.write_csv(&grants_path)
         .map_err(|e| io_failed(&grants_path, e))?;
     let faults = teleop_files::summary::FaultReport::new(&s, &log, Vec::new());
+    // From the counterfactual's grants alone: the recorded processes' deaths and
+    // overruns are the run's (its own summary lists them), not this one's.
+    let broken = teleop_files::assumptions::of_simulation(&s, &log, &[], summary.end_time);
     let run = teleop_files::summary::RunSummary::new(
         &s,
         summary.clone(),
         teleop_files::summary::GrantStats::of(&log, s.n_slaves()),
         faults,
+        broken,
     );
     let block = ReplayBlock {
         source: a.run_dir.clone(),

@@ -254,12 +254,6 @@ fn faults_table(out: &mut String, f: &FaultReport) {
         "| injected: lost packets, delay spikes | {}, {} |",
         f.lost_packets, f.delay_spikes
     );
-    if f.outside_certified {
-        out.push_str(
-            "| **outside the certified assumptions** | some effective delay exceeded MAD |
-",
-        );
-    }
     let span = |from: f64, to: Option<f64>| {
         let end = match to {
             None => "the end".to_string(),
@@ -286,6 +280,43 @@ fn faults_table(out: &mut String, f: &FaultReport) {
                 span(sp.from, sp.to)
             );
         }
+    }
+    out.push('\n');
+}
+
+/// Which assumptions of Theorems 1–2 the run broke, one row each, or that it broke
+/// none (`summary.json`'s `certificate_assumptions`).
+fn assumptions_table(out: &mut String, r: &RunSummary) {
+    out.push_str(
+        "### Certificate assumptions
+
+",
+    );
+    let list = &r.certificate_assumptions;
+    if list.is_empty() {
+        out.push_str(if r.faults.outside_certified {
+            "**Outside the certificate**: some effective delay exceeded MAD (a run of an older \
+             build, whose summary lists no more).\n\n"
+        } else {
+            "None broken: every delay within MAD, a transmission at every sampling instant, \
+             every robot in the loop under its control law.\n\n"
+        });
+        return;
+    }
+    out.push_str(
+        "**Outside the certificate**: the run broke these assumptions of Theorems 1–2, so \
+         their verdict does not cover it.\n\n\
+         | assumption broken | count | total time (s) | what |\n|---|---|---|---|\n",
+    );
+    for b in list {
+        let _ = writeln!(
+            out,
+            "| `{}` | {} | {} | {} |",
+            b.kind,
+            int(b.count),
+            b.total_time.map_or("–".to_string(), number),
+            text(&b.text)
+        );
     }
     out.push('\n');
 }
@@ -570,6 +601,7 @@ pub fn run_section(
     if let Some(file) = &run.summary {
         summary_table(out, file);
         provenance_table(out, file.run.provenance.as_ref(), run.certification);
+        assumptions_table(out, &file.run);
         faults_table(out, &file.run.faults);
         slave_table(out, &file.run);
         if let Some(p) = &file.processes {
