@@ -135,3 +135,113 @@ fn bad_input_exits_2_and_writes_nothing() {
         assert!(!dir.path().join("out").exists(), "{}", r.describe());
     }
 }
+
+/// A MAD between two steps of dt (0.1005 s at dt = 1 ms: a delivery within it takes
+/// effect at 0.101 s, past the bound) is refused at input by every command that
+/// takes a scenario, with exit 2 naming the field, the value and what is allowed,
+/// and nothing written; every built-in scenario's MAD is on its grid.
+#[test]
+fn a_mad_off_the_dt_grid_is_refused_by_every_command() {
+    let dir = TempDir::new("sim-mad-grid");
+    let shown = run_in(dir.path(), "teleop", &["scenarios", "show", "free-motion"]).expect_code(0);
+    let text = shown.stdout();
+    assert!(text.contains("mad = 0.1\n"), "{text}");
+    std::fs::write(
+        dir.path().join("off.toml"),
+        text.replacen("mad = 0.1\n", "mad = 0.1005\n", 1),
+    )
+    .expect("write scenario");
+    let expect = "invalid scenario: `mad` = 0.1005: a whole multiple of dt = 0.001 s (e.g. 0.1 s or 0.101 s)";
+    let prefix = format!("mad-grid-{}", std::process::id());
+    let cases: [(&str, Vec<&str>); 5] = [
+        (
+            "teleop",
+            vec!["sim", "--scenario", "off.toml", "--out", "out"],
+        ),
+        ("teleop", vec!["certify", "check", "--scenario", "off.toml"]),
+        (
+            "teleop",
+            vec![
+                "sweep",
+                "--scenario",
+                "off.toml",
+                "--vary",
+                "kd=10:20:2",
+                "--out",
+                "out",
+            ],
+        ),
+        (
+            "teleop",
+            vec!["compare", "--scenario", "off.toml", "--out", "out"],
+        ),
+        (
+            "teleop-launch",
+            vec![
+                "run",
+                "--scenario",
+                "off.toml",
+                "--prefix",
+                &prefix,
+                "--out",
+                "out",
+            ],
+        ),
+    ];
+    for (bin, args) in &cases {
+        let r = run_in(dir.path(), bin, args);
+        assert_eq!(r.code(), 2, "{}", r.describe());
+        assert!(r.stderr().contains(expect), "{}", r.describe());
+        assert!(!dir.path().join("out").exists(), "{}", r.describe());
+    }
+    for name in ["free-motion", "bounded-force", "wall-contact"] {
+        run_in(dir.path(), "teleop", &["scenarios", "show", name]).expect_code(0);
+    }
+}
+
+/// `teleop certify check` with injected faults: the verdict stays the theorem's
+/// (about the system without them), and each fault that a run will leave the
+/// certificate by is named on stderr and in the JSON's
+/// `faults_outside_certificate`; without faults the list is empty.
+#[test]
+fn certify_check_says_faults_leave_the_certificate() {
+    let dir = TempDir::new("sim-certify-faults");
+    let r = run_in(
+        dir.path(),
+        "teleop",
+        &[
+            "certify", "check", "--loss", "0.5", "--spike", "0.1:0.3", "--json",
+        ],
+    )
+    .expect_code(0);
+    let j: serde_json::Value = serde_json::from_str(&r.stdout()).expect("JSON");
+    assert_eq!(j["certified"], true, "{j}");
+    let kinds: Vec<&str> = j["faults_outside_certificate"]
+        .as_array()
+        .expect("faults_outside_certificate")
+        .iter()
+        .filter_map(|f| f["kind"].as_str())
+        .collect();
+    assert_eq!(kinds, ["lost-packet", "delay-past-mad"], "{j}");
+    assert!(
+        r.stderr().contains(
+            "teleop certify check: note: faults.loss = 0.5: the certificate assumes a transmission at every sampling instant s_k"
+        ) && r.stderr().contains("whose verdict above is for the same configuration without the fault"),
+        "{}",
+        r.describe()
+    );
+    // A spike within MAD breaks nothing.
+    let r = run_in(
+        dir.path(),
+        "teleop",
+        &["certify", "check", "--spike", "0.1:0.05", "--json"],
+    )
+    .expect_code(0);
+    let j: serde_json::Value = serde_json::from_str(&r.stdout()).expect("JSON");
+    assert_eq!(
+        j["faults_outside_certificate"],
+        serde_json::json!([]),
+        "{j}"
+    );
+    assert!(!r.stderr().contains("note:"), "{}", r.describe());
+}

@@ -657,6 +657,13 @@ fn counterfactual_run(
             "--mad {m}: allowed is a finite number of seconds ≥ 0"
         )));
     }
+    if let Some(m) = a.mad
+        && let Some(allowed) = teleop_common::config::off_dt_grid(m, s.dt)
+    {
+        return Err(CliError::BadInput(format!(
+            "--mad {m}: allowed is {allowed}: a delivery takes effect at a step, so a cap between steps is one the loop cannot keep"
+        )));
+    }
     // The run as its records replay it: the run itself when they explain it, and
     // computed at every step (a soak's trace may hold every K-th only).
     let recorded = {
@@ -701,11 +708,15 @@ fn counterfactual_run(
     log.write_csv(&grants_path)
         .map_err(|e| io_failed(&grants_path, e))?;
     let faults = teleop_files::summary::FaultReport::new(&s, &log, Vec::new());
+    // From the counterfactual's grants alone: the recorded processes' deaths and
+    // overruns are the run's (its own summary lists them), not this one's.
+    let broken = teleop_files::assumptions::of_simulation(&s, &log, &[], summary.end_time);
     let run = teleop_files::summary::RunSummary::new(
         &s,
         summary.clone(),
         teleop_files::summary::GrantStats::of(&log, s.n_slaves()),
         faults,
+        broken,
     );
     let block = ReplayBlock {
         source: a.run_dir.clone(),
