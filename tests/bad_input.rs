@@ -491,7 +491,31 @@ fn cases() -> Vec<Case> {
             "csv-two-numbers",
             FILE,
             Some(|t| delay(t, "[delay]\nmodel = \"csv\"\npath = \"two-delays.csv\"\n")),
-            "teleop: invalid scenario: `delay` = Csv { path: \"two-delays.csv\" }: delay list two-delays.csv: line 3: `0.05,0.06` holds 2 fields (allowed: one delay in seconds per line)",
+            "teleop: invalid scenario: `delay` = Csv { path: \"two-delays.csv\" }: delay list two-delays.csv: line 3: 2 fields where the header (line 1) has 1 (allowed: as many fields as the header)",
+        ),
+        sim(
+            "csv-two-numbers-no-header",
+            FILE,
+            Some(|t| {
+                delay(
+                    t,
+                    "[delay]\nmodel = \"csv\"\npath = \"two-delays-bare.csv\"\n",
+                )
+            }),
+            "teleop: invalid scenario: `delay` = Csv { path: \"two-delays-bare.csv\" }: delay list two-delays-bare.csv: line 2: `0.05,0.06` holds 2 fields (allowed: one delay in seconds per line, or a header naming a `T_k` column)",
+        ),
+        // A `T_k` header picks its column: a row with more fields than the header was
+        // read by it, the rest dropped.
+        sim(
+            "csv-tk-row-wider-than-header",
+            FILE,
+            Some(|t| {
+                delay(
+                    t,
+                    "[delay]\nmodel = \"csv\"\npath = \"tk-two-fields.csv\"\n",
+                )
+            }),
+            "teleop: invalid scenario: `delay` = Csv { path: \"tk-two-fields.csv\" }: delay list tk-two-fields.csv: line 3: 2 fields where the header (line 1) has 1 (allowed: as many fields as the header)",
         ),
         // --- --join-timeout: a finite wait ---
         process(
@@ -646,6 +670,19 @@ fn cases() -> Vec<Case> {
             expect: "scheduler: invalid scenario: `delay` = Paper { offset: 0.04, amplitude: 0.06 }: the delay model produces delays in [0.04, 0.1] s, outside [0, MAD = 0.05] s",
         },
         Case {
+            name: "scheduler-tk-row-wider-than-header",
+            bin: "scheduler",
+            args: &["--scenario", "{file}"],
+            edit: Some(|t| {
+                delay(
+                    t,
+                    "[delay]\nmodel = \"csv\"\npath = \"tk-two-fields.csv\"\n",
+                )
+            }),
+            precreate: false,
+            expect: "scheduler: invalid scenario: `delay` = Csv { path: \"tk-two-fields.csv\" }: delay list tk-two-fields.csv: line 3: 2 fields where the header (line 1) has 1 (allowed: as many fields as the header)",
+        },
+        Case {
             name: "scheduler-too-many-slaves",
             bin: "scheduler",
             args: &["--slaves", "65"],
@@ -731,6 +768,13 @@ fn run_cases(tag: &str, cases: &[Case], check_code: bool) -> Vec<String> {
     std::fs::write(
         dir.path().join("two-delays.csv"),
         "delay_s\n0.05\n0.05,0.06\n",
+    )
+    .expect("write csv");
+    std::fs::write(dir.path().join("two-delays-bare.csv"), "0.05\n0.05,0.06\n").expect("write csv");
+    // The file: a `T_k` header, a row of two.
+    std::fs::write(
+        dir.path().join("tk-two-fields.csv"),
+        "T_k\n0.05\n0.05,0.06\n",
     )
     .expect("write csv");
     // One byte over the bound, sparse: nothing of it is read.

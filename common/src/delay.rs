@@ -36,8 +36,8 @@ pub enum DelayModel {
     },
     /// T_k read from a CSV file with one delay in seconds per line (a header line is
     /// allowed), or from the column named `T_k` of a file whose header has one (a
-    /// run's `grants.csv`: its delays drive `teleop sim`); when the list runs out it
-    /// repeats from the start. A relative path is relative to the scenario file's
+    /// run's `grants.csv`: its delays drive `teleop sim`), every row with as many
+    /// fields as the header; when the list runs out it repeats from the start. A relative path is relative to the scenario file's
     /// folder.
     Csv {
         /// Path of the file.
@@ -232,49 +232,63 @@ fn read_delay_list(path: &Path) -> Result<Vec<f64>, DelayError> {
         .flexible(true)
         .from_reader(text.as_bytes());
     let mut values = Vec::new();
+    // The header, if the first line is one: its line and its field count, which every
+    // row must have (a row with more fields than a `T_k` header would otherwise be
+    // read by its `T_k` column and the rest dropped).
+    let mut header: Option<(usize, usize)> = None;
     // A header naming `T_k` (a run's grants.csv) picks that column.
     let mut column: Option<usize> = None;
-    for (line, record) in reader.records().enumerate() {
+    for (index, record) in reader.records().enumerate() {
         let record = record.map_err(|e| err(e.to_string()))?;
-        if line == 0
-            && let Some(c) = record.iter().position(|f| f.trim() == "T_k")
-        {
-            column = Some(c);
-            continue;
-        }
-        if let Some(c) = column {
-            let field = record.get(c).unwrap_or("").trim();
-            match field.parse::<f64>() {
-                Ok(v) if v.is_finite() => values.push(v),
-                _ => {
-                    return Err(err(format!(
-                        "line {}: T_k = `{field}` is not a delay in seconds",
-                        line + 1
-                    )));
-                }
+        let line = record
+            .position()
+            .map_or(index + 1, |p| line_of(&text, p.byte() as usize));
+        let fields = record.len();
+        if index == 0 {
+            let first = record.get(0).unwrap_or("").trim();
+            if let Some(c) = record.iter().position(|f| f.trim() == "T_k") {
+                column = Some(c);
+                header = Some((line, fields));
+                continue;
             }
-            continue;
+            // A header line is allowed only as the first line.
+            if first.parse::<f64>().is_err() {
+                header = Some((line, fields));
+                continue;
+            }
         }
-        let Some(field) = record.get(0) else { continue };
-        let parsed = field.trim().parse::<f64>();
-        // One delay per line: a second number would be silently dropped.
-        if parsed.is_ok() && record.iter().skip(1).any(|f| !f.trim().is_empty()) {
-            let fields: Vec<&str> = record.iter().collect();
+        if let Some((at, expected)) = header
+            && fields != expected
+        {
             return Err(err(format!(
-                "line {}: `{}` holds {} fields (allowed: one delay in seconds per line)",
-                line + 1,
-                fields.join(","),
-                fields.len()
+                "line {line}: {fields} {} where the header (line {at}) has {expected} (allowed: as many fields as the header)",
+                plural(fields, "field", "fields")
             )));
         }
-        match parsed {
+        let field = match column {
+            Some(c) => record.get(c).unwrap_or("").trim(),
+            None => {
+                // One delay per line: a second number would be silently dropped.
+                if fields != 1 {
+                    let all: Vec<&str> = record.iter().collect();
+                    return Err(err(format!(
+                        "line {line}: `{}` holds {fields} fields (allowed: one delay in seconds per line, or a header naming a `T_k` column)",
+                        all.join(","),
+                    )));
+                }
+                record.get(0).unwrap_or("").trim()
+            }
+        };
+        match field.parse::<f64>() {
             Ok(v) if v.is_finite() => values.push(v),
-            // A header line is allowed only as the first line.
-            Err(_) if line == 0 => {}
+            _ if column.is_some() => {
+                return Err(err(format!(
+                    "line {line}: T_k = `{field}` is not a delay in seconds"
+                )));
+            }
             _ => {
                 return Err(err(format!(
-                    "line {}: `{field}` is not a delay in seconds",
-                    line + 1
+                    "line {line}: `{field}` is not a delay in seconds"
                 )));
             }
         }
@@ -283,6 +297,23 @@ fn read_delay_list(path: &Path) -> Result<Vec<f64>, DelayError> {
         return Err(err("the file holds no delays".into()));
     }
     Ok(values)
+}
+
+/// The 1-based line of the record the reader places at byte `at`: csv's position of
+/// a record that follows blank lines is that of the first blank line (the reader
+/// skips them), so the line is counted from the record's first character.
+fn line_of(text: &str, at: usize) -> usize {
+    let rest = text.get(at..).unwrap_or("");
+    let start = at + (rest.len() - rest.trim_start_matches(['\r', '\n']).len());
+    text.as_bytes()[..start.min(text.len())]
+        .iter()
+        .filter(|b| **b == b'\n')
+        .count()
+        + 1
+}
+
+fn plural(n: usize, one: &'static str, many: &'static str) -> &'static str {
+    if n == 1 { one } else { many }
 }
 
 impl DelaySource {
@@ -368,6 +399,57 @@ mod tests {
         assert!(
             matches!(m.build(0.05, &dir), Err(DelayError::Csv { reason, .. }) if reason.contains("T_k = `x`"))
         );
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    /// A row whose field count differs from its header's is refused, naming the line
+    /// and both counts: a `T_k` header with a row of two (which read its `T_k` column
+    /// and dropped the rest), a grants.csv row one field short, a two-field header
+    /// over one-field rows; the line is the file's, blank lines counted.
+    #[test]
+    fn csv_rows_have_their_headers_field_count() {
+        let dir = std::env::temp_dir().join(format!("delay-fields-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("tmp");
+        let m = DelayModel::Csv {
+            path: "d.csv".into(),
+        };
+        let cases = [
+            (
+                "T_k\n0.05,0.06\n",
+                "line 2: 2 fields where the header (line 1) has 1",
+            ),
+            (
+                "k,s_k,slave,T_k,t_k,sent,fault,lost\n0,0,1,0.04,0.04,0.04,,\n\n1,0.1,2,0.045,0.145,0.145,\n",
+                "line 4: 7 fields where the header (line 1) has 8",
+            ),
+            (
+                "delay,note\n0.05\n",
+                "line 2: 1 field where the header (line 1) has 2",
+            ),
+            (
+                "delay\n0.05\n0.05,0.06\n",
+                "line 3: 2 fields where the header (line 1) has 1",
+            ),
+            (
+                "delay,note\n0.05,fast\n",
+                "line 2: `0.05,fast` holds 2 fields (allowed: one delay in seconds per line, or a header naming a `T_k` column)",
+            ),
+            ("0.05\n0.05,\n", "line 2: `0.05,` holds 2 fields"),
+        ];
+        for (text, expect) in cases {
+            std::fs::write(dir.join("d.csv"), text).expect("write");
+            let e = m.build(0.1, &dir).expect_err(text);
+            let msg = e.to_string();
+            let file = format!("delay list {}: ", dir.join("d.csv").display());
+            assert!(
+                msg.starts_with(&file) && msg.contains(expect),
+                "{text:?}: {msg}"
+            );
+        }
+        // Equal counts are read: the T_k column of each row.
+        std::fs::write(dir.join("d.csv"), "T_k,note\n0.05,a\n0.06,b\n").expect("write");
+        let mut s = m.build(0.1, &dir).expect("equal counts");
+        assert_eq!([s.next(0, 0.0), s.next(1, 0.1)], [0.05, 0.06]);
         std::fs::remove_dir_all(&dir).ok();
     }
 }
