@@ -51,6 +51,11 @@ fn delay(text: &str, table: &str) -> String {
     )
 }
 
+/// `text` with `delivery = "exact"` (a field `teleop sim` alone runs).
+fn exact_delivery(text: &str) -> String {
+    sub(text, "mad = 0.1\n", "mad = 0.1\ndelivery = \"exact\"\n")
+}
+
 const fn sim(
     name: &'static str,
     args: &'static [&'static str],
@@ -119,7 +124,13 @@ fn cases() -> Vec<Case> {
             "unknown-field",
             FILE,
             Some(|t| sub(t, "mad = 0.1\n", "mad = 0.1\nmda = 0.2\n")),
-            "teleop: cannot read scenario unknown-field.toml: line 7, column 1: unknown field `mda`, expected one of `name`, `description`, `dof`, `dt`, `sampling`, `mad`, `duration`, `protocol`, `rr_order`, `master_law`, `control_update`, `delay`, `wall`, `link`, `faults`, `master`, `slaves`",
+            "teleop: cannot read scenario unknown-field.toml: line 7, column 1: unknown field `mda`, expected one of `name`, `description`, `dof`, `dt`, `sampling`, `mad`, `duration`, `protocol`, `rr_order`, `master_law`, `control_update`, `delivery`, `delay`, `wall`, `link`, `faults`, `master`, `slaves`",
+        ),
+        sim(
+            "delivery-unknown",
+            FILE,
+            Some(|t| sub(t, "mad = 0.1\n", "mad = 0.1\ndelivery = \"exakt\"\n")),
+            "teleop: cannot read scenario delivery-unknown.toml: line 7, column 12: unknown variant `exakt`, expected `step` or `exact`",
         ),
         sim(
             "missing-field",
@@ -681,6 +692,32 @@ fn cases() -> Vec<Case> {
             }),
             precreate: false,
             expect: "scheduler: invalid scenario: `delay` = Csv { path: \"tk-two-fields.csv\" }: delay list tk-two-fields.csv: line 3: 2 fields where the header (line 1) has 1 (allowed: as many fields as the header)",
+        },
+        // Exact delivery timing splits the simulator's step at t_k; the processes
+        // step at a fixed rate: refused before anything starts.
+        Case {
+            name: "run-delivery-exact",
+            bin: "teleop-launch",
+            args: &["run", "--scenario", "{file}"],
+            edit: Some(exact_delivery),
+            precreate: false,
+            expect: "run.sh: --scenario 'run-delivery-exact.toml': invalid scenario: `delivery` = \"exact\": \"step\" in the process testbed, whose loops step at a fixed rate and apply a delivery at the first step at or after t_k (\"exact\" splits the integration step at t_k: `teleop sim` only)",
+        },
+        Case {
+            name: "scheduler-delivery-exact",
+            bin: "scheduler",
+            args: &["--scenario", "{file}"],
+            edit: Some(exact_delivery),
+            precreate: true,
+            expect: "scheduler: invalid scenario: `delivery` = \"exact\": \"step\" in the process testbed, whose loops step at a fixed rate and apply a delivery at the first step at or after t_k (\"exact\" splits the integration step at t_k: `teleop sim` only)",
+        },
+        Case {
+            name: "slave-delivery-exact",
+            bin: "slave",
+            args: &["--id", "2", "--scenario", "{file}"],
+            edit: Some(exact_delivery),
+            precreate: false,
+            expect: "slave: invalid scenario: `delivery` = \"exact\": \"step\" in the process testbed, whose loops step at a fixed rate and apply a delivery at the first step at or after t_k (\"exact\" splits the integration step at t_k: `teleop sim` only)",
         },
         Case {
             name: "scheduler-too-many-slaves",

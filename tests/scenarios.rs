@@ -30,7 +30,7 @@ impl Observer for Rows {
     fn grant(&mut self, g: &Grant, _lost: &[bool]) {
         self.grants.push(*g);
     }
-    fn delivered(&mut self, g: &Grant, step: i64) {
+    fn delivered(&mut self, g: &Grant, step: i64, _at_ns: i64) {
         self.delivered.push((*g, step));
     }
     fn row(&mut self, step: i64, row: &[f64]) {

@@ -7,6 +7,7 @@ mod bench_lockstep;
 mod bench_transport;
 mod check;
 mod compare;
+mod continuous_model;
 mod doctor;
 mod export;
 mod faults;

@@ -10,6 +10,7 @@ use crate::fault::{Faults, InvalidFaults, Outage};
 use crate::force::{ForceProfile, Wall};
 use crate::link::LinkConfig;
 use crate::model::PlanarArm;
+use crate::sim::DeliveryTiming;
 use crate::time::secs_to_ns;
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
@@ -203,6 +204,12 @@ pub struct Scenario {
     /// continuous controller). Left out when "step".
     #[serde(default, skip_serializing_if = "ControlUpdate::is_step")]
     pub control_update: ControlUpdate,
+    /// When a delivery takes effect (see [`DeliveryTiming`]): "step" (at the first
+    /// integration step at or after t_k, the default, as the process testbed does) or
+    /// "exact" (at t_k, the step split there: `teleop sim` only). Left out when
+    /// "step".
+    #[serde(default, skip_serializing_if = "DeliveryTiming::is_step")]
+    pub delivery: DeliveryTiming,
     /// Delay model of T_k.
     pub delay: DelayModel,
     /// A wall every slave may hit (Scenario 3), none when absent.
@@ -359,6 +366,7 @@ impl Scenario {
             rr_order: None,
             master_law: MasterLaw::default(),
             control_update: ControlUpdate::default(),
+            delivery: DeliveryTiming::default(),
             delay: DelayModel::Paper {
                 offset: 0.04,
                 amplitude: 0.06,
@@ -729,6 +737,20 @@ impl Scenario {
         Ok(())
     }
 
+    /// Refuses what only `teleop sim` can run, for the process testbed (the launcher
+    /// and every process ask before anything starts): `delivery = "exact"`, since a
+    /// process's loop steps at a fixed rate and applies a delivery at a step.
+    pub fn check_testbed(&self) -> Result<(), ConfigError> {
+        match self.delivery {
+            DeliveryTiming::Step => Ok(()),
+            DeliveryTiming::Exact => Err(ConfigError::Invalid {
+                field: "delivery".into(),
+                value: "\"exact\"".into(),
+                allowed: "\"step\" in the process testbed, whose loops step at a fixed rate and apply a delivery at the first step at or after t_k (\"exact\" splits the integration step at t_k: `teleop sim` only)".into(),
+            }),
+        }
+    }
+
     /// The run's size: at most [`MAX_DURATION_S`], and (N + 1) · duration / dt
     /// robot-steps at most [`MAX_ROBOT_STEPS`].
     fn validate_size(&self) -> Result<(), ConfigError> {
@@ -922,6 +944,30 @@ mod tests {
             assert_eq!(back, s, "{text}");
             assert_eq!(back.to_toml(), text);
         }
+    }
+
+    /// `delivery` is left out of a serialised scenario when it is the default (so no
+    /// fingerprint changed), read back when "exact", and refused by the testbed.
+    #[test]
+    fn delivery_timing_round_trips_and_is_the_simulators_only() {
+        let s = Scenario::builtin("free-motion").expect("built-in");
+        assert!(!s.to_toml().contains("delivery"), "{}", s.to_toml());
+        assert_eq!(s.check_testbed(), Ok(()));
+        let mut exact = s.clone();
+        exact.delivery = DeliveryTiming::Exact;
+        let text = exact.to_toml();
+        assert!(text.contains("delivery = \"exact\""), "{text}");
+        let back = Scenario::from_toml(&text, "exact").expect("reads back");
+        assert_eq!(back, exact);
+        assert_ne!(exact.fingerprint(), s.fingerprint());
+        exact.validate().expect("exact is a valid scenario");
+        let msg = exact.check_testbed().expect_err("testbed").to_string();
+        assert!(
+            msg.starts_with(
+                "invalid scenario: `delivery` = \"exact\": \"step\" in the process testbed"
+            ),
+            "{msg}"
+        );
     }
 
     #[test]

@@ -164,16 +164,24 @@ impl LinkWatch {
 
     /// Decides the link's state at step `step`; true while it is up.
     pub fn check(&mut self, step: i64) -> bool {
+        self.check_at(step, step * self.dt_ns)
+    }
+
+    /// [`LinkWatch::check`] at time `at_ns` within step `step` (from its start up to
+    /// the next step's): a safe hold that a delivery there ends ends at `at_ns`. Used
+    /// by the simulator's exact delivery timing ([`crate::sim::DeliveryTiming`]),
+    /// which acts between two steps.
+    pub fn check_at(&mut self, step: i64, at_ns: i64) -> bool {
         if step - self.last_heard > self.timeout_steps {
             self.enter(step);
             false
         } else {
             if let Some(since) = self.lost_since.take() {
-                if since == step {
-                    // Heard again at the very step it started: no hold took place.
+                if since * self.dt_ns == at_ns {
+                    // Heard again at the very instant it started: no hold took place.
                     self.spans.pop();
                 } else if let Some(span) = self.spans.last_mut() {
-                    span.to = Some(crate::time::step_time(step, self.dt_ns));
+                    span.to = Some(crate::time::ns_to_secs(at_ns));
                 }
             }
             true
@@ -233,6 +241,17 @@ mod tests {
                 from: 0.401,
                 to: Some(0.5)
             }]
+        );
+        // Heard within the step the hold began at: it ends there, not at the step.
+        assert!(!w.check(901));
+        w.heard(901);
+        assert!(w.check_at(901, 901_250_000));
+        assert_eq!(
+            w.spans()[1],
+            SafeHoldSpan {
+                from: 0.901,
+                to: Some(0.90125)
+            }
         );
         let mut r = LinkWatch::new(&cfg, 100, 100_000_000, 1_000_000);
         r.start_lost(2000);

@@ -79,6 +79,10 @@ pub trait Node {
     /// The control tick of step `step` at time t: the torque from the state and the
     /// holds (the safe hold while the link is lost), f and the position.
     fn control(&mut self, step: i64, t: f64);
+    /// A control tick at `at_ns` within step `step`, between its tick and the next:
+    /// a delivery that took effect there ([`crate::sim::DeliveryTiming::Exact`], the
+    /// simulator only) re-evaluates the controller with the new holds.
+    fn control_within(&mut self, step: i64, at_ns: i64);
 }
 
 /// The control half of integration step j of a robot, as every driver of one robot
@@ -263,12 +267,11 @@ impl MasterNode {
         &self.holds
     }
 
-    /// The control tick of step `step` at time t: τ_m from the state and the holds
-    /// (the safe hold while the network is not heard), f_m, position.
-    fn control_at(&mut self, step: i64, t: f64) {
+    /// The control tick at time t, `live` the link's state there: τ_m from the state
+    /// and the holds (the safe hold while the network is not heard), f_m, position.
+    fn control_at(&mut self, live: bool, t: f64) {
         let r = &mut self.robot;
         let st = &r.plant.state;
-        let live = self.link.check(step);
         if live {
             self.controller.torque(
                 r.plant.arm(),
@@ -353,12 +356,11 @@ impl SlaveNode {
         &self.hold
     }
 
-    /// The control tick of step `step` at time t: τ_si from the state and q̂_m (the
-    /// safe hold while the master is not heard), f_si, position.
-    fn control_at(&mut self, step: i64, t: f64) {
+    /// The control tick at time t, `live` the link's state there: τ_si from the state
+    /// and q̂_m (the safe hold while the master is not heard), f_si, position.
+    fn control_at(&mut self, live: bool, t: f64) {
         let r = &mut self.robot;
         let st = &r.plant.state;
-        let live = self.link.check(step);
         if live {
             self.controller
                 .torque(r.plant.arm(), &st.q, &st.dq, self.hold.value(), &mut r.tau);
@@ -388,7 +390,7 @@ impl SlaveNode {
 }
 
 /// The parts of [`Node`] both nodes implement alike: their `robot` and `link`
-/// fields, and `rejoin_at`.
+/// fields, `rejoin_at`, and the control ticks (the link's state, then `control_at`).
 macro_rules! node_parts {
     () => {
         fn robot(&self) -> &Robot {
@@ -405,6 +407,14 @@ macro_rules! node_parts {
         }
         fn rejoin(&mut self, step: i64) {
             self.rejoin_at(step);
+        }
+        fn control(&mut self, step: i64, t: f64) {
+            let live = self.link.check(step);
+            self.control_at(live, t);
+        }
+        fn control_within(&mut self, step: i64, at_ns: i64) {
+            let live = self.link.check_at(step, at_ns);
+            self.control_at(live, crate::time::ns_to_secs(at_ns));
         }
     };
 }
@@ -425,9 +435,6 @@ impl Node for MasterNode {
             Some(_) => Applied::Stale,
         }
     }
-    fn control(&mut self, step: i64, t: f64) {
-        self.control_at(step, t);
-    }
 }
 
 impl Node for SlaveNode {
@@ -443,9 +450,6 @@ impl Node for SlaveNode {
             true => Applied::Fresh,
             false => Applied::Stale,
         }
-    }
-    fn control(&mut self, step: i64, t: f64) {
-        self.control_at(step, t);
     }
 }
 

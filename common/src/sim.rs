@@ -11,6 +11,15 @@
 //! 3. each robot computes its torque from its state and holds, the row is recorded,
 //!    and each plant is integrated over [t, t + dt] with that torque held.
 //!
+//! Event timing ([`DeliveryTiming`]): by default (`delivery = "step"`) a delivery
+//! takes effect at the first step at or after t_k, up to dt after it, as the process
+//! testbed's fixed-rate loops apply it; the paper's holds (`eq:update_qsi`) change at
+//! t_k itself. With `delivery = "exact"` step 3 is split at every t_k inside
+//! (t, t + dt): the plants are integrated to t_k, the packet lands, its receivers
+//! tick again at t_k (with `control_update = "stage"` only their laws' holds change),
+//! and the integration goes on to t + dt. With "stage" that is the paper's
+//! continuous closed loop up to RK4's error, so it converges to it as dt → 0.
+//!
 //! Identical inputs give bit-identical outputs: every decision is taken on integer
 //! nanoseconds and every floating-point operation happens in a fixed order.
 
@@ -18,11 +27,35 @@ use crate::RobotId;
 use crate::config::{ProtocolKind, Scenario};
 use crate::link::SafeHoldSpan;
 use crate::network::{Grant, Network};
+use crate::node::Applied;
 pub use crate::node::{MasterNode, Node, Receivers, Robot, SlaveNode, write_error};
 use crate::protocol::{Protocol, RoundRobin, TryOnceDiscard};
-use crate::time::step_time;
+use crate::time::{ns_to_secs, step_time};
 use crate::trace::{Summary, SummaryBuilder, TraceLayout};
 use nalgebra::DVector;
+use serde::{Deserialize, Serialize};
+
+/// When a delivery takes effect in the simulator (the scenario's `delivery`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum DeliveryTiming {
+    /// At the first integration step at or after t_k (up to dt after it): what the
+    /// process testbed does, whose loops step at a fixed rate, so lockstep equals
+    /// `teleop sim` with it.
+    #[default]
+    Step,
+    /// At t_k: the integration step is split there (`teleop sim` only; the process
+    /// testbed refuses it, [`crate::config::Scenario::check_testbed`]).
+    Exact,
+}
+
+impl DeliveryTiming {
+    /// Whether this is the default (left out of a serialised scenario, so that its
+    /// fingerprint and every written scenario stay as they were).
+    pub fn is_step(&self) -> bool {
+        *self == DeliveryTiming::Step
+    }
+}
 
 /// The protocol a scenario names, with its parameters.
 pub fn build_protocol(s: &Scenario) -> Box<dyn Protocol> {
@@ -55,8 +88,9 @@ pub fn build_network(s: &Scenario) -> Result<Network, crate::delay::DelayError> 
 pub trait Observer {
     /// A sampling instant's grant, with the robots lost at its s_k (0 the master).
     fn grant(&mut self, _grant: &Grant, _lost: &[bool]) {}
-    /// A packet took effect at step `step`.
-    fn delivered(&mut self, _grant: &Grant, _step: i64) {}
+    /// A packet took effect at `at_ns`, at the start of step `step` or (with
+    /// [`DeliveryTiming::Exact`]) within it.
+    fn delivered(&mut self, _grant: &Grant, _step: i64, _at_ns: i64) {}
     /// A trace row (every step).
     fn row(&mut self, _step: i64, _row: &[f64]) {}
 }
@@ -75,6 +109,7 @@ pub struct Simulation {
     pub network: Network,
     layout: TraceLayout,
     dt_ns: i64,
+    delivery: DeliveryTiming,
     steps_per_sample: i64,
     total_steps: i64,
     slave_q: Vec<DVector<f64>>,
@@ -120,6 +155,7 @@ impl Simulation {
             slaves,
             layout,
             dt_ns: s.dt_ns(),
+            delivery: s.delivery,
             steps_per_sample: s.steps_per_sample(),
             total_steps: s.total_steps(),
             next_step: 0,
@@ -180,13 +216,10 @@ impl Simulation {
                 .sample(&self.master.robot.plant.state.q, &self.slave_q);
             obs.grant(&g, self.network.lost());
         }
-        while let Some(p) = self.network.pop_arrived(step * self.dt_ns) {
-            self.master.apply(&p.delivery(Receivers::Master), step);
-            let to_slaves = p.delivery(Receivers::Slaves);
-            for s in &mut self.slaves {
-                s.apply(&to_slaves, step);
-            }
-            obs.delivered(&p.grant, step);
+        let start_ns = step * self.dt_ns;
+        while let Some(p) = self.network.pop_arrived(start_ns) {
+            self.land(&p, step, None);
+            obs.delivered(&p.grant, step, start_ns);
             self.network.recycle(p);
         }
         self.master.control(step, t);
@@ -204,12 +237,56 @@ impl Simulation {
             self.finished = true;
             return false;
         }
-        let dt = self.dt_ns as f64 * 1e-9;
+        let end_ns = start_ns + self.dt_ns;
+        let mut from_ns = start_ns;
+        if self.delivery == DeliveryTiming::Exact {
+            // Every arrival inside (t, t + dt) splits the step there; one at t + dt
+            // is the next step's.
+            while let Some(p) = self.network.pop_arrived(end_ns - 1) {
+                let at_ns = p.grant.arrival_ns;
+                self.integrate(from_ns, at_ns);
+                from_ns = at_ns;
+                self.land(&p, step, Some(at_ns));
+                obs.delivered(&p.grant, step, at_ns);
+                self.network.recycle(p);
+            }
+        }
+        self.integrate(from_ns, end_ns);
+        self.next_step += 1;
+        true
+    }
+
+    /// Packet `p` lands at step `step`: at its start (`within` `None`), or at
+    /// `within` inside it, where every robot it reached ticks again.
+    fn land(&mut self, p: &crate::network::Packet, step: i64, within: Option<i64>) {
+        let applied = self.master.apply(&p.delivery(Receivers::Master), step);
+        if let Some(at_ns) = within
+            && applied != Applied::Ignored
+        {
+            self.master.control_within(step, at_ns);
+        }
+        let to_slaves = p.delivery(Receivers::Slaves);
+        for s in &mut self.slaves {
+            let applied = s.apply(&to_slaves, step);
+            if let Some(at_ns) = within
+                && applied != Applied::Ignored
+            {
+                s.control_within(step, at_ns);
+            }
+        }
+    }
+
+    /// Integrates every plant from `from_ns` to `to_ns` with what its last tick
+    /// computed (nothing for an empty interval). Over a whole step these are the
+    /// operations of t = step_time(j), dt = dt_ns · 10⁻⁹, the default's only call.
+    fn integrate(&mut self, from_ns: i64, to_ns: i64) {
+        if to_ns <= from_ns {
+            return;
+        }
+        let (t, dt) = (ns_to_secs(from_ns), (to_ns - from_ns) as f64 * 1e-9);
         self.master.robot.integrate(t, dt);
         for s in &mut self.slaves {
             s.robot.integrate(t, dt);
         }
-        self.next_step += 1;
-        true
     }
 }

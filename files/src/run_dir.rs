@@ -776,14 +776,14 @@ mod tests {
         }
     }
 
-    struct Grants(GrantLog, i64);
+    struct Grants(GrantLog);
 
     impl Observer for Grants {
         fn grant(&mut self, g: &Grant, lost: &[bool]) {
             self.0.granted(*g, lost);
         }
-        fn delivered(&mut self, g: &Grant, step: i64) {
-            self.0.sent(g.k, step * self.1);
+        fn delivered(&mut self, g: &Grant, _step: i64, at_ns: i64) {
+            self.0.sent(g.k, at_ns);
         }
     }
 
@@ -794,7 +794,7 @@ mod tests {
         let mut s = Scenario::builtin("free-motion").expect("built-in");
         s.duration = 0.5;
         let mut sim = Simulation::new(&s).expect("simulation");
-        let mut g = Grants(GrantLog::default(), s.dt_ns());
+        let mut g = Grants(GrantLog::default());
         sim.run(&mut g);
         g.0.write_csv(&dir.join("grants.csv")).expect("grants");
         fs::write(dir.join("scenario.toml"), s.to_toml()).expect("scenario");

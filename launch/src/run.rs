@@ -597,6 +597,10 @@ fn run(args: RunArgs) -> Result<u8, RunError> {
             spec: scenario.clone(),
             source,
         })?;
+    // What only `teleop sim` runs (exact delivery timing), before anything starts.
+    loaded
+        .check_testbed()
+        .map_err(|e| RunError::BadOption(format!("--scenario '{}': {e}", args.scenario)))?;
     let n = loaded.n_slaves();
     check_slaves(n)?;
     let mut limit = watchdog_limit(loaded.duration);

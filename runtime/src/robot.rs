@@ -38,8 +38,11 @@ use teleop_files::stats::RobotStats;
 use teleop_files::trace::RowSink;
 
 /// Refuses a scenario the payloads cannot carry: more joints than [`MAX_DOF`] or
-/// more slaves than [`MAX_SLAVES`] (bad input).
+/// more slaves than [`MAX_SLAVES`], or one only `teleop sim` runs
+/// ([`Scenario::check_testbed`]: exact delivery timing) (bad input).
 pub fn check_testbed_limits(s: &Scenario) -> Result<(), ProcessError> {
+    s.check_testbed()
+        .map_err(|e| ProcessError::BadInput(e.to_string()))?;
     if s.dof > MAX_DOF {
         return Err(ProcessError::BadInput(format!(
             "`dof` = {}: the process testbed carries at most {MAX_DOF} joints",

@@ -55,7 +55,6 @@ struct Recorder<W: std::io::Write> {
     trace: TraceWriter<W>,
     every: i64,
     grants: GrantLog,
-    dt_ns: i64,
     io_error: Option<std::io::Error>,
 }
 
@@ -63,8 +62,8 @@ impl<W: std::io::Write> Observer for Recorder<W> {
     fn grant(&mut self, g: &Grant, lost: &[bool]) {
         self.grants.granted(*g, lost);
     }
-    fn delivered(&mut self, g: &Grant, step: i64) {
-        self.grants.sent(g.k, step * self.dt_ns);
+    fn delivered(&mut self, g: &Grant, _step: i64, at_ns: i64) {
+        self.grants.sent(g.k, at_ns);
     }
     fn row(&mut self, step: i64, row: &[f64]) {
         if step % self.every == 0
@@ -126,7 +125,6 @@ pub fn simulate_into(
         trace,
         every: i64::try_from(trace_every).unwrap_or(i64::MAX),
         grants: GrantLog::with_capacity((s.duration / s.sampling) as usize + 2),
-        dt_ns: s.dt_ns(),
         io_error: None,
     };
     let started = Instant::now();

@@ -441,15 +441,14 @@ pub(super) fn ideal(
     struct Rec<'a, W: std::io::Write> {
         trace: &'a mut TraceWriter<W>,
         grants: GrantLog,
-        dt_ns: i64,
         error: Option<std::io::Error>,
     }
     impl<W: std::io::Write> teleop_common::sim::Observer for Rec<'_, W> {
         fn grant(&mut self, g: &Grant, lost: &[bool]) {
             self.grants.granted(*g, lost);
         }
-        fn delivered(&mut self, g: &Grant, step: i64) {
-            self.grants.sent(g.k, step * self.dt_ns);
+        fn delivered(&mut self, g: &Grant, _step: i64, at_ns: i64) {
+            self.grants.sent(g.k, at_ns);
         }
         fn row(&mut self, _step: i64, row: &[f64]) {
             if self.error.is_none()
@@ -463,7 +462,6 @@ pub(super) fn ideal(
     let mut rec = Rec {
         trace,
         grants: GrantLog::with_capacity((s.duration / s.sampling) as usize + 2),
-        dt_ns: s.dt_ns(),
         error: None,
     };
     let summary = sim.run(&mut rec);
