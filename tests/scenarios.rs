@@ -319,6 +319,45 @@ fn stage_is_the_continuous_law_and_step_departs_from_it_slightly() {
     );
 }
 
+/// `delivery = "exact"` only splits steps: with every t_k on the step grid (a constant
+/// 50 ms delay at dt = 1 ms) its run equals the default's bit for bit, rows and the
+/// step each delivery took effect at; with the paper's delays, off the grid, each
+/// delivery acts at t_k itself, within the step before the default's, and the runs
+/// differ.
+#[test]
+fn exact_delivery_only_splits_steps_at_arrivals_off_the_grid() {
+    use teleop_common::delay::DelayModel;
+    use teleop_common::sim::DeliveryTiming;
+    let mut s = scenario("free-motion", ProtocolKind::Rr);
+    s.duration = 2.0;
+    s.delay = DelayModel::Constant { value: 0.05 };
+    let mut exact = s.clone();
+    exact.delivery = DeliveryTiming::Exact;
+    let (a, ra, _) = run(&s, 1);
+    let (b, rb, _) = run(&exact, 1);
+    assert_eq!(ra.rows, rb.rows, "on the grid");
+    assert_eq!(ra.delivered, rb.delivered);
+    assert_eq!(format!("{a:?}"), format!("{b:?}"));
+    for timing in [&mut s, &mut exact] {
+        timing.delay = DelayModel::Paper {
+            offset: 0.04,
+            amplitude: 0.06,
+        };
+    }
+    let (_, ra, _) = run(&s, 1);
+    let (_, rb, _) = run(&exact, 1);
+    assert_ne!(ra.rows, rb.rows, "off the grid");
+    let dt_ns = s.dt_ns();
+    let mut split = 0;
+    for ((g, step), (h, exact_step)) in ra.delivered.iter().zip(&rb.delivered) {
+        assert_eq!(g, h);
+        assert_eq!(*step, step_at_or_after(g.arrival_ns, dt_ns));
+        assert_eq!(*exact_step, g.arrival_ns.div_euclid(dt_ns), "{g:?}");
+        split += usize::from(g.arrival_ns % dt_ns != 0);
+    }
+    assert!(split > 10, "{split} arrivals off the grid");
+}
+
 /// K^d = 40 at dt = 1 ms makes the held damping torque overshoot every step: the
 /// simulator calls the sign-for-sign oscillation divergence, naming the criterion
 /// (before, it reported `diverged: false`).
