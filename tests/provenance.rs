@@ -5,16 +5,21 @@
 
 use crate::faults::{finish, repo_root, run_sh};
 use std::path::Path;
+use std::process::Command;
 use std::time::Duration;
-use teleop_tests::{TempDir, assert_no_leftovers, read_json, run_in};
+use teleop_tests::{TempDir, assert_no_leftovers, bin, read_json, run_in};
 
-/// What `git describe` says of the workspace, or `unknown` without git: what the
-/// summary's `commit` must be.
+/// What `git describe` says of the workspace now, or `unknown` without git: what
+/// the commit baked into the binaries must be, since this test was built from this
+/// tree with them (`teleop-build-info`).
 fn described_commit() -> String {
     std::process::Command::new("git")
         .arg("-C")
         .arg(repo_root())
         .args(["describe", "--always", "--dirty", "--abbrev=12"])
+        // No index write-back: it would make the next build rerun the commit's
+        // build script.
+        .env("GIT_OPTIONAL_LOCKS", "0")
         .output()
         .ok()
         .filter(|o| o.status.success())
@@ -143,4 +148,88 @@ fn a_testbed_run_records_transport_clock_rt_and_a_forced_verdict() {
     assert!(md.contains("| transport | udp |"), "{md}");
     assert!(md.contains("| clock | lockstep |"), "{md}");
     assert!(md.contains("run anyway (`--uncertified`)"), "{md}");
+}
+
+/// `--version` of `teleop` and of `teleop-certify` names the version, the commit
+/// baked in at build time and whether the tree was clean, and they agree with `git
+/// describe` of the tree the test was built from.
+#[test]
+fn version_names_the_baked_commit_and_dirty_flag() {
+    let described = described_commit();
+    let tmp = TempDir::new("prov-version");
+    let version = env!("CARGO_PKG_VERSION");
+    for (name, program) in [("teleop", "teleop"), ("teleop-certify", "teleop certify")] {
+        let r = run_in(tmp.path(), name, &["--version"]).expect_code(0);
+        let line = r.stdout().trim().to_string();
+        let expected = match described.as_str() {
+            "unknown" => format!("{program} {version} (commit unknown: not built from a git tree)"),
+            d => match d.strip_suffix("-dirty") {
+                Some(id) => format!(
+                    "{program} {version} (commit {id}, dirty tree: built with uncommitted changes)"
+                ),
+                None => format!("{program} {version} (commit {d}, clean tree)"),
+            },
+        };
+        assert_eq!(line, expected, "{}", r.describe());
+    }
+}
+
+/// No git at run time: with only a fake `git` on PATH, one that records any call,
+/// `teleop sim` still names the commit it was built from and is certified (its
+/// `teleop-certify` runs too), `--version` says the same, and the fake was never
+/// called.
+#[test]
+fn the_binaries_never_run_git() {
+    let tmp = TempDir::new("prov-no-git");
+    let fake = tmp.path().join("fake-bin");
+    std::fs::create_dir_all(&fake).expect("create fake bin");
+    let called = tmp.path().join("git-was-called");
+    let git = fake.join("git");
+    std::fs::write(
+        &git,
+        format!("#!/bin/sh\necho \"$*\" >> '{}'\nexit 1\n", called.display()),
+    )
+    .expect("write the fake git");
+    {
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(&git, std::fs::Permissions::from_mode(0o755))
+            .expect("make it executable");
+    }
+    let out = tmp.path().join("run");
+    let run = |args: &[&str]| {
+        let o = Command::new(bin("teleop"))
+            .args(args)
+            .current_dir(tmp.path())
+            .env("PATH", &fake)
+            // A cache of its own: the verdict is asked of teleop-certify here.
+            .env("XDG_CACHE_HOME", tmp.path().join("cache"))
+            .output()
+            .expect("run teleop");
+        assert_eq!(
+            o.status.code(),
+            Some(0),
+            "{args:?}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        String::from_utf8_lossy(&o.stdout).into_owned()
+    };
+    run(&[
+        "sim",
+        "--quiet",
+        "--duration",
+        "1",
+        "--out",
+        out.to_str().unwrap_or(""),
+    ]);
+    let version = run(&["--version"]);
+    let p = provenance(&out);
+    assert_eq!(p["commit"], described_commit().as_str(), "{p}");
+    assert_eq!(p["certification"], "certified", "{p}");
+    let id = described_commit().trim_end_matches("-dirty").to_string();
+    assert!(version.contains(&format!("commit {id}")), "{version}");
+    assert!(
+        !called.exists(),
+        "git was run: {}",
+        std::fs::read_to_string(&called).unwrap_or_default()
+    );
 }

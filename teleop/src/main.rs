@@ -14,7 +14,8 @@ use teleop_cli::CliError;
 
 /// Networked teleoperation of one master and N slaves under RR/TOD scheduling.
 #[derive(Debug, Parser)]
-#[command(name = "teleop", version, about, long_about = None)]
+// `--version`: the version, and the commit and dirty flag baked in at build time.
+#[command(name = "teleop", version = teleop_build_info::VERSION, about, long_about = None)]
 struct Cli {
     #[command(subcommand)]
     command: Command,

@@ -3,8 +3,6 @@
 //! commit, and for a testbed run what its
 //! processes recorded of their transport, clock and real-time set-up.
 
-use std::path::Path;
-use std::process::Command;
 use teleop_common::config::Scenario;
 use teleop_files::provenance::{Certification, Provenance, SIMULATOR};
 use teleop_files::stats::RtReport;
@@ -53,23 +51,11 @@ pub fn warn_if_uncertified(who: &str, c: Certification) {
     }
 }
 
-/// `git describe --always --dirty` of the workspace this binary was built from, or
-/// `unknown` (no git, or not a git tree: a source archive). Read when the summary
-/// is written: `scripts/run.sh` rebuilds whenever a file of the tree is newer than
-/// its last build, so for its runs the tree is the build.
+/// `git describe --always --dirty --abbrev=12` of the tree this binary was built
+/// from, baked in when it was compiled (`teleop_build_info`), or `unknown` when it
+/// was built without git or outside a git tree: never read from a tree at run time.
 pub fn commit() -> String {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
-    Command::new("git")
-        .arg("-C")
-        .arg(&root)
-        .args(["describe", "--always", "--dirty", "--abbrev=12"])
-        .output()
-        .ok()
-        .filter(|o| o.status.success())
-        .and_then(|o| String::from_utf8(o.stdout).ok())
-        .map(|s| s.trim().to_string())
-        .filter(|s| !s.is_empty())
-        .unwrap_or_else(|| "unknown".into())
+    teleop_build_info::COMMIT.to_string()
 }
 
 /// The provenance of a `teleop sim` run.

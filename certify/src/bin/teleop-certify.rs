@@ -10,7 +10,7 @@ use teleop_certify::cmd::{self, CertifyArgs};
 #[command(
     name = "teleop certify",
     bin_name = "teleop certify",
-    version,
+    version = teleop_build_info::VERSION,
     about = "Certify a sampling interval and delay bound with the paper's LMIs (Theorems 1 and 2)",
     long_about = None
 )]
