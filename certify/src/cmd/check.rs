@@ -47,6 +47,12 @@ pub(super) struct CheckArgs {
     /// Print JSON instead of text.
     #[arg(long)]
     json: bool,
+    /// Check many scenarios in this one process (what `teleop sim`, `sweep`,
+    /// `compare`, `merge` and `report` ask): one JSON request per line on stdin,
+    /// `{"scenario": "<TOML>"}`, and one JSON answer per line on stdout, until stdin
+    /// ends (see [`batch`]).
+    #[arg(long, conflicts_with_all = ["run", "write_weights", "json"])]
+    batch: bool,
     #[command(flatten)]
     solver: SolverArgs,
 }
@@ -183,6 +189,9 @@ fn margins(p: &Problem, h: f64, mad: f64) -> Result<Margins, CliError> {
 
 /// Runs `teleop certify check`.
 pub(super) fn run(a: CheckArgs) -> Result<(), CliError> {
+    if a.batch {
+        return batch(&a);
+    }
     let s = match &a.run {
         Some(dir) => {
             let path = dir.join("scenario.toml");
@@ -199,6 +208,18 @@ pub(super) fn run(a: CheckArgs) -> Result<(), CliError> {
         None => a.scenario.load(),
     }
     .map_err(|e| CliError::BadInput(e.to_string()))?;
+    check(&a, s, None)
+}
+
+/// Checks `s` and returns the command's outcome: `Ok` when certified (and with
+/// `--run`, the run inside the certificate), else the error that says why not. The
+/// report goes to stdout, or, when `answer` is given (`--batch`), into it as JSON;
+/// an error before there is a report (bad input, a failed solve) leaves it empty.
+fn check(
+    a: &CheckArgs,
+    s: Scenario,
+    answer: Option<&mut Option<serde_json::Value>>,
+) -> Result<(), CliError> {
     let run_delays = a
         .run
         .as_deref()
@@ -286,10 +307,14 @@ pub(super) fn run(a: CheckArgs) -> Result<(), CliError> {
         inner_loops_stable,
         run: run_delays,
     };
-    if a.json {
-        print_json(&report)?;
-    } else {
-        print_text(&report);
+    match answer {
+        Some(slot) => {
+            let json = serde_json::to_value(&report)
+                .map_err(|e| CliError::Failed(format!("cannot encode JSON: {e}")))?;
+            *slot = Some(json);
+        }
+        None if a.json => print_json(&report)?,
+        None => print_text(&report),
     }
     if s.faults.max_delay(mad) > mad {
         teleop_cli::say!(
@@ -518,4 +543,115 @@ fn write_weights(s: &Scenario, q: &[DMatrix<f64>], path: &Path) -> Result<(), Cl
     }
     std::fs::write(path, copy.to_toml())
         .map_err(|e| CliError::Failed(format!("cannot write {}: {e}", path.display())))
+}
+
+/// A request of `--batch`: one line of JSON.
+#[derive(Debug, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct BatchRequest {
+    /// The scenario as TOML (what `--scenario FILE` would read; a relative path in
+    /// it is relative to the working directory); the command line's scenario
+    /// overrides apply to it as they would to the file.
+    scenario: String,
+}
+
+/// The answer of `--batch` to one request: one line of JSON. Certified or not, the
+/// answer carries the report `--json` prints; an error (bad input, a failed solve)
+/// carries the exit code the single check would have ended with and its message.
+#[derive(Debug, Serialize)]
+struct BatchAnswer {
+    /// Whether the scenario is certified; absent on an error.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    certified: Option<bool>,
+    /// Why not, in the single check's words (its error message); absent when
+    /// certified or on an error.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    why_not: Option<String>,
+    /// The error, when the scenario could not be checked.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    error: Option<String>,
+    /// The single check's exit code: 0 certified, 1 not certified or failed, 2 bad
+    /// input.
+    exit_code: u8,
+    /// `--json`'s report; absent on an error.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    report: Option<serde_json::Value>,
+}
+
+/// Answers one request line (the `line`-th, counted from 1, for messages).
+fn batch_answer(a: &CheckArgs, text: &str, line: usize) -> BatchAnswer {
+    use teleop_cli::ExitStatus;
+    let error = |e: CliError| BatchAnswer {
+        certified: None,
+        why_not: None,
+        exit_code: e.exit_code(),
+        error: Some(e.to_string()),
+        report: None,
+    };
+    let request: BatchRequest = match serde_json::from_str(text) {
+        Ok(r) => r,
+        Err(e) => {
+            return error(CliError::BadInput(format!(
+                "--batch: request line {line} is not {{\"scenario\": \"<TOML>\"}}: {e}"
+            )));
+        }
+    };
+    let source = format!("--batch request line {line}");
+    let loaded = Scenario::from_toml(&request.scenario, &source).and_then(|mut s| {
+        s.validate()?;
+        s.apply(&a.scenario.overrides())?;
+        Ok(s)
+    });
+    let s = match loaded {
+        Ok(s) => s,
+        Err(e) => return error(CliError::BadInput(e.to_string())),
+    };
+    let mut report = None;
+    let outcome = check(a, s, Some(&mut report));
+    let certified = report
+        .as_ref()
+        .and_then(|r| r.get("certified"))
+        .and_then(serde_json::Value::as_bool);
+    match (certified, outcome) {
+        (Some(true), Ok(())) => BatchAnswer {
+            certified: Some(true),
+            why_not: None,
+            error: None,
+            exit_code: 0,
+            report,
+        },
+        (Some(false), Err(e @ CliError::Failed(_))) => BatchAnswer {
+            certified: Some(false),
+            why_not: Some(e.to_string()),
+            error: None,
+            exit_code: 1,
+            report,
+        },
+        (_, Err(e)) => error(e),
+        (_, Ok(())) => error(CliError::Failed(
+            "the check ended without a verdict (a bug: please report it)".into(),
+        )),
+    }
+}
+
+/// `--batch`: answers each request line of stdin with one line on stdout, flushed,
+/// so that one process certifies every point of a sweep; ends when stdin does. An
+/// empty line is skipped.
+fn batch(a: &CheckArgs) -> Result<(), CliError> {
+    use std::io::{BufRead, Write};
+    let mut out = std::io::stdout().lock();
+    for (k, line) in std::io::stdin().lock().lines().enumerate() {
+        let line = line
+            .map_err(|e| CliError::Failed(format!("--batch: cannot read standard input: {e}")))?;
+        if line.trim().is_empty() {
+            continue;
+        }
+        let answer = batch_answer(a, &line, k + 1);
+        serde_json::to_writer(&mut out, &answer)
+            .map_err(std::io::Error::from)
+            .and_then(|()| out.write_all(b"\n"))
+            .and_then(|()| out.flush())
+            .map_err(|e| CliError::Failed(format!("--batch: cannot write standard output: {e}")))?;
+    }
+    Ok(())
 }
