@@ -5,6 +5,7 @@
 mod bad_input;
 mod bench_lockstep;
 mod bench_transport;
+mod certification;
 mod check;
 mod compare;
 mod doctor;

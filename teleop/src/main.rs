@@ -97,8 +97,14 @@ fn certify(args: Vec<OsString>) -> Result<(), CliError> {
     use std::os::unix::process::CommandExt;
     let path = teleop::certificate::certify_binary()?;
     let e = std::process::Command::new(&path).args(args).exec();
+    let hint = match e.kind() {
+        std::io::ErrorKind::NotFound => {
+            " (build it with `cargo build --release -p teleop-certify`)"
+        }
+        _ => "",
+    };
     Err(CliError::Failed(format!(
-        "cannot run {}: {e} (build it with `cargo build --release -p teleop-certify`)",
+        "cannot run {}: {e}{hint}",
         path.display()
     )))
 }

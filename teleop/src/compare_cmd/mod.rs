@@ -143,8 +143,9 @@ pub fn run(a: CompareArgs) -> Result<(), CliError> {
     }
     let mut certified = Vec::with_capacity(scenarios.len());
     let mut refusals = Vec::new();
+    let mut checker = crate::certificate::Checker::new()?;
     for s in &scenarios {
-        let c = crate::certificate::check(s)?;
+        let c = checker.check(s)?;
         if !c.certified {
             refusals.push(format!(
                 "{}: {}",

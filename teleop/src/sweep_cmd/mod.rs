@@ -4,7 +4,8 @@
 //!
 //! Every point is `teleop sim` of the scenario with the point's values set (its cost,
 //! settling time and divergence are `summary.json`'s, `common/src/trace.rs`) and
-//! `teleop certify check` of the same effective scenario (`crate::certificate`).
+//! `teleop certify check` of the same effective scenario (`crate::certificate`: the
+//! cache, and one `teleop-certify` process for all the points it does not hold).
 //! Uncertified points are run too: a sweep explores, and marks them
 //! `certified = false`. The runs go to a pool of `--threads` workers (default: one
 //! per CPU); each result is written at its point's place, so the files are the same
@@ -33,6 +34,7 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use teleop_cli::{CliError, ScenarioArgs};
 use teleop_common::config::{ProtocolKind, Scenario};
 use teleop_common::sim::Simulation;
+use teleop_common::trace::Summary;
 
 /// The most varied parameters: a grid of two is a surface a heat map can show.
 const MAX_AXES: usize = 2;
@@ -220,27 +222,30 @@ fn plan(a: &SweepArgs) -> Result<Plan, CliError> {
     })
 }
 
-/// Runs one job: the simulation (no files) and the check.
-fn run_job(job: &Job) -> Result<Outcome, CliError> {
-    let summary = Simulation::new(&job.scenario)
+/// Runs one job's simulation (no files).
+fn simulate(job: &Job) -> Result<Summary, CliError> {
+    Ok(Simulation::new(&job.scenario)
         .map_err(|e| CliError::BadInput(e.to_string()))?
-        .run(&mut ());
-    let c = crate::certificate::check(&job.scenario)?;
-    Ok(Outcome {
-        values: job.values.clone(),
-        protocol: job.scenario.protocol,
-        cost: summary.cost,
-        settling_time: summary.settling_time,
-        diverged: summary.diverged,
-        certified: c.certified,
-    })
+        .run(&mut ()))
 }
 
-/// Runs every job on `threads` workers; the results in job order whatever the
-/// number of workers or who finished first.
+/// Every job's verdict, in job order, through one [`Checker`](crate::certificate::Checker):
+/// the cache, and one `teleop-certify` process for the points it does not hold.
+/// Stops at the first failure.
+fn certify_all(jobs: &[Job]) -> Result<Vec<bool>, CliError> {
+    let mut checker = crate::certificate::Checker::new()?;
+    jobs.iter()
+        .map(|j| checker.check(&j.scenario).map(|c| c.certified))
+        .collect()
+}
+
+/// Runs every job on `threads` workers, while one more thread certifies them all
+/// (its `teleop-certify` process is a process of its own, beside the workers); the
+/// results in job order whatever the number of workers or who finished first.
 fn run_all(jobs: &[Job], threads: usize) -> Result<Vec<Outcome>, CliError> {
     let next = AtomicUsize::new(0);
-    let mut done: Vec<(usize, Result<Outcome, CliError>)> = std::thread::scope(|scope| {
+    let (verdicts, mut done) = std::thread::scope(|scope| {
+        let certifier = scope.spawn(|| certify_all(jobs));
         let workers: Vec<_> = (0..threads.clamp(1, jobs.len().max(1)))
             .map(|_| {
                 scope.spawn(|| {
@@ -248,13 +253,13 @@ fn run_all(jobs: &[Job], threads: usize) -> Result<Vec<Outcome>, CliError> {
                     loop {
                         let k = next.fetch_add(1, Ordering::Relaxed);
                         let Some(job) = jobs.get(k) else { break };
-                        mine.push((k, run_job(job)));
+                        mine.push((k, simulate(job)));
                     }
                     mine
                 })
             })
             .collect();
-        workers
+        let done: Vec<(usize, Result<Summary, CliError>)> = workers
             .into_iter()
             .flat_map(|w| {
                 w.join().unwrap_or_else(|_| {
@@ -264,10 +269,30 @@ fn run_all(jobs: &[Job], threads: usize) -> Result<Vec<Outcome>, CliError> {
                     )]
                 })
             })
-            .collect()
+            .collect();
+        let verdicts = certifier
+            .join()
+            .unwrap_or_else(|_| Err(CliError::Failed("the sweep's certifier panicked".into())));
+        (verdicts, done)
     });
     done.sort_by_key(|(k, _)| *k);
-    done.into_iter().map(|(_, r)| r).collect()
+    let summaries = done
+        .into_iter()
+        .map(|(_, r)| r)
+        .collect::<Result<Vec<Summary>, CliError>>()?;
+    Ok(jobs
+        .iter()
+        .zip(summaries)
+        .zip(verdicts?)
+        .map(|((job, summary), certified)| Outcome {
+            values: job.values.clone(),
+            protocol: job.scenario.protocol,
+            cost: summary.cost,
+            settling_time: summary.settling_time,
+            diverged: summary.diverged,
+            certified,
+        })
+        .collect())
 }
 
 /// A number for sweep.csv: 6 significant digits, written as short as they allow
