@@ -376,8 +376,8 @@ fn merge_rows<W: std::io::Write>(
 /// Runs `teleop merge`.
 pub fn run(a: MergeArgs) -> Result<(), CliError> {
     let (run_dir, s) = read_scenario(&a.run_dir)?;
-    // The certificate of the run's scenario (a `teleop-certify` process, ~60 ms
-    // here) is asked for now and taken when the summary is written: it runs beside
+    // The certificate of the run's scenario (cached, or a `teleop-certify` process,
+    // ~60 ms here) is asked for now and taken when the summary is written: it runs beside
     // the merge, not after it. An error before then leaves it to end on its own.
     let certify = |s: &Scenario| {
         crate::provenance::certification("teleop merge", s, crate::provenance::RanOn::Testbed)
