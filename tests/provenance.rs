@@ -10,8 +10,9 @@ use std::time::Duration;
 use teleop_tests::{TempDir, assert_no_leftovers, bin, read_json, run_in};
 
 /// What `git describe` says of the workspace now, or `unknown` without git: what
-/// the commit baked into the binaries must be, since this test was built from this
-/// tree with them (`teleop-build-info`).
+/// the commit baked into the binaries must be, since they were built from this tree
+/// (`teleop-build-info`). A binary left from another state of the tree fails the
+/// comparison, as it should: build the workspace first (`scripts/test.sh` does).
 fn described_commit() -> String {
     std::process::Command::new("git")
         .arg("-C")
@@ -26,6 +27,9 @@ fn described_commit() -> String {
         .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
         .unwrap_or_else(|| "unknown".into())
 }
+
+/// Why a baked commit may differ from the tree's.
+const STALE: &str = "the binary's baked commit is not the tree's `git describe`: was it built from another state of the tree? (`cargo build --release` first)";
 
 /// The `provenance` object of `dir`'s summary.json.
 fn provenance(dir: &Path) -> serde_json::Value {
@@ -62,7 +66,7 @@ fn sim_records_its_provenance_and_warns_when_not_certified() {
     assert_eq!(p["clock"], "simulator");
     assert_eq!(p["rt"], serde_json::json!({}));
     assert_eq!(p["certification"], "certified");
-    assert_eq!(p["commit"], described_commit().as_str());
+    assert_eq!(p["commit"], described_commit().as_str(), "{STALE}");
 
     let bad = tmp.path().join("bad");
     let r = run_in(
@@ -132,7 +136,7 @@ fn a_testbed_run_records_transport_clock_rt_and_a_forced_verdict() {
     assert_eq!(p["transport"], "udp", "{p}");
     assert_eq!(p["clock"], "lockstep", "{p}");
     assert_eq!(p["certification"], "forced", "{p}");
-    assert_eq!(p["commit"], described_commit().as_str());
+    assert_eq!(p["commit"], described_commit().as_str(), "{STALE}");
     for stem in ["master", "slave1", "slave2", "slave3", "scheduler"] {
         assert_eq!(p["rt"][stem]["profile"], "none", "{stem}: {p}");
         assert!(p["rt"][stem]["policy"].is_string(), "{stem}: {p}");
@@ -170,7 +174,7 @@ fn version_names_the_baked_commit_and_dirty_flag() {
                 None => format!("{program} {version} (commit {d}, clean tree)"),
             },
         };
-        assert_eq!(line, expected, "{}", r.describe());
+        assert_eq!(line, expected, "{STALE}\n{}", r.describe());
     }
 }
 
@@ -223,7 +227,7 @@ fn the_binaries_never_run_git() {
     ]);
     let version = run(&["--version"]);
     let p = provenance(&out);
-    assert_eq!(p["commit"], described_commit().as_str(), "{p}");
+    assert_eq!(p["commit"], described_commit().as_str(), "{p}: {STALE}");
     assert_eq!(p["certification"], "certified", "{p}");
     let id = described_commit().trim_end_matches("-dirty").to_string();
     assert!(version.contains(&format!("commit {id}")), "{version}");
