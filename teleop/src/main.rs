@@ -14,7 +14,8 @@ use teleop_cli::CliError;
 
 /// Networked teleoperation of one master and N slaves under RR/TOD scheduling.
 #[derive(Debug, Parser)]
-#[command(name = "teleop", version, about, long_about = None)]
+// `--version`: the version, and the commit and dirty flag baked in at build time.
+#[command(name = "teleop", version = teleop_build_info::VERSION, about, long_about = None)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -96,8 +97,14 @@ fn certify(args: Vec<OsString>) -> Result<(), CliError> {
     use std::os::unix::process::CommandExt;
     let path = teleop::certificate::certify_binary()?;
     let e = std::process::Command::new(&path).args(args).exec();
+    let hint = match e.kind() {
+        std::io::ErrorKind::NotFound => {
+            " (build it with `cargo build --release -p teleop-certify`)"
+        }
+        _ => "",
+    };
     Err(CliError::Failed(format!(
-        "cannot run {}: {e} (build it with `cargo build --release -p teleop-certify`)",
+        "cannot run {}: {e}{hint}",
         path.display()
     )))
 }
