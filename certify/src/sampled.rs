@@ -534,6 +534,33 @@ pub fn inner_loop_over(
 /// them in, its effective gains are the means. Robots alike in arm and environment
 /// share their poses, and robots alike in gains too share the result.
 pub fn scenario_loops(s: &Scenario) -> Vec<InnerLoop> {
+    // A sweep's points (`check --batch`, `certify map`) differ in h and MAD, which the
+    // loops do not depend on: the last few answers are kept for the process's life.
+    // Debug prints every f64 so that it parses back to the same value: equal keys are
+    // equal inputs.
+    static MEMO: std::sync::Mutex<Vec<(String, Vec<InnerLoop>)>> =
+        std::sync::Mutex::new(Vec::new());
+    let slaves: Vec<_> = s.slaves.iter().map(|c| (&c.arm, &c.kp, &c.kd)).collect();
+    let key = format!(
+        "{:?} {:?} {:?} {:?} {:?} {:?} {:?}",
+        s.master.arm, s.master.force, s.wall, slaves, s.dof, s.dt, s.control_update
+    );
+    if let Ok(memo) = MEMO.lock()
+        && let Some((_, loops)) = memo.iter().find(|(k, _)| *k == key)
+    {
+        return loops.clone();
+    }
+    let loops = compute_loops(s);
+    if let Ok(mut memo) = MEMO.lock() {
+        if memo.len() >= 16 {
+            memo.remove(0);
+        }
+        memo.push((key, loops.clone()));
+    }
+    loops
+}
+
+fn compute_loops(s: &Scenario) -> Vec<InnerLoop> {
     let n = s.n_slaves();
     let mean = |f: &dyn Fn(usize) -> DMatrix<f64>| {
         (0..n)
@@ -788,5 +815,34 @@ mod tests {
                 assert!(worst < 1e-12, "{update:?} at {q}: {worst}");
             }
         }
+    }
+
+    /// The memo answers only the inputs it was given: scenarios differing in a gain,
+    /// the wall or dt alone, asked in turn, each get their own loops, equal to a fresh
+    /// computation; h and MAD do not enter.
+    #[test]
+    fn the_memo_tells_inputs_apart() {
+        let base = Scenario::builtin("wall-contact").expect("built in");
+        let mut gain = base.clone();
+        gain.slaves[1].kd = teleop_common::config::Gain::Scalar(21.0);
+        let mut wall = base.clone();
+        wall.wall = None;
+        let mut dt = base.clone();
+        dt.dt = 0.002;
+        let mut h = base.clone();
+        h.sampling = 0.05;
+        h.mad = 0.05;
+        let key = |l: &[InnerLoop]| {
+            l.iter()
+                .map(|x| (x.robot.clone(), x.kd, x.spectral_radius, x.contact_poses))
+                .collect::<Vec<_>>()
+        };
+        for _ in 0..2 {
+            for s in [&base, &gain, &wall, &dt] {
+                assert_eq!(key(&scenario_loops(s)), key(&compute_loops(s)));
+            }
+        }
+        assert_eq!(key(&scenario_loops(&h)), key(&scenario_loops(&base)));
+        assert_ne!(key(&scenario_loops(&gain)), key(&scenario_loops(&base)));
     }
 }
