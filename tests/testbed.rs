@@ -457,10 +457,21 @@ fn network_delays_are_measured_by_the_receivers_and_checked_against_mad() {
         "teleop",
         &["certify", "check", "--run", "run", "--json"],
     );
-    assert_eq!(ok.code(), 0, "{}", ok.describe());
     let report: serde_json::Value = serde_json::from_str(&ok.stdout()).expect("json");
-    assert_eq!(report["run"]["inside"], true, "{report}");
+    assert_eq!(report["run"]["over_mad"], 0, "{report}");
     assert_eq!(report["run"]["source"], "receivers");
+    // Inside exactly when no assumption broke: on a busy host a loop may overrun,
+    // which is an assumption of its own (the torque held past dt), named in the list.
+    let broken = report["run"]["assumptions"]
+        .as_array()
+        .map_or(0, |list| list.len());
+    assert_eq!(report["run"]["inside"], broken == 0, "{report}");
+    assert_eq!(
+        ok.code(),
+        if broken == 0 { 0 } else { 1 },
+        "{}",
+        ok.describe()
+    );
     // One delivery applied 0.2 s after its s_k: past MAD.
     let path = dir.join("run/slave2.deliveries.csv");
     let text = std::fs::read_to_string(&path).expect("read");
@@ -482,7 +493,7 @@ fn network_delays_are_measured_by_the_receivers_and_checked_against_mad() {
     assert_eq!(out.code(), 1, "{}", out.describe());
     assert!(
         out.stdout()
-            .contains("OUTSIDE the certificate: 1 deliveries past MAD = 0.1 s"),
+            .contains("OUTSIDE the certificate: 1 deliveries took effect more than MAD = 0.1 s after their s_k"),
         "{}",
         out.describe()
     );

@@ -356,6 +356,24 @@ pub fn of_simulation(
     })
 }
 
+/// The list of any run directory: a testbed run's (it has process stats, or its
+/// summary says it merged processes) computed from its files with
+/// [`of_testbed`], a simulator's read from its `summary.json`; `None` when neither
+/// can be had (no process stats and no readable summary).
+pub fn of_run(dir: &RunDir, s: &Scenario, grants: &GrantLog) -> Option<Vec<BrokenAssumption>> {
+    let summary = dir.summary().ok();
+    let testbed = summary.as_ref().is_some_and(|f| f.processes.is_some())
+        || !dir.robot_stats_files().is_empty()
+        || ["scheduler.stats.json", "master.trace.csv"]
+            .iter()
+            .any(|f| dir.file(f).exists());
+    if testbed {
+        Some(of_testbed(dir, s, grants))
+    } else {
+        summary.map(|f| f.run.certificate_assumptions)
+    }
+}
+
 /// The list of a testbed run from its directory: `grants` (the whole run's), every
 /// process's stats (a missing one is a death; overruns and safe holds from the
 /// robots') and the receivers' `<role>.deliveries.csv` (a file that cannot be read

@@ -125,22 +125,15 @@ fn assumptions(
     s: &teleop_common::config::Scenario,
     log: &GrantLog,
 ) -> (Option<Vec<BrokenAssumption>>, Option<Certification>) {
-    let summary = dir.summary().ok();
-    let certification = summary
-        .as_ref()
-        .and_then(|f| f.run.provenance.as_ref())
+    let certification = dir
+        .summary()
+        .ok()
+        .and_then(|f| f.run.provenance)
         .map(|p| p.certification);
-    let testbed = summary.as_ref().is_some_and(|f| f.processes.is_some())
-        || !dir.robot_stats_files().is_empty()
-        || ["scheduler.stats.json", "master.trace.csv"]
-            .iter()
-            .any(|f| dir.file(f).exists());
-    let list = if testbed {
-        Some(teleop_files::assumptions::of_testbed(dir, s, log))
-    } else {
-        summary.map(|f| f.run.certificate_assumptions)
-    };
-    (list, certification)
+    (
+        teleop_files::assumptions::of_run(dir, s, log),
+        certification,
+    )
 }
 
 /// Runs `teleop check`.

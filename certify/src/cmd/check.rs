@@ -177,13 +177,19 @@ struct RunDelays {
     max_effective_delay: Option<f64>,
     /// Deliveries past MAD (per receiver with `receivers`, per instant with `grants`).
     over_mad: usize,
-    /// Whether every effective delay was at most MAD.
+    /// Every assumption of Theorems 1–2 the run broke, as `summary.json`'s
+    /// `certificate_assumptions` (`teleop_files::assumptions::of_run`); `None` when
+    /// the run's files cannot tell (no process stats, no summary).
+    assumptions: Option<Vec<teleop_files::assumptions::BrokenAssumption>>,
+    /// Whether the run stayed inside the certificate: every effective delay at most
+    /// MAD and no assumption broken (false when the assumptions are unknown).
     inside: bool,
 }
 
 /// Reads the run directory's delays: the receivers' records when there are any,
 /// else `grants.csv`.
-fn run_delays(dir: &Path, mad: f64) -> Result<RunDelays, CliError> {
+fn run_delays(dir: &Path, s: &Scenario) -> Result<RunDelays, CliError> {
+    let mad = s.mad;
     use teleop_files::deliveries::DeliveriesReport;
     use teleop_files::run_dir::RunDir;
     let bad = |e: teleop_files::run_dir::RunDirError| {
@@ -203,15 +209,21 @@ fn run_delays(dir: &Path, mad: f64) -> Result<RunDelays, CliError> {
             let records = run.deliveries(name).map_err(bad)?;
             report.add(name.trim_end_matches(".deliveries.csv"), &records, mad_ns);
         }
+        let assumptions = run
+            .grants(None)
+            .ok()
+            .and_then(|g| teleop_files::assumptions::of_run(&run, s, &g.log));
         return Ok(RunDelays {
             dir: dir.to_path_buf(),
             source: "receivers",
             max_effective_delay: report.max_effective_delay(),
             over_mad: report.receivers.values().map(|r| r.over_mad).sum(),
-            inside: !report.outside_certified,
+            inside: !report.outside_certified && assumptions.as_ref().is_some_and(Vec::is_empty),
+            assumptions,
         });
     }
     let grants = run.grants(None).map_err(bad)?;
+    let assumptions = teleop_files::assumptions::of_run(&run, s, &grants.log);
     let delays: Vec<i64> = grants
         .log
         .records()
@@ -225,8 +237,37 @@ fn run_delays(dir: &Path, mad: f64) -> Result<RunDelays, CliError> {
         source: "grants",
         max_effective_delay: delays.iter().max().map(|d| *d as f64 * 1e-9),
         over_mad,
-        inside: over_mad == 0,
+        inside: over_mad == 0 && assumptions.as_ref().is_some_and(Vec::is_empty),
+        assumptions,
     })
+}
+
+/// Why a run is not inside its certificate, in words: its delays past MAD, the
+/// assumptions it broke, or that the latter are unknown.
+fn run_outside(r: &RunDelays, mad: f64) -> String {
+    let mut why = Vec::new();
+    if r.over_mad > 0 {
+        why.push(format!(
+            "{} deliveries took effect more than MAD = {mad} s after their s_k (largest {} s)",
+            r.over_mad,
+            r.max_effective_delay.unwrap_or(0.0)
+        ));
+    }
+    match &r.assumptions {
+        None => why.push(
+            "its other assumptions are unknown (no process stats and no summary.json)".into(),
+        ),
+        // The delays past MAD are said above when they were measured here.
+        Some(list) => why.extend(
+            list.iter()
+                .filter(|b| {
+                    r.over_mad == 0
+                        || b.kind != teleop_files::assumptions::AssumptionKind::DelayPastMad
+                })
+                .map(|b| b.to_string()),
+        ),
+    }
+    format!("OUTSIDE the certificate: {}", why.join("; "))
 }
 
 #[derive(Debug, Serialize)]
@@ -284,7 +325,7 @@ fn check(
     let run_delays = a
         .run
         .as_deref()
-        .map(|dir| run_delays(dir, s.mad))
+        .map(|dir| run_delays(dir, &s))
         .transpose()?;
     let protocol = s.protocol;
     if a.write_weights.is_some() && protocol != ProtocolKind::Tod {
@@ -389,10 +430,9 @@ fn check(
     }
     if let Some(r) = report.run.as_ref().filter(|r| !r.inside) {
         return Err(CliError::Failed(format!(
-            "run {} left its certificate: {} deliveries took effect more than MAD = {mad} s after their s_k (largest {} s)",
+            "run {} {}",
             r.dir.display(),
-            r.over_mad,
-            r.max_effective_delay.unwrap_or(0.0)
+            run_outside(r, mad)
         )));
     }
     if certified {
@@ -483,15 +523,14 @@ fn print_text(r: &Report) {
         };
         match run.inside {
             true => teleop_cli::outln!(
-                "  run {}: INSIDE the certificate: every effective delay ≤ MAD = {} s ({max}, {from})",
+                "  run {}: INSIDE the certificate: every effective delay ≤ MAD = {} s ({max}, {from}) and no assumption broken",
                 run.dir.display(),
                 r.mad
             ),
             false => teleop_cli::outln!(
-                "  run {}: OUTSIDE the certificate: {} deliveries past MAD = {} s ({max}, {from})",
+                "  run {}: {} ({max}, {from})",
                 run.dir.display(),
-                run.over_mad,
-                r.mad
+                run_outside(run, r.mad)
             ),
         }
     }
