@@ -82,13 +82,19 @@ impl Run {
     }
 }
 
-/// Runs workspace binary `name` with `args` in `cwd`.
+/// Runs workspace binary `name` with `args` in `cwd`. Its certification cache
+/// (`XDG_CACHE_HOME`) is the tests' own, under `target/…/test-tmp/cache`, never the
+/// user's.
 pub fn run_in(cwd: &Path, name: &str, args: &[&str]) -> Run {
     let path = bin(name);
     let output = Command::new(&path)
         .args(args)
         .current_dir(cwd)
         .env("IOX2_LOG_LEVEL", "Warn")
+        .env(
+            "XDG_CACHE_HOME",
+            profile_dir().join("test-tmp").join("cache"),
+        )
         .output()
         .unwrap_or_else(|e| panic!("cannot start {}: {e}", path.display()));
     Run {
