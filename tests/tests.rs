@@ -16,6 +16,7 @@ mod hosts;
 mod live;
 mod merge;
 mod netns;
+mod outputs;
 mod provenance;
 mod replay;
 mod report;

@@ -26,6 +26,7 @@ pub mod handoff;
 pub mod hdr;
 pub mod late;
 pub mod machine;
+pub mod output;
 pub mod provenance;
 pub mod replay;
 pub mod run_dir;

@@ -172,7 +172,13 @@ pub fn run(a: ExportArgs) -> Result<(), CliError> {
     let grants = read_grants(&dir, n)?;
     let summary = dir.summary().ok();
     let out = out.unwrap_or_else(|| run_dir.join("run.mcap"));
+    // The file is written beside `out` and renamed over it: `out` must be a regular
+    // file or new (a device or a FIFO would be replaced), and so must the temporary.
     let tmp = out.with_extension("mcap.tmp");
+    for path in [&out, &tmp] {
+        teleop_files::output::check_out_file(path)
+            .map_err(|e| CliError::BadInput(e.to_string()))?;
+    }
     let written = write(
         &dir,
         &s,

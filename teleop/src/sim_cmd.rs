@@ -90,10 +90,15 @@ pub fn run_sim(a: SimArgs) -> Result<(), CliError> {
         .scenario
         .load()
         .map_err(|e| CliError::BadInput(e.to_string()))?;
-    let out = a
-        .out
-        .clone()
-        .unwrap_or_else(|| PathBuf::from(format!("runs/sim-{}-{}", s.name, s.protocol)));
+    let out = a.out.clone().unwrap_or_else(|| {
+        PathBuf::from(format!(
+            "runs/sim-{}-{}",
+            teleop_files::output::path_component(&s.name),
+            s.protocol
+        ))
+    });
+    teleop_files::output::check_out_dir(&out, a.timing.as_deref())
+        .map_err(|e| CliError::BadInput(e.to_string()))?;
     if let Some(run) = &a.timing {
         // Built first so that a scenario whose delay model cannot be built writes
         // nothing.

@@ -129,10 +129,15 @@ pub(super) fn run(a: MapArgs) -> Result<(), CliError> {
         DelayArg::Max => CellDelay::Max,
         DelayArg::Uniform => CellDelay::Uniform { seed: 1 },
     };
-    let out = a
-        .out
-        .clone()
-        .unwrap_or_else(|| PathBuf::from(format!("runs/map-{}-{}", s.name, s.protocol)));
+    let out = a.out.clone().unwrap_or_else(|| {
+        PathBuf::from(format!(
+            "runs/map-{}-{}",
+            teleop_files::output::path_component(&s.name),
+            s.protocol
+        ))
+    });
+    teleop_files::output::check_out_dir(&out, None)
+        .map_err(|e| CliError::BadInput(e.to_string()))?;
     std::fs::create_dir_all(&out)
         .map_err(|e| CliError::Failed(format!("cannot create {}: {e}", out.display())))?;
 

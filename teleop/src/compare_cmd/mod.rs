@@ -131,16 +131,14 @@ pub fn run(a: CompareArgs) -> Result<(), CliError> {
         })
         .collect::<Result<Vec<Scenario>, CliError>>()?;
     let first = &scenarios[0];
-    let out = a
-        .out
-        .clone()
-        .unwrap_or_else(|| PathBuf::from(format!("runs/compare-{}", first.name)));
-    if out.exists() && !out.is_dir() {
-        return Err(CliError::BadInput(format!(
-            "--out {}: exists and is not a directory",
-            out.display()
-        )));
-    }
+    let out = a.out.clone().unwrap_or_else(|| {
+        PathBuf::from(format!(
+            "runs/compare-{}",
+            teleop_files::output::path_component(&first.name)
+        ))
+    });
+    teleop_files::output::check_out_dir(&out, None)
+        .map_err(|e| CliError::BadInput(e.to_string()))?;
     let mut certified = Vec::with_capacity(scenarios.len());
     let mut refusals = Vec::new();
     let mut checker = crate::certificate::Checker::new()?;

@@ -524,6 +524,10 @@ fn load(run_dir: &Path) -> Result<Loaded, CliError> {
 
 /// Runs `teleop replay`.
 pub fn run(a: ReplayArgs) -> Result<(), CliError> {
+    if let Some(out) = &a.out {
+        teleop_files::output::check_out_dir(out, Some(&a.run_dir))
+            .map_err(|e| CliError::BadInput(e.to_string()))?;
+    }
     let loaded = load(&a.run_dir)?;
     if let Some((word, phrase)) = a.change() {
         let out = a

@@ -345,16 +345,14 @@ pub fn run(a: SweepArgs) -> Result<(), CliError> {
         .first()
         .map_or("", |j| j.scenario.name.as_str())
         .to_string();
-    let out = a
-        .out
-        .clone()
-        .unwrap_or_else(|| PathBuf::from(format!("runs/sweep-{name}")));
-    if out.exists() && !out.is_dir() {
-        return Err(CliError::BadInput(format!(
-            "--out {}: exists and is not a directory",
-            out.display()
-        )));
-    }
+    let out = a.out.clone().unwrap_or_else(|| {
+        PathBuf::from(format!(
+            "runs/sweep-{}",
+            teleop_files::output::path_component(&name)
+        ))
+    });
+    teleop_files::output::check_out_dir(&out, None)
+        .map_err(|e| CliError::BadInput(e.to_string()))?;
     let threads = match a.threads {
         0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
         n => n,
