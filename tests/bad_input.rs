@@ -236,7 +236,13 @@ fn cases() -> Vec<Case> {
             "mad-negative",
             FILE,
             Some(|t| sub(t, "mad = 0.1\n", "mad = -0.1\n")),
-            "teleop: invalid scenario: `mad` = -0.1: a finite delay bound ≥ 0 s",
+            "teleop: invalid scenario: `mad` = -0.1: a finite delay bound in [0, 1e6] s",
+        ),
+        sim(
+            "mad-overflowing-ns",
+            FILE,
+            Some(|t| sub(t, "mad = 0.1\n", "mad = 10000000000.0\n")),
+            "teleop: invalid scenario: `mad` = 10000000000.0: a finite delay bound in [0, 1e6] s",
         ),
         sim(
             "mad-off-dt-grid",

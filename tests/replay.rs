@@ -236,4 +236,14 @@ fn counterfactuals_keep_the_timing_and_change_one_thing() {
         bad.describe()
     );
     assert!(!dir.join("off-grid").exists());
+    // A cap past 1e6 s would overflow i64 ns (1e10 s gave cost 1.043 instead of the
+    // run's 1.017).
+    let bad = run_in(dir, "teleop", &["replay", "run", "--mad", "1e10"]);
+    assert_eq!(bad.code(), 2, "{}", bad.describe());
+    assert!(
+        bad.stderr()
+            .contains("--mad 10000000000: allowed is a finite delay bound in [0, 1e6] s"),
+        "{}",
+        bad.describe()
+    );
 }

@@ -620,8 +620,8 @@ impl Scenario {
         positive("dt", self.dt)?;
         positive("sampling", self.sampling)?;
         positive("duration", self.duration)?;
-        if !(self.mad.is_finite() && self.mad >= 0.0) {
-            return Err(invalid("mad", self.mad, "a finite delay bound ≥ 0 s"));
+        if !mad_in_range(self.mad) {
+            return Err(invalid("mad", self.mad, MAD_RANGE));
         }
         let dt_ns = self.dt_ns();
         if dt_ns < 1_000 {
@@ -849,6 +849,15 @@ pub fn formation_offset(i: usize, n: usize, dof: usize) -> Vec<f64> {
 /// The longest run (s): 10^6 s (11.6 days) is 10^15 ns, so every time in integer
 /// nanoseconds is far inside i64 and exact as an f64 (below 2^53 ns ≈ 104 days).
 pub const MAX_DURATION_S: f64 = 1e6;
+
+/// What a delay bound MAD may be, in words: [0, [`MAX_DURATION_S`]] s, so that
+/// s_k + MAD stays exact in integer ns (1e10 s would overflow i64 ns).
+pub const MAD_RANGE: &str = "a finite delay bound in [0, 1e6] s";
+
+/// Whether `mad` is within [`MAD_RANGE`].
+pub fn mad_in_range(mad: f64) -> bool {
+    mad.is_finite() && (0.0..=MAX_DURATION_S).contains(&mad)
+}
 
 /// The most slaves a scenario may have. `teleop sim` costs about 1.7 µs and writes
 /// about 190 bytes of trace per slave and step, so N = 1024 over the default 20 s at

@@ -655,10 +655,11 @@ fn counterfactual_run(
     s.validate()
         .map_err(|e| CliError::BadInput(format!("--kp/--kd: {e}")))?;
     if let Some(m) = a.mad
-        && !(m.is_finite() && m >= 0.0)
+        && !teleop_common::config::mad_in_range(m)
     {
         return Err(CliError::BadInput(format!(
-            "--mad {m}: allowed is a finite number of seconds ≥ 0"
+            "--mad {m}: allowed is {}",
+            teleop_common::config::MAD_RANGE
         )));
     }
     if let Some(m) = a.mad
