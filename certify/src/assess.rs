@@ -50,10 +50,19 @@ impl Assessment {
     }
 
     /// Certified: the theorem holds, every inner loop is stable and the master's law
-    /// is the proof's.
+    /// is the proof's ([`all_hold`]).
     pub fn certified(&self) -> bool {
-        self.verdict.is_feasible()
-            && self.inner_loops.iter().all(|l| l.stable)
-            && self.master_law.covered
+        all_hold(
+            &self.verdict,
+            self.inner_loops.iter().all(|l| l.stable),
+            &self.master_law,
+        )
     }
+}
+
+/// The one rule "certified" means, for `certify check` and [`Assessment`] alike:
+/// the theorem's verdict is feasible, every sampled inner loop is stable, and the
+/// master's law is the one the theorems analyse.
+pub fn all_hold(verdict: &Verdict, inner_loops_stable: bool, master_law: &LawCheck) -> bool {
+    verdict.is_feasible() && inner_loops_stable && master_law.covered
 }

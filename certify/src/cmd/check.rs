@@ -389,7 +389,7 @@ fn check(
     let inner_loops = scenario_loops(&s);
     let inner_loops_stable = inner_loops.iter().all(|l| l.stable);
     let master_law = LawCheck::of(&s);
-    let certified = verdict.is_feasible() && inner_loops_stable && master_law.covered;
+    let certified = crate::assess::all_hold(&verdict, inner_loops_stable, &master_law);
     let report = Report {
         command: "check",
         scenario: s.name.clone(),
